@@ -1,0 +1,54 @@
+"""The camera model against pybullet's own rendering: projection, depth and back-projection."""
+import numpy as np
+import pybullet as pb
+import pytest
+
+from scenes.camera import Camera, backproject, depth_from_zbuffer, intrinsics
+from scenes.cell import Cell
+
+
+@pytest.fixture()
+def client():
+    c = pb.connect(pb.DIRECT)
+    yield c
+    pb.disconnect(c)
+
+
+def test_intrinsics_by_hand():
+    K = intrinsics(640, 480, 90.0)  # f = 240 / tan(45°) = 240
+    np.testing.assert_allclose(K, [[240, 0, 319.5], [0, 240, 239.5], [0, 0, 1]], atol=1e-9)
+
+
+def test_depth_from_zbuffer_endpoints():
+    d = depth_from_zbuffer(np.array([0.0, 1.0]), near=0.1, far=2.0)
+    np.testing.assert_allclose(d, [0.1, 2.0], rtol=1e-6)
+
+
+def test_pose_is_a_rotation_with_image_axes_as_described():
+    pose = Camera().pose
+    R = pose[:3, :3]
+    np.testing.assert_allclose(R @ R.T, np.eye(3), atol=1e-12)
+    assert np.linalg.det(R) == pytest.approx(1.0)
+    np.testing.assert_allclose(R[:, 2], [0, 0, -1], atol=1e-12)  # looks down
+    np.testing.assert_allclose(R[:, 0], [1, 0, 0], atol=1e-12)  # image x along world x
+
+
+def test_sphere_projects_where_rendered_and_backprojects_onto_itself(client):
+    Cell.build(client)
+    centre = np.array([0.6, 0.05, 0.2])
+    radius = 0.005
+    vis = pb.createVisualShape(pb.GEOM_SPHERE, radius=radius, physicsClientId=client)
+    body = pb.createMultiBody(0, -1, vis, basePosition=centre.tolist(), physicsClientId=client)
+    cam = Camera()
+    _, depth, seg = cam.render(client)
+    mask = seg == body
+    assert mask.sum() > 20
+    p_cam = np.linalg.inv(cam.pose) @ np.append(centre, 1.0)
+    uv = (cam.K @ p_cam[:3])[:2] / p_cam[2]
+    v, u = np.nonzero(mask)
+    assert abs(u.mean() - uv[0]) < 1.0 and abs(v.mean() - uv[1]) < 1.0
+    top_depth = cam.eye[2] - (centre[2] + radius)
+    assert depth[mask].min() == pytest.approx(top_depth, abs=1e-3)
+    pts = backproject(depth, cam.K, cam.pose, mask)
+    dist = np.linalg.norm(pts - centre, axis=1)
+    assert np.all(np.abs(dist - radius) < 1.5e-3)  # on the sphere, up to its tessellation
