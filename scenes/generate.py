@@ -1,0 +1,224 @@
+"""python -m scenes.generate --out DIR --piles N --seed S [--objects K] [--workers W]
+
+Writes DIR/class_names.txt, DIR/pile_NNNNNN/frame_NNNN.npz (the original format plus depth, K,
+cam_pose, pile id and seed) and DIR/annotations.json (COCO with amodal masks, COCOA style: each
+annotation's `segmentation` is the whole mask, `visible_mask` and `invisible_mask` its parts, all
+RLE). A pile is written into a hidden folder and renamed into place when complete, so an
+interrupted run leaves no half pile, and a rerun skips the piles already there.
+"""
+from __future__ import annotations
+
+import argparse
+import io
+import json
+import multiprocessing as mp
+import os
+import shutil
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+from pycocotools import mask as rle
+from tqdm import tqdm
+
+from scenes.catalog import CLASS_NAMES, DEFAULT_PILE_SIZE, SUCTIONABLE_IDS, resolve
+
+MAX_OBJECTS = 40
+
+
+def pile_dir(out: Path, pile_id: int) -> Path:
+    return out / f"pile_{pile_id:06d}"
+
+
+def write_atomic(path: Path, data: bytes) -> None:
+    tmp = path.with_name(f".{path.name}.tmp")
+    with open(tmp, "wb") as f:
+        f.write(data)
+        f.flush()
+        os.fsync(f.fileno())
+    os.replace(tmp, path)
+
+
+def _encode(mask: np.ndarray) -> dict:
+    code = rle.encode(np.asfortranarray(mask.astype(np.uint8)))
+    return {"size": [int(s) for s in code["size"]], "counts": code["counts"].decode("ascii")}
+
+
+def frame_annotations(frame, file_name: str) -> dict:
+    """The COCO image record and its annotations (ids local to the pile, renumbered on merge)."""
+    h, w = frame.observation.depth.shape
+    anns = []
+    for inst in frame.instances:
+        whole = inst.whole
+        y1, x1, y2, x2 = (float(v) for v in np.array(_bounds(whole)))
+        anns.append({
+            "category_id": inst.label, "iscrowd": 0,
+            "segmentation": _encode(whole), "area": int(whole.sum()),
+            "bbox": [x1, y1, x2 - x1, y2 - y1],
+            "visible_mask": _encode(inst.visible), "invisible_mask": _encode(inst.occluded),
+            "visible_area": int(inst.visible.sum()),
+            "occlude_rate": round(inst.occluded_ratio, 6),
+            "instance_id": inst.instance_id,
+        })
+    image = {"file_name": file_name, "height": h, "width": w, "pile_id": frame.pile_id,
+             "frame_index": frame.index, "seed": frame.seed}
+    return {"image": image, "annotations": anns}
+
+
+def _bounds(mask: np.ndarray) -> tuple[int, int, int, int]:
+    rows, cols = np.nonzero(mask.any(1))[0], np.nonzero(mask.any(0))[0]
+    return rows[0], cols[0], rows[-1] + 1, cols[-1] + 1
+
+
+def build_pile(out: Path, seed: int, pile_id: int, n_objects: int | None,
+               object_ids: list[int] | None) -> dict:
+    """Writes one pile; returns its summary (frames, occluded ratios of its instances)."""
+    # Imported here so that argument errors are reported before pybullet loads and prints.
+    from scenes.dataset import pile_frames
+    from scenes.world import World
+
+    final = pile_dir(out, pile_id)
+    work = out / f".{final.name}.partial"
+    shutil.rmtree(work, ignore_errors=True)
+    work.mkdir(parents=True)
+    records, ratios = [], []
+    with World() as world:
+        for frame in pile_frames(world, seed, pile_id, n_objects, object_ids):
+            name = f"frame_{frame.index:04d}.npz"
+            buf = io.BytesIO()
+            np.savez_compressed(buf, **frame.arrays())
+            write_atomic(work / name, buf.getvalue())
+            records.append(frame_annotations(frame, f"{final.name}/{name}"))
+            ratios.append([i.occluded_ratio for i in frame.instances])
+    write_atomic(work / "annotations.json", json.dumps(records).encode())
+    os.replace(work, final)
+    return {"pile_id": pile_id, "frames": len(records), "occluded_ratios": ratios}
+
+
+def _build_pile_star(args) -> dict:
+    return build_pile(*args)
+
+
+def merge_annotations(out: Path, pile_ids: list[int]) -> dict:
+    """One COCO file over the piles, with globally unique image and annotation ids."""
+    images, annotations = [], []
+    for pile_id in pile_ids:
+        for rec in json.loads((pile_dir(out, pile_id) / "annotations.json").read_text()):
+            image = dict(rec["image"], id=len(images) + 1)
+            images.append(image)
+            for ann in rec["annotations"]:
+                annotations.append(dict(ann, id=len(annotations) + 1, image_id=image["id"]))
+    categories = [{"id": i, "name": n} for i, n in enumerate(CLASS_NAMES) if i > 0]
+    return {"info": {"description": "ARC2017 objects in simulated piles, amodal masks"},
+            "images": images, "annotations": annotations, "categories": categories}
+
+
+def occlusion_summary(ratios: list[float]) -> dict:
+    r = np.asarray(ratios, float)
+    hist, edges = np.histogram(r, bins=10, range=(0.0, 1.0))
+    return {"instances": int(r.size), "mean_occluded_ratio": float(r.mean()) if r.size else 0.0,
+            "fraction_half_hidden": float((r >= 0.5).mean()) if r.size else 0.0,
+            "histogram": {"edges": edges.round(2).tolist(), "counts": hist.tolist()}}
+
+
+def _usage_error(parser: argparse.ArgumentParser, message: str) -> None:
+    print(f"{parser.prog}: error: {message}", file=sys.stderr)
+    raise SystemExit(2)
+
+
+def parse_args(argv=None) -> argparse.Namespace:
+    parser = argparse.ArgumentParser(prog="python -m scenes.generate", description=__doc__.split("\n")[0])
+    parser.add_argument("--out", required=True, type=Path, help="dataset folder")
+    parser.add_argument("--piles", required=True, type=int, help="number of piles (>= 1)")
+    parser.add_argument("--seed", type=int, default=0, help="seed of the whole dataset")
+    parser.add_argument("--objects", type=int, default=None,
+                        help="objects per pile (default: random, 10 to 16)")
+    parser.add_argument("--suctionable-only", action="store_true",
+                        help="draw objects from the 23 a suction cup can hold")
+    parser.add_argument("--only", default=None, metavar="NAMES",
+                        help="comma-separated object names or ids to draw piles from")
+    parser.add_argument("--workers", type=int, default=1, help="parallel processes")
+    parser.add_argument("--first-pile", type=int, default=0,
+                        help="id of the first pile (to grow a dataset with new piles)")
+    args = parser.parse_args(argv)
+    args.object_ids = list(SUCTIONABLE_IDS) if args.suctionable_only else None
+    if args.only is not None:
+        try:
+            only = sorted({resolve(n).id for n in args.only.split(",") if n.strip()})
+        except ValueError as e:
+            _usage_error(parser, str(e))
+        if not only:
+            _usage_error(parser, "--only names no object")
+        args.object_ids = [i for i in only if args.object_ids is None or i in args.object_ids]
+    pool = len(args.object_ids) if args.object_ids is not None else MAX_OBJECTS
+    if args.piles < 1:
+        _usage_error(parser, f"--piles must be at least 1, got {args.piles}")
+    if args.objects is not None and not 1 <= args.objects <= pool:
+        _usage_error(parser, f"--objects must be in 1..{pool} (the objects to draw from), "
+                             f"got {args.objects}")
+    if args.objects is None and pool < DEFAULT_PILE_SIZE[1]:
+        _usage_error(parser, f"only {pool} objects to draw from: give --objects 1..{pool}")
+    if args.workers < 1:
+        _usage_error(parser, f"--workers must be at least 1, got {args.workers}")
+    if args.seed < 0 or args.first_pile < 0:
+        _usage_error(parser, "--seed and --first-pile must be non-negative")
+    try:
+        args.out.mkdir(parents=True, exist_ok=True)
+        probe = args.out / ".write_probe"
+        probe.write_bytes(b"")
+        probe.unlink()
+    except OSError as e:
+        _usage_error(parser, f"--out {args.out} is not a writable folder ({e.strerror})")
+    return args
+
+
+def main(argv=None) -> int:
+    print(json.dumps(run(parse_args(argv))))
+    return 0
+
+
+def run(args: argparse.Namespace) -> dict:
+    """Builds the missing piles and the merged annotations; returns the run's summary."""
+    out: Path = args.out
+    object_ids = args.object_ids
+    write_atomic(out / "class_names.txt", ("\n".join(CLASS_NAMES) + "\n").encode())
+    pile_ids = list(range(args.first_pile, args.first_pile + args.piles))
+    todo = [p for p in pile_ids if not pile_dir(out, p).is_dir()]
+    jobs = [(out, args.seed, p, args.objects, object_ids) for p in todo]
+    start = time.perf_counter()
+    frames, first_ratios, all_ratios = 0, [], []
+    bar = tqdm(total=len(todo), unit="pile", desc="piles", disable=None)
+    bar.update(0)
+    if len(pile_ids) > len(todo):
+        print(f"resuming: {len(pile_ids) - len(todo)} of {len(pile_ids)} piles already written",
+              file=sys.stderr)
+    if args.workers == 1:
+        results = map(_build_pile_star, jobs)
+    else:
+        pool = mp.get_context("spawn").Pool(args.workers)
+        results = pool.imap_unordered(_build_pile_star, jobs)
+    for res in results:
+        frames += res["frames"]
+        first_ratios += res["occluded_ratios"][0] if res["occluded_ratios"] else []
+        all_ratios += [r for frame in res["occluded_ratios"] for r in frame]
+        bar.update(1)
+        bar.set_postfix(frames=frames)
+    bar.close()
+    if args.workers > 1:
+        pool.close()
+        pool.join()
+    elapsed = time.perf_counter() - start
+    coco = merge_annotations(out, pile_ids)
+    write_atomic(out / "annotations.json", json.dumps(coco).encode())
+    summary = {"seed": args.seed, "piles": pile_ids, "frames_written_now": frames,
+               "seconds": round(elapsed, 2),
+               "frames_per_s": round(frames / elapsed, 3) if frames else None,
+               "first_frame_occlusion": occlusion_summary(first_ratios) if frames else None,
+               "all_frames_occlusion": occlusion_summary(all_ratios) if frames else None,
+               "images": len(coco["images"]), "annotations": len(coco["annotations"])}
+    return summary
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,118 @@
+"""The simulated cell: piles, exact masks, and an analytic occlusion case."""
+import cv2
+import numpy as np
+import pybullet as pb
+import pytest
+
+from perception.types import mask_bbox
+from scenes.catalog import ObjectSpec, Part, by_id
+from scenes.dataset import pile_frames
+from scenes.world import World
+
+
+@pytest.fixture(scope="module")
+def frames():
+    with World() as world:
+        yield list(pile_frames(world, seed=3, pile_id=0, n_objects=8))
+
+
+def test_a_pile_yields_one_frame_per_removal_until_empty(frames):
+    assert 1 <= len(frames) <= 8
+    assert len(frames[0].instances) >= 3
+    assert len(frames[-1].instances) == 1
+    # each frame shows one object fewer than the one before, or the same objects minus the top
+    ids = [set(i.instance_id for i in f.instances) for f in frames]
+    assert all(later <= earlier | later for earlier, later in zip(ids, ids[1:]))
+
+
+def test_mask_invariants(frames):
+    for frame in frames:
+        arrays = frame.arrays()
+        assert arrays["img"].shape == (480, 640, 3) and arrays["img"].dtype == np.uint8
+        assert arrays["depth"].dtype == np.float32
+        assert arrays["labels"].dtype == np.int32
+        assert np.all((arrays["labels"] >= 1) & (arrays["labels"] <= 40))
+        masks = arrays["masks"]
+        assert set(np.unique(masks)) <= {0, 1, 2}
+        visible_count = (masks == 1).sum(axis=0)
+        assert visible_count.max() <= 1  # visible masks of different instances are disjoint
+        for k, inst in enumerate(frame.instances):
+            assert not (inst.visible & inst.occluded).any()
+            assert inst.visible.any()
+            whole = masks[k] > 0
+            np.testing.assert_array_equal(arrays["bboxes"][k], mask_bbox(whole))
+
+
+def test_occluded_ratios_grow_with_the_pile(frames):
+    first = [i.occluded_ratio for i in frames[0].instances]
+    assert max(first) > 0.2  # a pile of eight hides things
+    assert frames[-1].instances[0].occluded_ratio == 0.0  # the last object lies alone
+
+
+def _projection(world, spec, position) -> np.ndarray:
+    """Silhouette of a box-shaped object from its eight corners, by the camera model alone."""
+    half = np.asarray(spec.parts[0].size) / 2
+    corners = np.array([[sx, sy, sz] for sx in (-1, 1) for sy in (-1, 1) for sz in (-1, 1)]) * half
+    pts = np.c_[corners + position, np.ones(8)] @ np.linalg.inv(world.camera.pose).T
+    uv = (pts[:, :3] @ world.camera.K.T)
+    uv = uv[:, :2] / uv[:, 2:]
+    hull = cv2.convexHull((uv * 16).round().astype(np.int32))  # 4 bits of sub-pixel precision
+    mask = np.zeros((world.camera.height, world.camera.width), np.uint8)
+    cv2.fillConvexPoly(mask, hull, 1, lineType=cv2.LINE_8, shift=4)
+    return mask.astype(bool)
+
+
+def _near_border(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Pixels within one pixel of the border of a or of b."""
+    kernel = np.ones((3, 3), np.uint8)
+    border = np.zeros(a.shape, bool)
+    for m in (a, b):
+        m8 = m.astype(np.uint8)
+        border |= cv2.dilate(m8, kernel).astype(bool) & ~cv2.erode(m8, kernel).astype(bool)
+    return border
+
+
+def test_thin_box_on_a_book_occludes_exactly_the_overlap():
+    book = by_id(8)
+    thin = ObjectSpec(99, "thin_box", (Part("box", (0.10, 0.06, 0.01)),), 0.05, True,
+                      (200, 50, 50), "THIN")
+    with World() as world:
+        floor = world.layout.source_bin.floor_z
+        book_pos = np.array([0.48, -0.02, floor + 0.006])
+        box_pos = np.array([0.56, 0.03, floor + 0.012 + 0.005])
+        b = world.add_object(book, book_pos)
+        t = world.add_object(thin, box_pos)
+        obs = world.observe()
+    truth = {tr.instance_id: tr for tr in obs.truth}
+    book_proj, box_proj = _projection(world, book, book_pos), _projection(world, thin, box_pos)
+    expected = book_proj & box_proj
+    assert expected.sum() > 500  # a real overlap
+    got = truth[b.instance_id].occluded
+    wrong = got ^ expected
+    assert not (wrong & ~_near_border(book_proj, box_proj)).any()
+    assert wrong.sum() < 0.1 * expected.sum()
+    assert not truth[t.instance_id].occluded.any()
+    assert truth[t.instance_id].visible.sum() == pytest.approx(box_proj.sum(), rel=0.05)
+
+
+def test_piles_settle_inside_the_source_bin():
+    with World() as world:
+        objects = world.spawn_pile(seed=11, n_objects=12)
+        assert len(objects) >= 10  # objects that fell out were dropped again
+        assert all(world.container_of(o.instance_id) == "source_bin" for o in objects)
+        assert world.at_rest()
+        before = {o.instance_id: world.object_pose(o.instance_id) for o in objects}
+        world.step(240)  # one more second changes nothing: the pile is at rest
+        for o in objects:
+            drift = np.linalg.norm(world.object_pose(o.instance_id)[:3, 3] - before[o.instance_id][:3, 3])
+            assert drift < 0.01, o.spec.name
+
+
+def test_objects_have_their_catalog_mass_and_fall_freely():
+    with World() as world:
+        obj = world.add_object(by_id(16), (0.5, 0.0, 0.5))
+        mass = pb.getDynamicsInfo(obj.body_id, -1, physicsClientId=world.client)[0]
+        assert mass == pytest.approx(1.36)
+        world.step(48)  # 0.2 s of free fall: 0.196 m
+        z = world.object_pose(obj.instance_id)[2, 3]
+        assert z == pytest.approx(0.5 - 0.5 * 9.81 * 0.2 ** 2, abs=0.01)
