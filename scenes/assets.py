@@ -29,20 +29,22 @@ def _rpy_matrix(rpy: tuple[float, float, float]) -> np.ndarray:
 
 
 def _box_mesh(size) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Vertices, uvs and triangles of a box whose every face shows the whole texture."""
+    """Vertices, uvs and triangles of a box whose every face shows the whole texture, unmirrored
+    when seen from outside: on each face the texture's (u, v) axes and the outward normal form a
+    right-handed frame."""
     half = np.asarray(size) / 2
     verts, uvs, tris = [], [], []
     for axis in range(3):
         for sign in (-1.0, 1.0):
-            u_axis, v_axis = [a for a in range(3) if a != axis]
-            if sign < 0:
-                u_axis, v_axis = v_axis, u_axis  # keep the outward winding
+            u_axis, v_axis = (axis + 1) % 3, (axis + 2) % 3  # e_u × e_v = e_axis
             base = len(verts)
-            for du, dv in ((-1, -1), (1, -1), (1, 1), (-1, 1)):
+            for cu, cv in ((-1, -1), (1, -1), (1, 1), (-1, 1)):  # counter-clockwise from outside
                 p = np.zeros(3)
-                p[axis], p[u_axis], p[v_axis] = sign * half[axis], du * half[u_axis], dv * half[v_axis]
+                p[axis] = sign * half[axis]
+                p[u_axis] = sign * cu * half[u_axis]  # u runs backwards on the negative face
+                p[v_axis] = cv * half[v_axis]
                 verts.append(p)
-                uvs.append(((du + 1) / 2, (dv + 1) / 2))
+                uvs.append(((cu + 1) / 2, (cv + 1) / 2))
             tris += [(base, base + 1, base + 2), (base, base + 2, base + 3)]
     return np.array(verts), np.array(uvs), np.array(tris)
 
@@ -63,10 +65,11 @@ def _cylinder_mesh(radius: float, length: float) -> tuple[np.ndarray, np.ndarray
         centre = len(verts)
         verts.append((0.0, 0.0, z))
         uvs.append((0.5, 0.5))
+        u_sign = -1.0 if flip else 1.0  # the bottom cap is seen from below: mirror its u
         for i in range(n):
             a = 2 * np.pi * i / n
             verts.append((radius * np.cos(a), radius * np.sin(a), z))
-            uvs.append((0.5 + 0.5 * np.cos(a), 0.5 + 0.5 * np.sin(a)))
+            uvs.append((0.5 + u_sign * 0.5 * np.cos(a), 0.5 + 0.5 * np.sin(a)))
         for i in range(n):
             t = (centre, centre + 1 + i, centre + 1 + (i + 1) % n)
             tris.append((t[0], t[2], t[1]) if flip else t)
