@@ -1,0 +1,115 @@
+"""Which object to pick next, and where it goes: pure functions of the instances of one frame.
+
+Each strategy ranks candidates best first; the task loop tries them in that order until one has
+a suction point and a motion plan. `quality(i)` gives the suction quality of instance i in [0, 1];
+it costs a suction-point search, so the strategies ask it only of the objects whose rank it sets
+(the fully visible ones, or the free obstacles of a target).
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Callable, Sequence
+
+import numpy as np
+
+from perception.types import Instance
+from picker.occlusion import OcclusionGraph
+
+DESTINATION_BIN = "destination_bin"
+CARDBOARD_BOX = "cardboard_box"
+STRATEGIES = ("occlusion", "naive")
+
+Quality = Callable[[int], float]
+
+
+@dataclass(frozen=True)
+class Decision:
+    candidates: tuple[int, ...]  # indices into the frame's instances, best first
+    destination: str  # DESTINATION_BIN or CARDBOARD_BOX
+    reason: str  # why these candidates: see the strategies below
+    target: int | None = None  # index of the target instance when it was detected
+
+    @property
+    def empty(self) -> bool:
+        return not self.candidates
+
+
+def _no_quality(_: int) -> float:
+    return 0.0
+
+
+def _by_score_then_quality(indices: Sequence[int], instances: Sequence[Instance],
+                           quality: Quality) -> list[int]:
+    """Highest score first; equal scores by suction quality, then by index."""
+    return sorted(indices, key=lambda i: (-instances[i].score, -quality(i), i))
+
+
+def random_picking(instances: Sequence[Instance], graph: OcclusionGraph,
+                   quality: Quality | None = None) -> Decision:
+    """Occlusion-aware clearing of the bin: the fully visible objects first (by score, then
+    suction quality); the others after them, least occluded first, as fallbacks."""
+    quality = quality or _no_quality
+    free = graph.fully_visible()
+    rest = sorted(set(range(len(instances))) - set(free),
+                  key=lambda i: (graph.occluded_ratio(i), -instances[i].score, i))
+    ranked = _by_score_then_quality(free, instances, quality) + rest
+    reason = "fully_visible" if free else "least_occluded"
+    return Decision(tuple(ranked), DESTINATION_BIN, reason)
+
+
+def naive_picking(instances: Sequence[Instance], graph: OcclusionGraph | None = None,
+                  quality: Quality | None = None) -> Decision:
+    """The baseline that ignores occlusion: the largest visible area first."""
+    area = [int(np.count_nonzero(inst.visible)) for inst in instances]
+    ranked = sorted(range(len(instances)), key=lambda i: (-area[i], i))
+    return Decision(tuple(ranked), DESTINATION_BIN, "largest_visible")
+
+
+def target_picking(instances: Sequence[Instance], graph: OcclusionGraph, target_label: int,
+                   quality: Quality | None = None) -> Decision:
+    """Dig out the target: pick it into the cardboard box when fully visible; otherwise remove
+    the first objects of its removal sequence (whatever is free of obstacles itself) into the
+    destination bin. An undetected target means random picking until it shows."""
+    quality = quality or _no_quality
+    found = [i for i, inst in enumerate(instances) if inst.label == target_label]
+    if not found:
+        d = random_picking(instances, graph, quality)
+        return Decision(d.candidates, DESTINATION_BIN, "target_not_detected")
+    target = max(found, key=lambda i: (instances[i].score, -i))
+    if graph.occluded_ratio(target) <= graph.fully_visible_max_occluded:
+        return Decision((target,), CARDBOARD_BOX, "target", target)
+    obstacles = set(graph.obstacles(target))
+    if not obstacles:
+        # Hidden, but by nothing that was detected (a missed object, or the bin's wall):
+        # the target itself is the only thing to try.
+        return Decision((target,), CARDBOARD_BOX, "target_occluded_by_nothing_seen", target)
+    seq = graph.removal_sequence(target)
+    # Every obstacle nothing else lies on may go first; the removal sequence's head leads.
+    free = [v for v in obstacles if not set(graph.occluders(v)) & obstacles]
+    head = seq[0]
+    others = _by_score_then_quality([v for v in free if v != head], instances, quality)
+    return Decision(tuple([head] + others), DESTINATION_BIN, "obstacle", target)
+
+
+def naive_target_picking(instances: Sequence[Instance], target_label: int) -> Decision:
+    """The baseline that ignores occlusion: the target straight away when it is seen, whatever
+    lies on it; the largest visible object otherwise."""
+    found = [i for i, inst in enumerate(instances) if inst.label == target_label]
+    if not found:
+        return Decision(naive_picking(instances).candidates, DESTINATION_BIN, "target_not_detected")
+    target = max(found, key=lambda i: (instances[i].score, -i))
+    return Decision((target,), CARDBOARD_BOX, "target", target)
+
+
+def decide(strategy: str, instances: Sequence[Instance], graph: OcclusionGraph,
+           target_label: int | None = None, quality: Quality | None = None) -> Decision:
+    """The next pick for the task (random when `target_label` is None) and strategy."""
+    if strategy not in STRATEGIES:
+        raise ValueError(f"unknown strategy {strategy!r}; valid: {', '.join(STRATEGIES)}")
+    if target_label is not None:
+        if strategy == "naive":
+            return naive_target_picking(instances, target_label)
+        return target_picking(instances, graph, target_label, quality)
+    if strategy == "naive":
+        return naive_picking(instances, graph, quality)
+    return random_picking(instances, graph, quality)

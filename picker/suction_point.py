@@ -1,0 +1,269 @@
+"""Where to put the suction cup on an object, from the depth image and the object's visible mask.
+
+The visible mask selects depth pixels, which become a point cloud in the world frame. As in the
+original system, the largest Euclidean cluster (2 cm tolerance, at least 10 points) is kept, which
+drops stray pixels of a bleeding mask. Unlike the original, which sucked at the cluster's centroid
+from straight above, the cup goes to the surface point nearest the centroid, along the surface
+normal there when the surface is within 30° of horizontal, and straight down otherwise. The cup is
+kept clear of the bin walls.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+import open3d as o3d
+
+from scenes.camera import backproject
+
+CLUSTER_TOLERANCE_M = 0.02  # Euclidean clustering distance of the original
+CLUSTER_MIN_POINTS = 10  # smallest cluster of the original, in depth pixels
+MAX_TILT_DEG = 30.0  # steepest surface approached along its normal
+CUP_RADIUS_M = 0.015  # radius of the suction cup's lip
+WALL_MARGIN_M = 0.005  # gap kept between the cup's lip and a bin wall
+POINT_SPACING_M = 0.008  # the visible pixels are subsampled on a grid about this far apart...
+MAX_POINTS = 600  # ...and to at most about this many points
+MASK_ERODE_PX = 2  # mask pixels dropped at the border, where depth mixes two surfaces
+FLATNESS_SCALE_M = 0.002  # RMS deviation from a plane at which quality falls to 1/e
+
+
+@dataclass(frozen=True)
+class BinGeometry:
+    """The inner volume of the bin the objects are picked from (world frame, m)."""
+
+    lo_xy: tuple[float, float]
+    hi_xy: tuple[float, float]
+    floor_z: float
+    rim_z: float
+
+    @classmethod
+    def from_container(cls, container) -> "BinGeometry":
+        """From anything with `inner_bounds()`, `floor_z` and `rim_z` (scenes.cell.Container)."""
+        lo, hi = container.inner_bounds()
+        return cls(tuple(map(float, lo)), tuple(map(float, hi)), float(container.floor_z),
+                   float(container.rim_z))
+
+    def clearance_xy(self, xy: np.ndarray) -> np.ndarray:
+        """Horizontal distance (m) from each point to the nearest wall; negative outside."""
+        xy = np.atleast_2d(xy)
+        lo, hi = np.asarray(self.lo_xy), np.asarray(self.hi_xy)
+        return np.minimum(xy - lo, hi - xy).min(axis=1)
+
+
+@dataclass(frozen=True)
+class SuctionPoint:
+    position: np.ndarray  # (3,) world, m: a point of the observed surface
+    normal: np.ndarray  # (3,) unit, out of the surface (towards the camera)
+    approach: np.ndarray  # (3,) unit, the direction the cup travels onto the surface
+    pixel: tuple[int, int]  # (row, col) of the position in the image
+    quality: float  # in [0, 1]: tilt, flatness and how much of the cup's disc the object fills
+    flatness_rms_m: float  # RMS distance of the surface under the cup from its plane
+    cup_fill: float  # fraction of the cup's disc with surface points under it
+    n_points: int  # depth pixels of the kept cluster
+
+    @property
+    def tilt_deg(self) -> float:
+        """Angle between the surface normal and the vertical."""
+        return float(np.degrees(np.arccos(np.clip(self.normal[2], -1.0, 1.0))))
+
+    @property
+    def top_down(self) -> bool:
+        return bool(self.approach[2] <= -1.0 + 1e-9)
+
+
+@dataclass(frozen=True)
+class SuctionParams:
+    cluster_tolerance_m: float = CLUSTER_TOLERANCE_M
+    cluster_min_points: int = CLUSTER_MIN_POINTS
+    max_tilt_deg: float = MAX_TILT_DEG
+    cup_radius_m: float = CUP_RADIUS_M
+    wall_margin_m: float = WALL_MARGIN_M
+    point_spacing_m: float = POINT_SPACING_M
+    max_points: int = MAX_POINTS
+    mask_erode_px: int = MASK_ERODE_PX
+
+
+def _erode(mask: np.ndarray, px: int) -> np.ndarray:
+    """The mask shrunk by `px`, or the mask itself when shrinking would leave nothing."""
+    if px <= 0:
+        return mask
+    kernel = np.ones((2 * px + 1, 2 * px + 1), np.uint8)
+    eroded = cv2.erode(mask.astype(np.uint8), kernel, borderValue=0).astype(bool)
+    return eroded if eroded.any() else mask
+
+
+def _grid_stride(mask: np.ndarray, depth: np.ndarray, K: np.ndarray, spacing_m: float,
+                 max_points: int, min_points: int = 50) -> int:
+    """Block size (px) of the clustering grid: blocks about `spacing_m` wide on a surface facing
+    the camera, at most about `max_points` of them, and at least about `min_points` for a small
+    mask. The clustering's cost grows with the number of neighbours within its tolerance, so the
+    density of the points is what must be bounded."""
+    n = int(np.count_nonzero(mask))
+    z = float(np.median(depth[mask]))
+    stride = max(int(round(spacing_m * K[0, 0] / z)), int(np.ceil(np.sqrt(n / max_points))))
+    return max(1, min(stride, int(np.sqrt(n / min_points))))
+
+
+def _block_samples(mask: np.ndarray, stride: int) -> tuple[np.ndarray, np.ndarray]:
+    """One pixel of the mask in every stride × stride block that holds any (a thin sliver keeps
+    its samples, unlike a regular grid of pixels), as a boolean image, and the number of mask
+    pixels of each block, stored at its sample."""
+    h, w = mask.shape
+    hb, wb = -(-h // stride), -(-w // stride)
+    padded = np.zeros((hb * stride, wb * stride), bool)
+    padded[:h, :w] = mask
+    blocks = padded.reshape(hb, stride, wb, stride).transpose(0, 2, 1, 3).reshape(hb, wb, -1)
+    counts = blocks.sum(axis=-1)
+    bi, bj = np.nonzero(counts)
+    first = blocks[bi, bj].argmax(axis=-1)
+    samples = np.zeros_like(mask)
+    weight = np.zeros(mask.shape, int)
+    r, c = bi * stride + first // stride, bj * stride + first % stride
+    samples[r, c] = True
+    weight[r, c] = counts[bi, bj]
+    return samples, weight
+
+
+def largest_cluster(points: np.ndarray, tolerance_m: float, min_size: float = 1,
+                    weights: np.ndarray | None = None) -> np.ndarray:
+    """Indices of the largest Euclidean cluster (points joined when closer than `tolerance_m`),
+    its size the sum of the points' `weights` (1 each by default); empty when no cluster reaches
+    `min_size`. DBSCAN with one point per core is exactly single-linkage Euclidean clustering."""
+    if len(points) == 0:
+        return np.zeros(0, int)
+    weights = np.ones(len(points)) if weights is None else np.asarray(weights, float)
+    cloud = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(points))
+    labels = np.asarray(cloud.cluster_dbscan(eps=tolerance_m, min_points=1))
+    sizes = np.bincount(labels[labels >= 0], weights=weights[labels >= 0])
+    best = int(np.argmax(sizes))
+    if sizes[best] < min_size:
+        return np.zeros(0, int)
+    return np.flatnonzero(labels == best)
+
+
+def find_suction_point(depth: np.ndarray, K: np.ndarray, cam_pose: np.ndarray,
+                       visible: np.ndarray, bin_geometry: BinGeometry | None = None,
+                       params: SuctionParams = SuctionParams()) -> SuctionPoint | None:
+    """The suction point on the surface seen through `visible`, or None when the mask leaves no
+    usable cluster or no surface point keeps the cup clear of the bin walls."""
+    visible = np.asarray(visible, bool)
+    rows_any, cols_any = np.flatnonzero(visible.any(axis=1)), np.flatnonzero(visible.any(axis=0))
+    if rows_any.size == 0:
+        return None
+    # Work in the mask's box only; pixel coordinates are shifted back at the end.
+    r0, c0 = int(rows_any[0]), int(cols_any[0])
+    r1, c1 = int(rows_any[-1]) + 1, int(cols_any[-1]) + 1
+    d = depth[r0:r1, c0:c1]
+    Kc = _shift_K(K, r0, c0)
+    mask = visible[r0:r1, c0:c1] & np.isfinite(d) & (d > 0)
+    mask = _erode(mask, params.mask_erode_px)
+    if not mask.any():
+        return None
+    stride = _grid_stride(mask, d, Kc, params.point_spacing_m, params.max_points)
+    samples, weight = _block_samples(mask, stride)
+    rows, cols = np.nonzero(samples)
+    points = backproject(d, Kc, cam_pose, samples)
+    keep = largest_cluster(points, params.cluster_tolerance_m, params.cluster_min_points,
+                           weights=weight[rows, cols])
+    if keep.size == 0:
+        return None
+    n_cluster_px = int(weight[rows[keep], cols[keep]].sum())
+    # The cluster's pixels: those of its blocks. Its centroid is taken over a grid three times
+    # finer than the clustering's, since on a curved surface a coarse centroid moves the
+    # nearest surface point a long way.
+    blocks = np.zeros((-(-mask.shape[0] // stride), -(-mask.shape[1] // stride)), bool)
+    blocks[rows[keep] // stride, cols[keep] // stride] = True
+    member = mask & np.kron(blocks, np.ones((stride, stride), bool))[:mask.shape[0], :mask.shape[1]]
+    fine_stride = max(1, stride // 3)
+    fine = np.zeros_like(member)
+    fine[::fine_stride, ::fine_stride] = member[::fine_stride, ::fine_stride]
+    if not fine.any():
+        fine = member
+    pts = backproject(d, Kc, cam_pose, fine)
+    px = np.argwhere(fine)
+    centroid = pts.mean(axis=0)
+
+    clear = params.cup_radius_m + params.wall_margin_m
+    if bin_geometry is not None:
+        ok = bin_geometry.clearance_xy(pts[:, :2]) >= clear
+        if not ok.any():
+            return None
+        pts, px = pts[ok], px[ok]
+    k = int(np.argmin(np.linalg.norm(pts - centroid, axis=1)))
+    # Refine on the full-resolution pixels around the point picked.
+    near, near_px = _window_points(d, Kc, cam_pose, member, px[k], fine_stride)
+    if bin_geometry is not None:
+        ok = bin_geometry.clearance_xy(near[:, :2]) >= clear
+        near, near_px = near[ok], near_px[ok]
+    j = int(np.argmin(np.linalg.norm(near - centroid, axis=1)))
+    position, (pr, pc) = near[j], near_px[j]
+
+    # The local fit uses every pixel under the cup, not the subsampled grid, which leaves too
+    # few rows on a thin sliver of visible surface.
+    half = int(np.ceil(params.cup_radius_m * Kc[0, 0] / max(float(d[pr, pc]) - params.cup_radius_m,
+                                                            1e-3))) + 1
+    local, _ = _window_points(d, Kc, cam_pose, member, (pr, pc), half)
+    local = local[np.linalg.norm(local - position, axis=1) <= params.cup_radius_m]
+    normal, rms = _plane_fit(local, towards=cam_pose[:3, 3] - position)
+
+    tilt = np.degrees(np.arccos(np.clip(normal[2], -1.0, 1.0)))
+    down = np.array([0.0, 0.0, -1.0])
+    approach = -normal if tilt <= params.max_tilt_deg else down
+    if bin_geometry is not None and not _approach_clear(position, approach, bin_geometry, params):
+        approach = down
+
+    # Quality: the cup seals best on a flat, level surface that fills its whole lip. A full disc
+    # of radius r on a surface tilted by θ shows π r² cos θ / (pixel size)² pixels.
+    pixel_m = float(d[pr, pc]) / float(Kc[0, 0])
+    expected = np.pi * params.cup_radius_m**2 * max(normal[2], 0.2) / pixel_m**2
+    fill = float(min(1.0, len(local) / expected))
+    quality = float(max(normal[2], 0.0) * np.exp(-rms / FLATNESS_SCALE_M) * fill)
+    return SuctionPoint(position=position, normal=normal, approach=approach,
+                        pixel=(int(pr) + r0, int(pc) + c0), quality=quality,
+                        flatness_rms_m=rms, cup_fill=fill, n_points=n_cluster_px)
+
+
+def _shift_K(K: np.ndarray, r0: int, c0: int) -> np.ndarray:
+    """Intrinsics of the image cropped at row r0, column c0."""
+    Kc = np.array(K, dtype=float)
+    Kc[0, 2] -= c0
+    Kc[1, 2] -= r0
+    return Kc
+
+
+def _window_points(depth: np.ndarray, K: np.ndarray, cam_pose: np.ndarray, mask: np.ndarray,
+                   pixel: tuple[int, int], half: int) -> tuple[np.ndarray, np.ndarray]:
+    """World points and (row, col) pixels of the mask in the (2·half + 1)² window at `pixel`."""
+    r, c = int(pixel[0]), int(pixel[1])
+    r0, c0 = max(r - half, 0), max(c - half, 0)
+    win = mask[r0:r + half + 1, c0:c + half + 1]
+    pts = backproject(depth[r0:r + half + 1, c0:c + half + 1], _shift_K(K, r0, c0), cam_pose, win)
+    px = np.argwhere(win) + [r0, c0]
+    return pts, px
+
+
+def _plane_fit(points: np.ndarray, towards: np.ndarray) -> tuple[np.ndarray, float]:
+    """Unit normal of the least-squares plane through `points`, turned to face `towards`, and
+    the RMS distance of the points from that plane. Vertical for fewer than three points."""
+    if len(points) < 3:
+        return np.array([0.0, 0.0, 1.0]), 0.0
+    cloud = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(points))
+    _, cov = cloud.compute_mean_and_covariance()
+    eigval, eigvec = np.linalg.eigh(cov)  # ascending: the first axis is the plane's normal
+    normal = eigvec[:, 0]
+    if normal @ towards < 0:
+        normal = -normal
+    return normal / np.linalg.norm(normal), float(np.sqrt(max(eigval[0], 0.0)))
+
+
+def _approach_clear(position: np.ndarray, approach: np.ndarray, bin_geometry: BinGeometry,
+                    params: SuctionParams) -> bool:
+    """Whether the cup, coming down `approach` onto `position`, stays inside the bin's walls on
+    its way from the rim's height."""
+    if approach[2] > -1e-6:
+        return False
+    rise = max(bin_geometry.rim_z - position[2], 0.0)
+    entry = position - approach * (rise / -approach[2])  # where the cup's axis crosses the rim
+    clear = params.cup_radius_m + params.wall_margin_m
+    return bool(bin_geometry.clearance_xy(entry[:2])[0] >= clear)

@@ -1,0 +1,124 @@
+"""The strategies as pure functions, on frames painted by hand (see test_picker_occlusion), and
+the target loop played out on them: pick, remove the object, repaint, decide again."""
+import numpy as np
+import pytest
+
+from perception.types import Instance
+from picker.occlusion import OcclusionGraph
+from picker.strategies import (CARDBOARD_BOX, DESTINATION_BIN, decide, naive_picking,
+                               random_picking, target_picking)
+from test_picker_occlusion import paint
+
+
+def visible_only(instances):
+    """What a camera can report: objects with at least one visible pixel (keeps the indices of
+    the painted list, by label)."""
+    return [i for i in instances if i.visible.any()]
+
+
+def test_random_picks_the_fully_visible_object_naive_the_largest():
+    # A big object (0) with a small one (1) lying on it.
+    inst = paint((20, 20), [(0, 0, 20, 20), (6, 6, 14, 14)])  # 64 of 400 px hidden
+    g = OcclusionGraph(inst)
+    d = random_picking(inst, g)
+    assert d.candidates == (1, 0) and d.destination == DESTINATION_BIN
+    assert d.reason == "fully_visible"
+    # The naive baseline pulls the big one out from under the small one.
+    assert naive_picking(inst).candidates == (0, 1)
+    assert decide("naive", inst, g).candidates == (0, 1)
+    assert decide("occlusion", inst, g).candidates == (1, 0)
+
+
+def test_score_then_suction_quality_break_ties():
+    inst = paint((10, 30), [(0, 0, 10, 8), (0, 10, 10, 18), (0, 20, 10, 28)])  # three apart
+    g = OcclusionGraph(inst)
+    q = {0: 0.2, 1: 0.9, 2: 0.5}
+    assert random_picking(inst, g, q.get).candidates == (1, 2, 0)
+    scored = [Instance(i.label, i.name, s, i.bbox, i.visible, i.occluded)
+              for i, s in zip(inst, (0.95, 0.6, 0.95))]
+    assert random_picking(scored, OcclusionGraph(scored), q.get).candidates == (2, 0, 1)
+    asked = []
+    random_picking(inst, g, lambda i: asked.append(i) or 0.0)
+    assert sorted(asked) == [0, 1, 2]
+
+
+def test_nothing_fully_visible_gives_the_least_occluded_first():
+    # Bad masks: each of three objects claims a part of the others (no one fully visible).
+    shape = (1, 30)
+    vis = [np.zeros(shape, bool) for _ in range(3)]
+    occ = [np.zeros(shape, bool) for _ in range(3)]
+    vis[0][0, 0:10], occ[0][0, 10:12] = True, True  # ratio 2/12
+    vis[1][0, 10:20], occ[1][0, 20:26] = True, True  # ratio 6/16
+    vis[2][0, 20:30], occ[2][0, 0:4] = True, True  # ratio 4/14
+    inst = [Instance(k + 1, "x", 1.0, (0, 0, 1, 30), v, o) for k, (v, o) in enumerate(zip(vis, occ))]
+    d = random_picking(inst, OcclusionGraph(inst))
+    assert d.candidates == (0, 2, 1) and d.reason == "least_occluded"
+
+
+def test_fully_visible_target_goes_to_the_box():
+    inst = paint((20, 20), [(0, 0, 10, 10), (10, 10, 20, 20)])
+    d = target_picking(inst, OcclusionGraph(inst), target_label=1)
+    assert d.candidates == (0,) and d.destination == CARDBOARD_BOX and d.target == 0
+
+
+def play_target_task(rects, target_label, strategy="occlusion", max_picks=20):
+    """Pick until the target goes to the box; each pick removes that rectangle. Returns the
+    labels picked, in order, with the destination of each."""
+    left = list(range(len(rects)))  # painted order = bottom first
+    picks = []
+    for _ in range(max_picks):
+        inst = paint((20, 20), [rects[k] for k in left])
+        inst = [Instance(left[k] + 1, i.name, i.score, i.bbox, i.visible, i.occluded)
+                for k, i in enumerate(inst)]
+        seen = visible_only(inst)
+        d = decide(strategy, seen, OcclusionGraph(seen), target_label=target_label)
+        picked = seen[d.candidates[0]].label
+        picks.append((picked, d.destination))
+        left.remove(picked - 1)
+        if picked == target_label:
+            return picks
+    raise AssertionError("target never picked")
+
+
+# T (label 1) under A (2) and B (3); C (4) on A and T; D (5) on B and T (see test_picker_occlusion).
+BURIED = [(5, 5, 15, 19), (3, 3, 10, 17), (10, 3, 17, 17), (0, 0, 7, 20), (13, 0, 20, 13)]
+LIES_ON = {1: {2, 3, 4, 5}, 2: {4}, 3: {5}}
+
+
+def test_target_loop_digs_out_a_target_under_two_hidden_objects():
+    picks = play_target_task(BURIED, target_label=1)
+    labels = [p for p, _ in picks]
+    assert len(picks) == 5 and labels[-1] == 1
+    assert [dest for _, dest in picks] == [DESTINATION_BIN] * 4 + [CARDBOARD_BOX]
+    remaining = set(labels)
+    for lab in labels:  # never pulls an object out from under another
+        assert not (LIES_ON.get(lab, set()) & remaining)
+        remaining.remove(lab)
+
+
+def test_target_not_detected_means_random_picking_until_it_shows():
+    # T (1) entirely under S (2), S partly under R (3).
+    rects = [(5, 5, 10, 10), (4, 4, 12, 12), (0, 0, 6, 20)]
+    inst = paint((20, 20), rects)
+    assert not inst[0].visible.any()
+    seen = visible_only(inst)
+    d = decide("occlusion", seen, OcclusionGraph(seen), target_label=1)
+    assert d.reason == "target_not_detected" and d.destination == DESTINATION_BIN
+    assert seen[d.candidates[0]].label == 3  # the fully visible one, not the one under it
+    picks = play_target_task(rects, target_label=1)
+    assert [p for p, _ in picks] == [3, 2, 1]
+
+
+def test_naive_target_picking_ignores_what_lies_on_the_target():
+    picks = play_target_task(BURIED, target_label=1, strategy="naive")
+    assert picks == [(1, CARDBOARD_BOX)]
+
+
+def test_unknown_strategy_is_refused():
+    with pytest.raises(ValueError, match="valid: occlusion, naive"):
+        decide("greedy", [], OcclusionGraph([]))
+
+
+def test_empty_frame_gives_no_candidates():
+    assert random_picking([], OcclusionGraph([])).empty
+    assert target_picking([], OcclusionGraph([]), 8).empty

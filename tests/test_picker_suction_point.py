@@ -1,0 +1,162 @@
+"""The suction point on synthetic depth images, ray-cast here from the camera model: a plane and a
+cylinder whose surfaces and normals are known in closed form."""
+import numpy as np
+import pytest
+
+from picker.suction_point import BinGeometry, find_suction_point, largest_cluster
+from scenes.camera import Camera
+
+CAM = Camera()
+K, POSE = CAM.K, CAM.pose
+ORIGIN = POSE[:3, 3]
+
+
+def rays():
+    """World directions of every pixel's ray, scaled so that the camera-frame z is 1: the hit
+    distance along them is then the depth."""
+    v, u = np.indices((CAM.height, CAM.width))
+    cam = np.stack([(u - K[0, 2]) / K[0, 0], (v - K[1, 2]) / K[1, 1], np.ones(u.shape)], -1)
+    return cam @ POSE[:3, :3].T
+
+
+def plane_depth(point, normal):
+    d = rays()
+    t = ((np.asarray(point) - ORIGIN) @ normal) / (d @ normal)
+    return t.astype(np.float32), ORIGIN + d * t[..., None]
+
+
+def cylinder_depth(axis_point, radius):
+    """A cylinder along world x through `axis_point`: first hit of each ray (inf on a miss)."""
+    d = rays()
+    o = ORIGIN - np.asarray(axis_point)
+    a = d[..., 1] ** 2 + d[..., 2] ** 2
+    b = 2 * (o[1] * d[..., 1] + o[2] * d[..., 2])
+    c = o[1] ** 2 + o[2] ** 2 - radius**2
+    disc = b**2 - 4 * a * c
+    t = np.where(disc >= 0, (-b - np.sqrt(np.maximum(disc, 0))) / (2 * a), np.inf)
+    return t.astype(np.float32), ORIGIN + d * np.where(np.isfinite(t), t, 0)[..., None]
+
+
+def unit(v):
+    v = np.asarray(v, float)
+    return v / np.linalg.norm(v)
+
+
+def angle_deg(a, b):
+    return np.degrees(np.arccos(np.clip(np.dot(unit(a), unit(b)), -1, 1)))
+
+
+@pytest.mark.parametrize("tilt_deg", [0.0, 20.0])
+def test_plane_within_30_degrees_is_approached_along_its_normal(tilt_deg):
+    p0 = np.array([0.5, 0.0, 0.05])
+    n = np.array([0.0, np.sin(np.radians(tilt_deg)), np.cos(np.radians(tilt_deg))])
+    depth, hits = plane_depth(p0, n)
+    mask = (np.abs(hits[..., 0] - 0.5) < 0.04) & (np.abs(hits[..., 1]) < 0.03)
+    sp = find_suction_point(depth, K, POSE, mask)
+    assert sp is not None
+    assert abs((sp.position - p0) @ n) < 5e-4  # on the plane
+    # The patch is symmetric about p0, so the nearest surface point to its centroid is p0.
+    assert np.linalg.norm(sp.position - p0) < 0.004
+    assert angle_deg(sp.normal, n) < 1.0
+    np.testing.assert_allclose(sp.approach, -sp.normal)
+    assert sp.tilt_deg == pytest.approx(tilt_deg, abs=1.0)
+    assert sp.flatness_rms_m < 1e-4 and sp.cup_fill > 0.9 and sp.quality > 0.8
+    r, c = sp.pixel
+    assert mask[r, c]
+
+
+def test_steep_plane_gets_a_top_down_approach_and_the_right_normal():
+    p0 = np.array([0.5, 0.0, 0.06])
+    n = unit([0.0, -1.0, 1.0])  # 45° from vertical
+    depth, hits = plane_depth(p0, n)
+    mask = (np.abs(hits[..., 0] - 0.5) < 0.04) & (np.abs(hits[..., 1]) < 0.03)
+    sp = find_suction_point(depth, K, POSE, mask)
+    assert abs((sp.position - p0) @ n) < 5e-4
+    assert angle_deg(sp.normal, n) < 1.0
+    np.testing.assert_allclose(sp.approach, [0, 0, -1])
+    assert sp.top_down
+
+
+def test_cylinder_top_gives_the_top_line_and_a_vertical_normal():
+    axis, r = np.array([0.5, 0.02, 0.04]), 0.03
+    depth, hits = cylinder_depth(axis, r)
+    mask = np.isfinite(depth) & (np.abs(hits[..., 0] - 0.5) < 0.05)
+    sp = find_suction_point(depth, K, POSE, mask)
+    radial = sp.position - axis
+    radial[0] = 0
+    assert np.linalg.norm(radial) == pytest.approx(r, abs=5e-4)  # on the surface
+    # The centroid of the visible half lies inside, below the top line: its nearest point on
+    # the surface is the top line, where the normal is vertical.
+    assert sp.position[2] == pytest.approx(axis[2] + r, abs=1e-3)
+    assert angle_deg(sp.normal, [0, 0, 1]) < 3.0
+    assert sp.quality < 0.99  # curved under the cup: not a perfect seal
+
+
+@pytest.mark.parametrize("band, top_down", [((10.0, 35.0), False), ((35.0, 65.0), True)])
+def test_cylinder_side_normal_is_radial(band, top_down):
+    axis, r = np.array([0.5, 0.0, 0.04]), 0.03
+    depth, hits = cylinder_depth(axis, r)
+    phi = np.degrees(np.arctan2(hits[..., 1] - axis[1], hits[..., 2] - axis[2]))
+    mask = np.isfinite(depth) & (np.abs(hits[..., 0] - 0.5) < 0.05) & (phi > band[0]) & (phi < band[1])
+    sp = find_suction_point(depth, K, POSE, mask)
+    radial = sp.position - axis
+    radial[0] = 0
+    assert np.linalg.norm(radial) == pytest.approx(r, abs=5e-4)
+    phi_p = np.degrees(np.arctan2(radial[1], radial[2]))
+    assert band[0] < phi_p < band[1]
+    assert angle_deg(sp.normal, radial) < 3.0
+    assert sp.tilt_deg == pytest.approx(phi_p, abs=3.0)
+    assert sp.top_down == top_down
+
+
+def test_largest_cluster_wins_and_stray_pixels_are_dropped():
+    p0 = np.array([0.5, 0.0, 0.05])
+    depth, hits = plane_depth(p0, np.array([0.0, 0.0, 1.0]))
+    big = (np.abs(hits[..., 0] - 0.45) < 0.03) & (np.abs(hits[..., 1]) < 0.03)
+    small = (np.abs(hits[..., 0] - 0.56) < 0.01) & (np.abs(hits[..., 1]) < 0.01)
+    depth = depth.copy()
+    depth[small] = 0.95 - 0.09  # the small blob floats 4 cm above the plane: a separate cluster
+    sp = find_suction_point(depth, K, POSE, big | small)
+    assert sp.position[0] == pytest.approx(0.45, abs=0.004)
+    assert sp.position[2] == pytest.approx(0.05, abs=5e-4)
+    # Clusters below ten points are not clusters.
+    pts = np.array([[0, 0, 0], [0.005, 0, 0], [1, 1, 1.0]])
+    assert list(largest_cluster(pts, 0.02, 1)) == [0, 1]
+    assert largest_cluster(pts, 0.02, 10).size == 0
+
+
+def test_cup_is_kept_clear_of_the_bin_wall():
+    bin_geo = BinGeometry(lo_xy=(0.29, -0.16), hi_xy=(0.71, 0.16), floor_z=0.01, rim_z=0.14)
+    p0 = np.array([0.30, 0.0, 0.05])
+    depth, hits = plane_depth(p0, np.array([0.0, 0.0, 1.0]))
+    mask = (hits[..., 0] > 0.29) & (hits[..., 0] < 0.33) & (np.abs(hits[..., 1]) < 0.03)
+    free = find_suction_point(depth, K, POSE, mask)
+    kept = find_suction_point(depth, K, POSE, mask, bin_geometry=bin_geo)
+    assert free.position[0] == pytest.approx(0.31, abs=0.003)  # centroid of the patch
+    assert kept.position[0] >= 0.29 + 0.015 + 0.005 - 1e-9
+    # A patch that lies entirely within a cup's reach of the wall cannot be picked.
+    thin = (hits[..., 0] > 0.29) & (hits[..., 0] < 0.305) & (np.abs(hits[..., 1]) < 0.03)
+    assert find_suction_point(depth, K, POSE, thin, bin_geometry=bin_geo) is None
+
+
+def test_tilted_approach_that_would_cross_the_wall_becomes_top_down():
+    bin_geo = BinGeometry(lo_xy=(0.29, -0.16), hi_xy=(0.71, 0.16), floor_z=0.01, rim_z=0.14)
+    # A surface near the +y wall facing it at 25°: along the normal, the cup would come in
+    # over the wall.
+    p0 = np.array([0.5, 0.125, 0.03])
+    n = np.array([0.0, np.sin(np.radians(25)), np.cos(np.radians(25))])
+    depth, hits = plane_depth(p0, n)
+    mask = (np.abs(hits[..., 0] - 0.5) < 0.03) & (np.abs(hits[..., 1] - 0.125) < 0.01)
+    sp = find_suction_point(depth, K, POSE, mask, bin_geometry=bin_geo)
+    assert angle_deg(sp.normal, n) < 1.5
+    assert sp.top_down
+    # Away from the wall the same surface is approached along its normal.
+    p1 = np.array([0.5, -0.05, 0.03])
+    depth, hits = plane_depth(p1, n)
+    mask = (np.abs(hits[..., 0] - 0.5) < 0.03) & (np.abs(hits[..., 1] + 0.05) < 0.01)
+    assert not find_suction_point(depth, K, POSE, mask, bin_geometry=bin_geo).top_down
+
+
+def test_empty_mask_gives_none():
+    depth = np.full((CAM.height, CAM.width), 0.9, np.float32)
+    assert find_suction_point(depth, K, POSE, np.zeros(depth.shape, bool)) is None
