@@ -7,6 +7,7 @@ from typing import Protocol
 import numpy as np
 
 from scenes.camera import Observation
+from scenes.masks import mask_bbox  # noqa: F401  (re-exported: part of the interface)
 
 
 @dataclass(frozen=True)
@@ -29,15 +30,6 @@ class Instance:
         """|occluded| / (|visible| + |occluded|); 0 for an empty instance."""
         n_vis, n_occ = int(self.visible.sum()), int(self.occluded.sum())
         return n_occ / (n_vis + n_occ) if n_vis + n_occ else 0.0
-
-
-def mask_bbox(mask: np.ndarray) -> tuple[float, float, float, float]:
-    """(y1, x1, y2, x2) of a boolean mask, in the dataset's convention: inclusive-exclusive pixel
-    bounds, so a single pixel at (r, c) has the box (r, c, r + 1, c + 1). Raises on an empty mask."""
-    rows, cols = np.nonzero(np.any(mask, axis=1))[0], np.nonzero(np.any(mask, axis=0))[0]
-    if rows.size == 0:
-        raise ValueError("mask_bbox of an empty mask")
-    return float(rows[0]), float(cols[0]), float(rows[-1] + 1), float(cols[-1] + 1)
 
 
 class Segmenter(Protocol):

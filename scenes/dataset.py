@@ -7,8 +7,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from perception.types import mask_bbox
 from scenes.camera import ObjectTruth, Observation
+from scenes.masks import mask_bbox
 from scenes.world import World
 
 

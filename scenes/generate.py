@@ -23,6 +23,7 @@ from pycocotools import mask as rle
 from tqdm import tqdm
 
 from scenes.catalog import CLASS_NAMES, DEFAULT_PILE_SIZE, SUCTIONABLE_IDS, resolve
+from scenes.masks import mask_bbox
 
 MAX_OBJECTS = 40
 
@@ -51,7 +52,7 @@ def frame_annotations(frame, file_name: str) -> dict:
     anns = []
     for inst in frame.instances:
         whole = inst.whole
-        y1, x1, y2, x2 = (float(v) for v in np.array(_bounds(whole)))
+        y1, x1, y2, x2 = mask_bbox(whole)
         anns.append({
             "category_id": inst.label, "iscrowd": 0,
             "segmentation": _encode(whole), "area": int(whole.sum()),
@@ -64,11 +65,6 @@ def frame_annotations(frame, file_name: str) -> dict:
     image = {"file_name": file_name, "height": h, "width": w, "pile_id": frame.pile_id,
              "frame_index": frame.index, "seed": frame.seed}
     return {"image": image, "annotations": anns}
-
-
-def _bounds(mask: np.ndarray) -> tuple[int, int, int, int]:
-    rows, cols = np.nonzero(mask.any(1))[0], np.nonzero(mask.any(0))[0]
-    return rows[0], cols[0], rows[-1] + 1, cols[-1] + 1
 
 
 def build_pile(out: Path, seed: int, pile_id: int, n_objects: int | None,

@@ -4,7 +4,7 @@ import numpy as np
 import pybullet as pb
 import pytest
 
-from perception.types import mask_bbox
+from scenes.masks import mask_bbox
 from scenes.catalog import ObjectSpec, Part, by_id
 from scenes.dataset import pile_frames
 from scenes.world import World
