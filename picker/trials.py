@@ -1,0 +1,370 @@
+"""Many episodes of a task: seeded, optionally in parallel worker processes, streamed to disk as
+each attempt completes, resumable, and summarised.
+
+Files of a run folder:
+  run.json        the configuration (a resumed run must match it)
+  attempts.jsonl  one JSON line per attempt, written and flushed as the attempt completes
+  episodes.jsonl  one JSON line per finished episode (its seed, status, traceback on error)
+  summary.json    the figures of `summarize`, rewritten after every episode
+Only the main process writes; workers send their records through a queue. An episode is finished
+once its line is in episodes.jsonl: a resumed run keeps those and reruns the others from scratch,
+dropping any attempts they had streamed, so the same seed always gives the same records.
+"""
+from __future__ import annotations
+
+import json
+import multiprocessing as mp
+import os
+import queue
+import tempfile
+import time
+import traceback
+from dataclasses import asdict, dataclass, fields
+from pathlib import Path
+from typing import Callable, Iterable
+
+import numpy as np
+
+from picker.outcomes import FAILURES, Outcome
+
+TASKS = ("random", "target")
+PERCEPTIONS = ("oracle", "learned")
+RUN_FILE, ATTEMPTS_FILE, EPISODES_FILE, SUMMARY_FILE = (
+    "run.json", "attempts.jsonl", "episodes.jsonl", "summary.json")
+
+# The issue's floors, with the oracle segmenter.
+FLOOR_SUCCESS_RATE = 0.97
+FLOOR_MIN_ATTEMPTS = 100
+FLOOR_DOUBLE_PICK_RATE = 0.01
+FLOOR_TARGET_SUCCESS_RATE = 0.95
+FLOOR_PICKS_TO_TARGET_FACTOR = 1.1  # mean picks ≤ factor × (mean minimal obstacles + 1)
+FLOOR_PICKS_PER_HOUR = 600.0
+FLOOR_PLAN_MS = 20.0
+
+
+class UsageError(ValueError):
+    """Bad input from the command line: reported in one line, exit status 2."""
+
+
+@dataclass(frozen=True)
+class TrialConfig:
+    task: str = "random"  # "random" or "target"
+    episodes: int = 1
+    seed: int = 0
+    n_objects: int = 8  # objects dropped into the source bin per episode
+    strategy: str = "occlusion"
+    perception: str = "oracle"
+    target: str | None = None  # catalog name of the target (target task)
+
+    def __post_init__(self):
+        if self.task not in TASKS:
+            raise UsageError(f"unknown task {self.task!r}; valid: {', '.join(TASKS)}")
+        if self.perception not in PERCEPTIONS:
+            raise UsageError(f"unknown perception {self.perception!r}; valid: {', '.join(PERCEPTIONS)}")
+        if self.episodes < 1:
+            raise UsageError(f"--episodes must be at least 1, got {self.episodes}")
+        if self.n_objects < 1:
+            raise UsageError(f"--objects must be at least 1, got {self.n_objects}")
+        if (self.task == "target") != (self.target is not None):
+            raise UsageError("the target task needs --object NAME, and only it takes one")
+
+    def differences(self, other: "TrialConfig") -> list[str]:
+        """Fields, other than the number of episodes, in which two runs differ."""
+        return [f.name for f in fields(self)
+                if f.name != "episodes" and getattr(self, f.name) != getattr(other, f.name)]
+
+
+def episode_seed(seed: int, index: int) -> int:
+    """The seed of episode `index` of a run seeded with `seed`: independent of the order in
+    which episodes run and of how many there are."""
+    return int(np.random.SeedSequence([seed, index]).generate_state(1)[0])
+
+
+# An episode: (config, index, seed, emit) -> its record; `emit` streams each attempt's record.
+EpisodeFn = Callable[[TrialConfig, int, int, Callable[[dict], None]], dict]
+
+
+def _write_atomic(path: Path, text: str) -> None:
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.")
+    with os.fdopen(fd, "w") as f:
+        f.write(text)
+    os.replace(tmp, path)
+
+
+def write_json(path: Path, data) -> None:
+    _write_atomic(path, json.dumps(data, indent=2, sort_keys=True) + "\n")
+
+
+def read_jsonl(path: Path) -> list[dict]:
+    """The records of a JSON-lines file. A last line cut short by an interruption is dropped;
+    a bad line anywhere else is an error."""
+    if not path.exists():
+        return []
+    lines = path.read_text().splitlines()
+    records = []
+    for k, line in enumerate(lines):
+        if not line.strip():
+            continue
+        try:
+            records.append(json.loads(line))
+        except json.JSONDecodeError as err:
+            if k == len(lines) - 1:
+                break
+            raise UsageError(f"{path}: line {k + 1} is not JSON ({err.msg})") from err
+    return records
+
+
+def _run_one(config: TrialConfig, index: int, episode_fn: EpisodeFn,
+             emit: Callable[[dict], None]) -> dict:
+    """One episode; one that raises becomes an `error` attempt and an `error` episode."""
+    seed = episode_seed(config.seed, index)
+    n_emitted = 0
+    t0 = time.perf_counter()
+
+    def counted(record: dict) -> None:
+        nonlocal n_emitted
+        n_emitted += 1
+        emit({**record, "episode": index})
+
+    try:
+        record = episode_fn(config, index, seed, counted)
+    except Exception:  # a failed episode must not end the batch: record it and go on
+        tb = traceback.format_exc()
+        counted({"attempt": n_emitted, "outcome": Outcome.ERROR.value,
+                 "detail": tb.strip().splitlines()[-1], "plan_ms": None, "motion_s": 0.0,
+                 "compute_s": 0.0})
+        record = {"status": "error", "traceback": tb}
+    record.update(episode=index, seed=seed, wall_s=round(time.perf_counter() - t0, 3))
+    return record
+
+
+def _worker(slot: int, config: TrialConfig, episode_fn: EpisodeFn, tasks, results) -> None:
+    while (index := tasks.get()) is not None:
+        record = _run_one(config, index, episode_fn,
+                          lambda rec, i=index: results.put(("attempt", slot, i, rec)))
+        results.put(("episode", slot, index, record))
+
+
+class _RunFiles:
+    """The run folder's streams, written by the main process only."""
+
+    def __init__(self, out: Path):
+        self.out = out
+        self.attempts = open(out / ATTEMPTS_FILE, "a")
+        self.episodes = open(out / EPISODES_FILE, "a")
+
+    def attempt(self, record: dict) -> None:
+        self.attempts.write(json.dumps(record, sort_keys=True) + "\n")
+        self.attempts.flush()
+
+    def episode(self, record: dict) -> None:
+        self.episodes.write(json.dumps(record, sort_keys=True) + "\n")
+        self.episodes.flush()
+
+    def close(self) -> None:
+        self.attempts.close()
+        self.episodes.close()
+
+
+def prepare_run(config: TrialConfig, out: Path, resume: bool) -> list[int]:
+    """Checks the run folder, keeps the finished episodes of an earlier run (when resuming) and
+    returns the indices still to run."""
+    out.mkdir(parents=True, exist_ok=True)
+    run_file = out / RUN_FILE
+    has_data = any((out / name).exists() for name in (ATTEMPTS_FILE, EPISODES_FILE))
+    if run_file.exists() or has_data:
+        if not resume:
+            raise UsageError(f"{out} already holds a run: pass --resume to continue it, "
+                             "or choose another --out")
+        if not run_file.exists():
+            raise UsageError(f"{out} holds results but no {RUN_FILE}: cannot resume it")
+        previous = TrialConfig(**json.loads(run_file.read_text())["config"])
+        diff = previous.differences(config)
+        if diff:
+            raise UsageError(f"{out} was run with other settings ({', '.join(diff)}): "
+                             "resume with the same ones, or choose another --out")
+    episodes = {}
+    for rec in read_jsonl(out / EPISODES_FILE):
+        episodes.setdefault(rec["episode"], rec)
+    done = {i for i in episodes if i < config.episodes}
+    attempts = [a for a in read_jsonl(out / ATTEMPTS_FILE) if a["episode"] in done]
+    # Rewrite both streams without the unfinished episodes' lines, atomically.
+    _write_atomic(out / ATTEMPTS_FILE, "".join(json.dumps(a, sort_keys=True) + "\n" for a in attempts))
+    _write_atomic(out / EPISODES_FILE, "".join(json.dumps(episodes[i], sort_keys=True) + "\n"
+                                               for i in sorted(done)))
+    write_json(run_file, {"config": asdict(config)})
+    return [i for i in range(config.episodes) if i not in done]
+
+
+def load_run(out: Path) -> tuple[TrialConfig, list[dict], list[dict]]:
+    config = TrialConfig(**json.loads((out / RUN_FILE).read_text())["config"])
+    return config, read_jsonl(out / ATTEMPTS_FILE), read_jsonl(out / EPISODES_FILE)
+
+
+def run_trials(config: TrialConfig, out: Path, episode_fn: EpisodeFn, workers: int = 1,
+               resume: bool = False, on_attempt: Callable[[dict], None] | None = None,
+               on_episode: Callable[[dict], None] | None = None) -> dict:
+    """Runs the episodes still to run, streaming their records into `out`; returns the summary
+    of every finished episode of the run (also in summary.json)."""
+    if workers < 1:
+        raise UsageError(f"--workers must be at least 1, got {workers}")
+    out = Path(out)
+    todo = prepare_run(config, out, resume)
+    files = _RunFiles(out)
+
+    def attempt(rec: dict) -> None:
+        files.attempt(rec)
+        if on_attempt:
+            on_attempt(rec)
+
+    def episode(rec: dict) -> None:
+        files.episode(rec)
+        write_json(out / SUMMARY_FILE, summarize(*load_run(out)))
+        if on_episode:
+            on_episode(rec)
+
+    try:
+        if workers == 1 or len(todo) <= 1:
+            for index in todo:
+                episode(_run_one(config, index, episode_fn, attempt))
+        else:
+            _run_parallel(config, episode_fn, todo, min(workers, len(todo)), attempt, episode)
+    finally:
+        files.close()
+    summary = summarize(*load_run(out))
+    write_json(out / SUMMARY_FILE, summary)
+    return summary
+
+
+def _run_parallel(config: TrialConfig, episode_fn: EpisodeFn, todo: list[int], workers: int,
+                  attempt: Callable[[dict], None], episode: Callable[[dict], None]) -> None:
+    """Each worker gets one episode at a time from the main process, which therefore always
+    knows what a worker was doing: one that dies (a crash inside the simulator) has its episode
+    recorded as an error and is replaced."""
+    ctx = mp.get_context("spawn")  # no fork: the simulator and OpenMP threads do not survive it
+    results = ctx.Queue()
+    slots: list[tuple] = []  # (process, its task queue)
+
+    def start(slot: int):
+        tasks = ctx.Queue()
+        p = ctx.Process(target=_worker, args=(slot, config, episode_fn, tasks, results),
+                        daemon=True)
+        p.start()
+        return p, tasks
+
+    pending = list(reversed(todo))  # popped from the end: lowest index first
+    assigned: dict[int, int] = {}  # slot -> episode index
+
+    def assign(slot: int) -> None:
+        if pending:
+            assigned[slot] = pending.pop()
+            slots[slot][1].put(assigned[slot])
+
+    for slot in range(workers):
+        slots.append(start(slot))
+        assign(slot)
+    try:
+        while assigned:
+            try:
+                kind, slot, index, payload = results.get(timeout=1.0)
+            except queue.Empty:
+                for slot, (p, _) in enumerate(slots):
+                    if p.exitcode is None or slot not in assigned:
+                        continue
+                    index = assigned.pop(slot)
+                    episode({"episode": index, "seed": episode_seed(config.seed, index),
+                             "status": "error",
+                             "traceback": f"worker process died with exit code {p.exitcode}"})
+                    slots[slot] = start(slot)
+                    assign(slot)
+                continue
+            if assigned.get(slot) != index:
+                continue  # a record of an episode already written off
+            if kind == "attempt":
+                attempt(payload)
+            else:
+                del assigned[slot]
+                episode(payload)
+                assign(slot)
+    finally:
+        for p, tasks in slots:
+            tasks.put(None)
+        for p, _ in slots:
+            p.join(timeout=5)
+            if p.is_alive():
+                p.terminate()
+
+
+# -- the figures of a run ---------------------------------------------------------------------
+
+def _mean(values: Iterable[float | None]) -> float | None:
+    vals = [v for v in values if v is not None]
+    return float(np.mean(vals)) if vals else None
+
+
+def _rate(num: int, den: int) -> float | None:
+    return num / den if den else None
+
+
+def summarize(config: TrialConfig, attempts: list[dict], episodes: list[dict]) -> dict:
+    """The figures of a run from its records (every finished episode counts)."""
+    n_att = len(attempts)
+    outcomes = [a["outcome"] for a in attempts]
+    successes = outcomes.count(Outcome.SUCCESS.value)
+    cycle_s = sum(a.get("motion_s", 0.0) + a.get("compute_s", 0.0) for a in attempts)
+    plan_ms = [a.get("plan_ms") for a in attempts]
+    completed = sum(1 for e in episodes if e.get("completed"))
+    summary = {
+        "task": config.task, "perception": config.perception, "strategy": config.strategy,
+        "seed": config.seed, "n_objects": config.n_objects, "target": config.target,
+        "episodes": len(episodes), "episodes_planned": config.episodes,
+        "attempts": n_att, "successes": successes, "success_rate": _rate(successes, n_att),
+        "failures": {o: outcomes.count(o) for o in FAILURES},
+        "double_pick_rate": _rate(outcomes.count(Outcome.DOUBLE_PICK.value), n_att),
+        "episodes_completed": completed, "completion_rate": _rate(completed, len(episodes)),
+        "errors": sum(1 for e in episodes if e.get("status") == "error"),
+        "episode_status": {s: sum(1 for e in episodes if e.get("status") == s)
+                           for s in sorted({e.get("status") for e in episodes})},
+        "cycle_s": cycle_s,
+        "mean_cycle_s": cycle_s / n_att if n_att else None,
+        "picks_per_hour": 3600.0 * successes / cycle_s if cycle_s > 0 else None,
+        "mean_plan_ms": _mean(plan_ms),
+        "p95_plan_ms": (float(np.percentile([p for p in plan_ms if p is not None], 95))
+                        if any(p is not None for p in plan_ms) else None),
+        "mean_perception_ms": _mean(a.get("perception_ms") for a in attempts),
+    }
+    if config.task == "target":
+        boxed = [e for e in episodes if e.get("target_boxed")]
+        summary.update({
+            "target_success_rate": _rate(len(boxed), len(episodes)),
+            # Both over the episodes that boxed the target, so that they compare.
+            "mean_picks_to_target": _mean(e.get("picks_to_target") for e in boxed),
+            "mean_min_obstacles": _mean(e.get("min_obstacles") for e in boxed),
+            "mean_min_obstacles_all": _mean(e.get("min_obstacles") for e in episodes),
+        })
+    summary["floors"] = floors(summary)
+    return summary
+
+
+def floors(s: dict) -> dict:
+    """Each floor of the issue that applies to the run: its value, its bound and whether it
+    holds (None while there is nothing to judge)."""
+    def check(value, bound, at_least=True):
+        met = None if value is None else (value >= bound if at_least else value <= bound)
+        return {"value": value, "bound": bound, "met": met}
+
+    out = {"picks_per_hour": check(s["picks_per_hour"], FLOOR_PICKS_PER_HOUR),
+           "mean_plan_ms": check(s["mean_plan_ms"], FLOOR_PLAN_MS, at_least=False)}
+    if s["task"] == "random":
+        out["success_rate"] = check(s["success_rate"], FLOOR_SUCCESS_RATE)
+        out["attempts"] = check(s["attempts"], FLOOR_MIN_ATTEMPTS)
+        out["double_pick_rate"] = check(s["double_pick_rate"], FLOOR_DOUBLE_PICK_RATE,
+                                        at_least=False)
+    else:
+        out["target_success_rate"] = check(s["target_success_rate"], FLOOR_TARGET_SUCCESS_RATE)
+        bound = (None if s["mean_min_obstacles"] is None
+                 else FLOOR_PICKS_TO_TARGET_FACTOR * (s["mean_min_obstacles"] + 1))
+        out["mean_picks_to_target"] = (check(s["mean_picks_to_target"], bound, at_least=False)
+                                       if bound is not None else
+                                       {"value": None, "bound": None, "met": None})
+    return out

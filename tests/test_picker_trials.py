@@ -1,0 +1,166 @@
+"""The trial runner's machinery on stand-in episodes (no simulator): streaming, errors, seeds,
+resume after an interruption, parallel workers, and the summary's arithmetic."""
+import json
+import os
+
+import numpy as np
+import pytest
+
+from picker.trials import (TrialConfig, UsageError, episode_seed, read_jsonl, run_trials,
+                           summarize)
+
+
+def fake_episode(config, index, seed, emit):
+    """1-3 attempts with seeded outcomes; episode 3 raises after its first attempt."""
+    rng = np.random.default_rng(seed)
+    for k in range(1 + index % 3):
+        emit({"attempt": k, "outcome": "success" if rng.random() < 0.7 else "collision",
+              "plan_ms": float(rng.uniform(1, 9)), "motion_s": 4.0, "compute_s": 0.5})
+        if index == 3:
+            raise RuntimeError("simulated fault")
+    return {"status": "completed", "completed": True}
+
+
+def interrupted_episode(config, index, seed, emit):
+    if index == 4:
+        emit({"attempt": 0, "outcome": "success", "plan_ms": 1.0, "motion_s": 1.0, "compute_s": 0.0})
+        raise KeyboardInterrupt  # as if the user pressed Ctrl-C mid-episode
+    return fake_episode(config, index, seed, emit)
+
+
+def crashing_episode(config, index, seed, emit):
+    if index == 1:
+        os._exit(3)  # the process dies as on a crash inside the simulator
+    return fake_episode(config, index, seed, emit)
+
+
+def key(a):
+    return a["episode"], a["attempt"]
+
+
+def strip(episodes):
+    """Episode records without what may differ between runs: the time taken, and the stack of
+    a traceback (its last line, the error, stays)."""
+    out = []
+    for e in episodes:
+        e = {k: v for k, v in e.items() if k != "wall_s"}
+        if "traceback" in e:
+            e["traceback"] = e["traceback"].strip().splitlines()[-1]
+        out.append(e)
+    return sorted(out, key=lambda e: e["episode"])
+
+
+CFG = TrialConfig(task="random", episodes=6, seed=11, strategy="occlusion")
+
+
+def test_records_stream_and_an_error_does_not_stop_the_batch(tmp_path):
+    seen = []
+    summary = run_trials(CFG, tmp_path, fake_episode, on_attempt=seen.append)
+    attempts = read_jsonl(tmp_path / "attempts.jsonl")
+    episodes = read_jsonl(tmp_path / "episodes.jsonl")
+    assert seen == attempts  # every attempt was reported as it was written
+    assert [e["episode"] for e in episodes] == list(range(6))
+    err = next(e for e in episodes if e["episode"] == 3)
+    assert err["status"] == "error" and "RuntimeError: simulated fault" in err["traceback"]
+    err_attempts = [a for a in attempts if a["episode"] == 3]
+    assert [a["outcome"] for a in err_attempts][-1] == "error"
+    assert all(e["seed"] == episode_seed(11, e["episode"]) for e in episodes)
+    # The summary's arithmetic, by hand from the records.
+    n_succ = sum(a["outcome"] == "success" for a in attempts)
+    assert summary["attempts"] == len(attempts) == 1 + 2 + 3 + 2 + 2 + 3
+    assert summary["successes"] == n_succ
+    assert summary["success_rate"] == pytest.approx(n_succ / len(attempts))
+    assert summary["failures"]["error"] == 1
+    assert summary["failures"]["collision"] == len(attempts) - n_succ - 1
+    cycle = sum(a["motion_s"] + a["compute_s"] for a in attempts)
+    assert summary["picks_per_hour"] == pytest.approx(3600 * n_succ / cycle)
+    plans = [a["plan_ms"] for a in attempts if a["plan_ms"] is not None]
+    assert summary["mean_plan_ms"] == pytest.approx(np.mean(plans))
+    assert summary["episodes_completed"] == 5 and summary["errors"] == 1
+    assert summary["completion_rate"] == pytest.approx(5 / 6)
+    on_disk = json.loads((tmp_path / "summary.json").read_text())
+    assert on_disk["attempts"] == summary["attempts"] and on_disk["seed"] == 11
+
+
+def test_same_seed_same_records_other_seed_other_records(tmp_path):
+    a = run_trials(CFG, tmp_path / "a", fake_episode)
+    b = run_trials(CFG, tmp_path / "b", fake_episode)
+    c = run_trials(TrialConfig(task="random", episodes=6, seed=12), tmp_path / "c", fake_episode)
+    ra, rb, rc = (read_jsonl(tmp_path / d / "attempts.jsonl") for d in "abc")
+    assert ra == rb and a["successes"] == b["successes"]
+    assert [x["plan_ms"] for x in ra] != [x["plan_ms"] for x in rc]
+
+
+def test_resume_finishes_an_interrupted_run_without_repeating_episodes(tmp_path):
+    ref = tmp_path / "ref"
+    run_trials(CFG, ref, fake_episode)
+    out = tmp_path / "run"
+    with pytest.raises(KeyboardInterrupt):
+        run_trials(CFG, out, interrupted_episode)
+    partial = read_jsonl(out / "attempts.jsonl")
+    assert any(a["episode"] == 4 for a in partial)  # streamed before the interruption
+    with open(out / "attempts.jsonl", "a") as f:
+        f.write('{"episode": 4, "attempt": 1, "outc')  # a line cut short
+    with pytest.raises(UsageError, match="--resume"):
+        run_trials(CFG, out, fake_episode)
+    with pytest.raises(UsageError, match="strategy"):
+        run_trials(TrialConfig(task="random", episodes=6, seed=11, strategy="naive"), out,
+                   fake_episode, resume=True)
+    ran = []
+    summary = run_trials(CFG, out, fake_episode, resume=True, on_episode=lambda e: ran.append(e["episode"]))
+    assert ran == [4, 5]
+    assert sorted(read_jsonl(out / "attempts.jsonl"), key=key) == \
+        sorted(read_jsonl(ref / "attempts.jsonl"), key=key)
+    assert strip(read_jsonl(out / "episodes.jsonl")) == strip(read_jsonl(ref / "episodes.jsonl"))
+    assert summary["episodes"] == 6
+    # Resuming a finished run runs nothing; asking for more episodes runs only the new ones.
+    ran.clear()
+    run_trials(CFG, out, fake_episode, resume=True, on_episode=lambda e: ran.append(e["episode"]))
+    assert ran == []
+    more = TrialConfig(task="random", episodes=8, seed=11)
+    assert run_trials(more, out, fake_episode, resume=True,
+                      on_episode=lambda e: ran.append(e["episode"]))["episodes"] == 8
+    assert ran == [6, 7]
+
+
+def test_parallel_workers_give_the_same_records_and_survive_a_dead_worker(tmp_path):
+    run_trials(CFG, tmp_path / "seq", fake_episode)
+    run_trials(CFG, tmp_path / "par", fake_episode, workers=2)
+    assert sorted(read_jsonl(tmp_path / "par" / "attempts.jsonl"), key=key) == \
+        sorted(read_jsonl(tmp_path / "seq" / "attempts.jsonl"), key=key)
+    summary = run_trials(CFG, tmp_path / "crash", crashing_episode, workers=2)
+    episodes = {e["episode"]: e for e in read_jsonl(tmp_path / "crash" / "episodes.jsonl")}
+    assert sorted(episodes) == list(range(6))
+    assert episodes[1]["status"] == "error" and "exit code 3" in episodes[1]["traceback"]
+    assert summary["errors"] == 2  # the dead worker's episode and the one that raised
+
+
+def test_bad_configurations_are_refused():
+    with pytest.raises(UsageError, match="valid: random, target"):
+        TrialConfig(task="sort")
+    with pytest.raises(UsageError, match="--object"):
+        TrialConfig(task="target")
+    with pytest.raises(UsageError, match="--episodes"):
+        TrialConfig(episodes=0)
+    with pytest.raises(UsageError, match="valid: oracle, learned"):
+        TrialConfig(perception="magic")
+
+
+def test_target_summary_compares_picks_with_obstacles_on_the_same_episodes():
+    cfg = TrialConfig(task="target", episodes=3, target="green_book")
+    attempts = [{"episode": 0, "attempt": 0, "outcome": "success", "plan_ms": 2.0,
+                 "motion_s": 5.0, "compute_s": 1.0}] * 4
+    episodes = [
+        {"episode": 0, "target_boxed": True, "picks_to_target": 3, "min_obstacles": 2},
+        {"episode": 1, "target_boxed": True, "picks_to_target": 1, "min_obstacles": 0},
+        {"episode": 2, "target_boxed": False, "picks_to_target": None, "min_obstacles": 5},
+    ]
+    s = summarize(cfg, attempts, episodes)
+    assert s["target_success_rate"] == pytest.approx(2 / 3)
+    assert s["mean_picks_to_target"] == pytest.approx(2.0)
+    assert s["mean_min_obstacles"] == pytest.approx(1.0)
+    assert s["mean_min_obstacles_all"] == pytest.approx(7 / 3)
+    f = s["floors"]["mean_picks_to_target"]
+    assert f["bound"] == pytest.approx(2.2) and f["met"] is True
+    assert s["picks_per_hour"] == pytest.approx(3600 * 4 / 24)
+    assert s["floors"]["target_success_rate"]["met"] is False
