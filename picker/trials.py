@@ -31,6 +31,8 @@ TASKS = ("random", "target")
 PERCEPTIONS = ("oracle", "learned")
 RUN_FILE, ATTEMPTS_FILE, EPISODES_FILE, SUMMARY_FILE = (
     "run.json", "attempts.jsonl", "episodes.jsonl", "summary.json")
+FRAMES_DIR = "frames"
+MAX_FRAMES = 40  # decision frames kept per run folder
 
 # The issue's floors, with the oracle segmenter.
 FLOOR_SUCCESS_RATE = 0.97
@@ -146,14 +148,31 @@ def _worker(slot: int, config: TrialConfig, episode_fn: EpisodeFn, tasks, result
 
 
 class _RunFiles:
-    """The run folder's streams, written by the main process only."""
+    """The run folder's streams, written by the main process only. An attempt record may carry
+    a decision frame (a dict of arrays under "frame"): it is saved beside, as frames/*.npz, and
+    the record keeps its path."""
 
     def __init__(self, out: Path):
         self.out = out
         self.attempts = open(out / ATTEMPTS_FILE, "a")
         self.episodes = open(out / EPISODES_FILE, "a")
+        frames = out / FRAMES_DIR
+        self.n_frames = len(list(frames.glob("*.npz"))) if frames.exists() else 0
+
+    def _save_frame(self, record: dict) -> None:
+        frame = record.pop("frame", None)
+        if not isinstance(frame, dict) or self.n_frames >= MAX_FRAMES:
+            return
+        (self.out / FRAMES_DIR).mkdir(exist_ok=True)
+        rel = f"{FRAMES_DIR}/ep{record['episode']:04d}_att{record.get('attempt', 0):02d}.npz"
+        tmp = self.out / f"{rel}.tmp.npz"
+        np.savez_compressed(tmp, **frame)
+        os.replace(tmp, self.out / rel)
+        self.n_frames += 1
+        record["frame"] = rel
 
     def attempt(self, record: dict) -> None:
+        self._save_frame(record)
         self.attempts.write(json.dumps(record, sort_keys=True) + "\n")
         self.attempts.flush()
 

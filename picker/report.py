@@ -1,0 +1,234 @@
+"""report.md of a run folder (or of several runs side by side), with its PNG figures: the outcome
+breakdown, success versus how occluded the picked object was, and decision frames (the image with
+visible masks red, occluded masks green and the occlusion graph's edges)."""
+from __future__ import annotations
+
+import json
+import os
+from pathlib import Path
+from typing import Mapping
+
+import numpy as np
+
+from picker.outcomes import OUTCOMES
+from picker.trials import SUMMARY_FILE, _write_atomic, load_run
+
+OCCLUSION_BINS = (0.0, 0.1, 0.3, 0.5, 0.7, 1.0001)  # occluded ratio bins of the success figure
+VISIBLE_RGB = (1.0, 0.0, 0.0)  # the paper's colours
+OCCLUDED_RGB = (0.0, 1.0, 0.0)
+MASK_ALPHA = 0.45
+
+
+def _plt():
+    import matplotlib
+    matplotlib.use("Agg")  # files only, never a window
+    import matplotlib.pyplot as plt
+    return plt
+
+
+def _save(fig, path: Path) -> None:
+    """Writes a figure atomically (a reader never sees half a PNG)."""
+    tmp = path.with_name(f".{path.name}.tmp")
+    fig.savefig(tmp, dpi=110, bbox_inches="tight", format="png")
+    os.replace(tmp, path)
+    _plt().close(fig)
+
+
+# -- frames -------------------------------------------------------------------------------------
+
+def pack_frame(rgb: np.ndarray, instances, graph, chosen: int | None, title: str) -> dict:
+    """The arrays of a decision frame, small enough to pass between processes."""
+    n = len(instances)
+    h, w = rgb.shape[:2]
+    vis = np.stack([i.visible for i in instances]) if n else np.zeros((0, h, w), bool)
+    occ = np.stack([i.occluded for i in instances]) if n else np.zeros((0, h, w), bool)
+    edges = np.array([[e.occluder, e.occluded] for e in graph.edges], int).reshape(-1, 2)
+    return {"rgb": rgb, "visible": np.packbits(vis, axis=-1), "occluded": np.packbits(occ, axis=-1),
+            "width": np.int64(w), "edges": edges, "chosen": np.int64(-1 if chosen is None else chosen),
+            "names": np.array([i.name for i in instances]), "title": np.array(title)}
+
+
+def draw_frame(frame: Mapping, path: Path) -> None:
+    plt = _plt()
+    rgb = np.asarray(frame["rgb"], float) / 255.0
+    w = int(frame["width"])
+    vis = np.unpackbits(frame["visible"], axis=-1, count=w).astype(bool)
+    occ = np.unpackbits(frame["occluded"], axis=-1, count=w).astype(bool)
+    img = rgb.copy()
+    for masks, colour in ((vis, VISIBLE_RGB), (occ, OCCLUDED_RGB)):
+        if len(masks):
+            any_mask = masks.any(axis=0)
+            img[any_mask] = (1 - MASK_ALPHA) * img[any_mask] + MASK_ALPHA * np.asarray(colour)
+    fig, ax = plt.subplots(figsize=(7, 5.4))
+    ax.imshow(img)
+    centres = [np.argwhere(v | o).mean(axis=0) if (v | o).any() else np.array([0.0, 0.0])
+               for v, o in zip(vis, occ)]
+    for a, b in np.asarray(frame["edges"]).reshape(-1, 2):
+        (ya, xa), (yb, xb) = centres[a], centres[b]
+        ax.annotate("", xy=(xb, yb), xytext=(xa, ya),
+                    arrowprops=dict(arrowstyle="->", color="yellow", lw=1.6))
+    chosen = int(frame["chosen"])
+    for k, (c, name) in enumerate(zip(centres, frame["names"])):
+        ax.text(c[1], c[0], str(k), color="white", fontsize=8, ha="center", va="center",
+                bbox=dict(boxstyle="circle,pad=0.2", fc="blue" if k == chosen else "black",
+                          alpha=0.7, lw=0))
+    ax.set_title(str(frame["title"]), fontsize=9)
+    ax.axis("off")
+    _save(fig, path)
+
+
+# -- figures over attempts ----------------------------------------------------------------------
+
+def outcome_figure(runs: Mapping[str, dict], path: Path) -> None:
+    """Attempts per outcome, one bar per run in each group."""
+    plt = _plt()
+    fig, ax = plt.subplots(figsize=(8, 3.6))
+    width = 0.8 / max(len(runs), 1)
+    x = np.arange(len(OUTCOMES))
+    for k, (name, summary) in enumerate(runs.items()):
+        counts = [summary["successes"]] + [summary["failures"][o] for o in OUTCOMES[1:]]
+        bars = ax.bar(x + (k - (len(runs) - 1) / 2) * width, counts, width, label=name)
+        ax.bar_label(bars, fontsize=7)
+    ax.set_xticks(x, OUTCOMES, rotation=25, fontsize=8)
+    ax.set_ylabel("attempts")
+    ax.set_yscale("symlog", linthresh=10)
+    ax.legend(fontsize=8)
+    ax.set_title("outcomes of all attempts", fontsize=9)
+    _save(fig, path)
+
+
+def success_by_occlusion(attempts: list[dict]) -> list[dict]:
+    """Success rate per bin of the picked object's true occluded ratio at the decision."""
+    rows = []
+    for lo, hi in zip(OCCLUSION_BINS[:-1], OCCLUSION_BINS[1:]):
+        sel = [a for a in attempts if a.get("true_occluded_ratio") is not None
+               and lo <= a["true_occluded_ratio"] < hi]
+        n_ok = sum(a["outcome"] == "success" for a in sel)
+        rows.append({"lo": lo, "hi": min(hi, 1.0), "attempts": len(sel), "successes": n_ok,
+                     "success_rate": n_ok / len(sel) if sel else None})
+    return rows
+
+
+def success_figure(runs: Mapping[str, list[dict]], path: Path) -> None:
+    plt = _plt()
+    fig, ax = plt.subplots(figsize=(6.5, 3.6))
+    for name, attempts in runs.items():
+        rows = success_by_occlusion(attempts)
+        xs = [(r["lo"] + r["hi"]) / 2 for r in rows if r["attempts"]]
+        ys = [r["success_rate"] for r in rows if r["attempts"]]
+        ax.plot(xs, ys, "o-", label=name)
+        for r in rows:
+            if r["attempts"]:
+                ax.annotate(str(r["attempts"]), ((r["lo"] + r["hi"]) / 2, r["success_rate"]),
+                            textcoords="offset points", xytext=(0, 5), fontsize=7, ha="center")
+    ax.set_xlabel("occluded ratio of the picked object (truth, at the decision)")
+    ax.set_ylabel("success rate")
+    ax.set_ylim(-0.05, 1.1)
+    ax.set_xlim(0, 1)
+    ax.legend(fontsize=8)
+    ax.set_title("success versus occlusion (labels: attempts per bin)", fontsize=9)
+    _save(fig, path)
+
+
+# -- the report ---------------------------------------------------------------------------------
+
+def _fmt(v, pct=False, digits=1) -> str:
+    if v is None:
+        return "–"
+    if pct:
+        return f"{100 * v:.{digits}f}%"
+    if isinstance(v, float):
+        return f"{v:.{digits}f}"
+    return str(v)
+
+
+def _floor_cell(summary: dict, key: str) -> str:
+    f = summary["floors"].get(key)
+    if f is None or f["met"] is None:
+        return ""
+    return " ✓" if f["met"] else " ✗"
+
+
+TABLE_ROWS = (  # (label, summary key, as percentage, digits)
+    ("episodes", "episodes", False, 0), ("attempts", "attempts", False, 0),
+    ("successes", "successes", False, 0), ("attempt success rate", "success_rate", True, 1),
+    ("double-pick rate", "double_pick_rate", True, 2),
+    ("episodes completed", "completion_rate", True, 1),
+    ("target in the box", "target_success_rate", True, 1),
+    ("mean picks to target", "mean_picks_to_target", False, 2),
+    ("mean minimal obstacles (truth)", "mean_min_obstacles", False, 2),
+    ("picks per hour", "picks_per_hour", False, 0), ("mean cycle (s)", "mean_cycle_s", False, 2),
+    ("mean plan time (ms)", "mean_plan_ms", False, 2), ("p95 plan time (ms)", "p95_plan_ms", False, 2),
+    ("errors", "errors", False, 0),
+)
+
+
+def write_report(runs: Mapping[str, Path], out: Path, title: str | None = None) -> Path:
+    """report.md in `out` over one or more run folders (name -> folder), side by side."""
+    out = Path(out)
+    loaded = {name: load_run(Path(d)) for name, d in runs.items()}
+    summaries = {name: json.loads((Path(d) / SUMMARY_FILE).read_text())
+                 for name, d in runs.items()}
+    first = next(iter(summaries.values()))
+    task = first["task"]
+    lines = [f"# {title or f'{task} picking'}", ""]
+    cfg_line = (f"task `{task}`" + (f", target `{first['target']}`" if first.get("target") else "")
+                + f", perception `{first['perception']}`, {first['n_objects']} objects per pile, "
+                f"seed {first['seed']}")
+    lines += [cfg_line, ""]
+    names = list(summaries)
+    lines.append("| | " + " | ".join(f"{n} (`{summaries[n]['strategy']}`)" for n in names) + " |")
+    lines.append("|---|" + "---|" * len(names))
+    for label, key, pct, digits in TABLE_ROWS:
+        if not any(key in s and s[key] is not None for s in summaries.values()):
+            continue
+        cells = [_fmt(summaries[n].get(key), pct, digits) + _floor_cell(summaries[n], key)
+                 for n in names]
+        lines.append(f"| {label} | " + " | ".join(cells) + " |")
+    for outcome in OUTCOMES[1:]:
+        if any(s["failures"][outcome] for s in summaries.values()):
+            lines.append(f"| {outcome} | " + " | ".join(str(summaries[n]["failures"][outcome])
+                                                     for n in names) + " |")
+    lines += ["", "Floors (✓ met, ✗ not): " + "; ".join(
+        f"{k} {'≤' if k in ('mean_plan_ms', 'double_pick_rate', 'mean_picks_to_target') else '≥'} "
+        f"{_fmt(v['bound'], digits=3)}" for k, v in first["floors"].items() if v["bound"] is not None), ""]
+
+    outcome_figure(summaries, out / "outcomes.png")
+    success_figure({n: loaded[n][1] for n in names}, out / "success_vs_occlusion.png")
+    lines += ["## Outcomes", "", "![outcomes](outcomes.png)", "",
+              "## Success versus occlusion", "", "![success versus occlusion](success_vs_occlusion.png)", ""]
+    lines += ["| occluded ratio | " + " | ".join(names) + " |", "|---|" + "---|" * len(names)]
+    by_bin = {n: success_by_occlusion(loaded[n][1]) for n in names}
+    for k, (lo, hi) in enumerate(zip(OCCLUSION_BINS[:-1], OCCLUSION_BINS[1:])):
+        cells = [f"{r['successes']}/{r['attempts']}" if (r := by_bin[n][k])["attempts"] else "–"
+                 for n in names]
+        lines.append(f"| {lo:.1f}–{min(hi, 1.0):.1f} | " + " | ".join(cells) + " |")
+    lines.append("")
+
+    frames = []
+    for n in names:
+        run_dir = Path(runs[n])
+        for a in loaded[n][1]:
+            if a.get("frame"):
+                frames.append((n, run_dir, a))
+    # The first decision of the first episode, and the first failures, of each run.
+    picked = []
+    for n in names:
+        mine = [f for f in frames if f[0] == n]
+        picked += [f for f in mine if f[2]["outcome"] == "success"][:1]
+        picked += [f for f in mine if f[2]["outcome"] != "success"][:2]
+    if picked:
+        lines += ["## Decision frames", "",
+                  "Visible masks red, occluded masks green; an arrow goes from an object to one it "
+                  "lies on; the picked object's number is blue.", ""]
+        for n, run_dir, a in picked:
+            data = dict(np.load(run_dir / a["frame"]))
+            png = f"frame_{n}_ep{a['episode']:04d}_att{a['attempt']:02d}.png"
+            draw_frame(data, out / png)
+            lines += [f"**{n}**, episode {a['episode']}, attempt {a['attempt']}: "
+                      f"`{a.get('object')}` (occluded {_fmt(a.get('occluded_ratio'), True)}) "
+                      f"→ {a['outcome']}" + (f" ({a['detail']})" if a.get("detail") else ""),
+                      "", f"![{png}]({png})", ""]
+    path = out / "report.md"
+    _write_atomic(path, "\n".join(lines))
+    return path

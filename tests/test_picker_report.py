@@ -1,0 +1,62 @@
+"""report.md and its figures over stand-in runs: the table carries the summary's figures, the
+figures are real PNGs, and a decision frame round-trips through the run folder."""
+import numpy as np
+
+from picker.occlusion import OcclusionGraph
+from picker.report import draw_frame, pack_frame, success_by_occlusion, write_report
+from picker.trials import TrialConfig, run_trials
+from test_picker_occlusion import paint
+
+PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
+
+
+def framed_episode(config, index, seed, emit):
+    inst = paint((48, 64), [(5, 5, 40, 40), (20, 20, 45, 60)])
+    graph = OcclusionGraph(inst)
+    rgb = np.full((48, 64, 3), 128, np.uint8)
+    outcomes = ["success", "success", "double_pick"] if config.strategy == "naive" else ["success"] * 2
+    for k, outcome in enumerate(outcomes):
+        emit({"attempt": k, "outcome": outcome, "detail": "", "object": "obj1",
+              "occluded_ratio": 0.0, "true_occluded_ratio": [0.05, 0.6, 0.35][k],
+              "plan_ms": 3.0, "motion_s": 5.0, "compute_s": 0.2,
+              "frame": pack_frame(rgb, inst, graph, 1, f"episode {index}")})
+    return {"status": "completed", "completed": True}
+
+
+def test_report_side_by_side(tmp_path):
+    occl = run_trials(TrialConfig(episodes=2, seed=3), tmp_path / "occlusion", framed_episode)
+    naive = run_trials(TrialConfig(episodes=2, seed=3, strategy="naive"), tmp_path / "naive",
+                       framed_episode)
+    assert (tmp_path / "occlusion" / "frames" / "ep0000_att00.npz").exists()
+    path = write_report({"occlusion": tmp_path / "occlusion", "naive": tmp_path / "naive"},
+                        tmp_path)
+    text = path.read_text()
+    assert "| attempts | 4 ✗ | 6 ✗ |" in text  # below the floor of 100 attempts
+    assert "| attempt success rate | 100.0% ✓ | 66.7% ✗ |" in text
+    assert "| double_pick | 0 | 2 |" in text
+    assert naive["failures"]["double_pick"] == 2 and occl["successes"] == 4
+    for png in ["outcomes.png", "success_vs_occlusion.png"] + \
+            [l.split("(")[1].rstrip(")") for l in text.splitlines() if l.startswith("![frame")]:
+        assert (tmp_path / png).read_bytes()[:8] == PNG_MAGIC
+    assert "Decision frames" in text
+
+
+def test_success_bins_count_by_true_occlusion():
+    attempts = [{"outcome": "success", "true_occluded_ratio": 0.0},
+                {"outcome": "collision", "true_occluded_ratio": 0.05},
+                {"outcome": "success", "true_occluded_ratio": 0.95},
+                {"outcome": "success", "true_occluded_ratio": None}]
+    rows = success_by_occlusion(attempts)
+    assert (rows[0]["attempts"], rows[0]["successes"]) == (2, 1)
+    assert rows[-1]["attempts"] == 1 and rows[-1]["success_rate"] == 1.0
+    assert sum(r["attempts"] for r in rows) == 3
+
+
+def test_frame_masks_survive_packing(tmp_path):
+    inst = paint((7, 13), [(0, 0, 7, 9), (2, 4, 7, 13)])  # a width that is not a multiple of 8
+    frame = pack_frame(np.zeros((7, 13, 3), np.uint8), inst, OcclusionGraph(inst), 1, "t")
+    vis = np.unpackbits(frame["visible"], axis=-1, count=13).astype(bool)
+    assert np.array_equal(vis[0], inst[0].visible) and np.array_equal(vis[1], inst[1].visible)
+    assert frame["edges"].tolist() == [[1, 0]]
+    draw_frame(frame, tmp_path / "f.png")
+    assert (tmp_path / "f.png").read_bytes()[:8] == PNG_MAGIC
