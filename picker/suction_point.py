@@ -155,7 +155,7 @@ def find_suction_point(depth: np.ndarray, K: np.ndarray, cam_pose: np.ndarray,
     r0, c0 = int(rows_any[0]), int(cols_any[0])
     r1, c1 = int(rows_any[-1]) + 1, int(cols_any[-1]) + 1
     d = depth[r0:r1, c0:c1]
-    Kc = _shift_K(K, r0, c0)
+    Kc = crop_intrinsics(K, r0, c0)
     mask = visible[r0:r1, c0:c1] & np.isfinite(d) & (d > 0)
     mask = _erode(mask, params.mask_erode_px)
     if not mask.any():
@@ -224,8 +224,8 @@ def find_suction_point(depth: np.ndarray, K: np.ndarray, cam_pose: np.ndarray,
                         flatness_rms_m=rms, cup_fill=fill, n_points=n_cluster_px)
 
 
-def _shift_K(K: np.ndarray, r0: int, c0: int) -> np.ndarray:
-    """Intrinsics of the image cropped at row r0, column c0."""
+def crop_intrinsics(K: np.ndarray, r0: int, c0: int) -> np.ndarray:
+    """Intrinsics of the image cropped at row r0, column c0 (the principal point moves)."""
     Kc = np.array(K, dtype=float)
     Kc[0, 2] -= c0
     Kc[1, 2] -= r0
@@ -238,7 +238,7 @@ def _window_points(depth: np.ndarray, K: np.ndarray, cam_pose: np.ndarray, mask:
     r, c = int(pixel[0]), int(pixel[1])
     r0, c0 = max(r - half, 0), max(c - half, 0)
     win = mask[r0:r + half + 1, c0:c + half + 1]
-    pts = backproject(depth[r0:r + half + 1, c0:c + half + 1], _shift_K(K, r0, c0), cam_pose, win)
+    pts = backproject(depth[r0:r + half + 1, c0:c + half + 1], crop_intrinsics(K, r0, c0), cam_pose, win)
     px = np.argwhere(win) + [r0, c0]
     return pts, px
 

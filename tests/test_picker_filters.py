@@ -1,7 +1,7 @@
 """The original's detection filters on hand-made instances over a synthetic flat depth image."""
 import numpy as np
 
-from perception.types import Instance
+from perception.types import Instance, mask_bbox
 from picker.filters import filter_instances, inside_fraction
 from picker.suction_point import BinGeometry
 from scenes.camera import Camera
@@ -20,7 +20,7 @@ def rect(r0, c0, r1, c1):
 
 def inst(vis, occ=None, score=1.0, label=1):
     occ = np.zeros_like(vis) if occ is None else occ
-    return Instance(label, "x", score, (0, 0, 1, 1), vis, occ)
+    return Instance(label, "x", score, mask_bbox(vis | occ), vis, occ)
 
 
 def test_inside_fraction_follows_the_bin_walls():

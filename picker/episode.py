@@ -1,0 +1,207 @@
+"""The task loop: observe → segment → filter → occlusion graph → decide → suction point → motion →
+outcome, until the bin is clear (random picking) or the target is in the box (target picking).
+
+The planner's side of the loop sees only the camera's frame and the segmenter's instances. The
+simulator's truth enters in two places, both outside the decision: the outcome of each attempt
+(`picker.outcomes`) and the minimal number of obstacles of the target at the start, the yardstick
+of the target task.
+"""
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+from typing import Any, Callable, Protocol, Sequence
+
+import numpy as np
+
+from perception.types import Instance, Segmenter
+from picker.filters import filter_instances
+from picker.occlusion import OcclusionGraph
+from picker.outcomes import (SOURCE_BIN, AttemptFacts, Outcome, classify, containers,
+                             match_instance, truth_obstacles)
+from picker.report import pack_frame
+from picker.strategies import CARDBOARD_BOX, DESTINATION_BIN, Decision, decide
+from picker.suction_point import BinGeometry, SuctionPoint, find_suction_point
+
+MAX_CANDIDATES = 6  # candidates of one decision tried for a suction point and a motion plan
+MAX_FAILURES_IN_A_ROW = 5  # an episode that fails this often in a row is stuck
+ATTEMPTS_PER_OBJECT = 3  # an episode ends after this many attempts per object of its pile
+FRAMES_OF_FIRST_EPISODES = 3  # decision frames kept: first attempt of these episodes, failures
+
+
+@dataclass(frozen=True)
+class PickResult:
+    """The simulator's account of one executed pick (read for the outcome only)."""
+
+    sealed: int | None  # instance id of the object on the cup after switching it on
+    held_after_lift: bool  # still on the cup after the lift out of the bin
+    motion_s: float  # simulated duration of the arm's motion
+    detail: str = ""
+
+
+class Arm(Protocol):
+    """What the loop needs of the arm: a plan (IK and trajectories, no simulation) for a suction
+    point and a destination, None when there is none; and its execution in the world."""
+
+    def plan(self, suction: SuctionPoint, destination: str) -> Any | None:
+        ...
+
+    def execute(self, plan: Any) -> PickResult:
+        ...
+
+
+@dataclass(frozen=True)
+class TaskSpec:
+    strategy: str = "occlusion"
+    target_label: int | None = None  # None: random picking (clear the bin)
+    max_attempts: int = 30
+    max_failures_in_a_row: int = MAX_FAILURES_IN_A_ROW
+    keep_frames: bool = False  # keep the first decision frame (failures are always kept)
+
+
+@dataclass
+class _Choice:
+    index: int | None = None  # instance picked (None: nothing planned)
+    suction: SuctionPoint | None = None
+    plan: Any = None
+    tried: int = 0
+
+
+def choose(decision: Decision, suction_of: Callable[[int], SuctionPoint | None], arm: Arm,
+           max_candidates: int = MAX_CANDIDATES) -> _Choice:
+    """The first candidate with a suction point and a motion plan."""
+    choice = _Choice(index=decision.candidates[0] if decision.candidates else None)
+    for i in decision.candidates[:max_candidates]:
+        choice.tried += 1
+        sp = suction_of(i)
+        if sp is None:
+            continue
+        plan = arm.plan(sp, decision.destination)
+        if plan is not None:
+            return _Choice(i, sp, plan, choice.tried)
+    return choice
+
+
+def _vec(v) -> list[float] | None:
+    return None if v is None else [round(float(x), 5) for x in v]
+
+
+def run_task(world, segmenter: Segmenter, arm: Arm, spec: TaskSpec,
+             emit: Callable[[dict], None]) -> dict:
+    """Runs one episode on the world's current pile; streams one record per attempt to `emit` and
+    returns the episode's record."""
+    bin_geo = BinGeometry.from_container(world.layout.source_bin)
+    target = spec.target_label
+    pile_ids = [o.instance_id for o in world.objects]
+    target_id = next((o.instance_id for o in world.objects if o.spec.id == target), None)
+    record: dict = {"n_objects": len(pile_ids), "objects": [o.spec.name for o in world.objects],
+                    "target_instance": target_id}
+    successes, failures_in_a_row, picks_to_target, n_attempts = 0, 0, None, 0
+    status = "max_attempts"
+    for attempt in range(spec.max_attempts):
+        obs = world.observe()
+        if attempt == 0 and target is not None:
+            record["min_obstacles"] = len(truth_obstacles(obs.truth, target_id))
+            t = next((t for t in obs.truth if t.instance_id == target_id), None)
+            record["target_start_occluded_ratio"] = None if t is None else t.occluded_ratio
+        t0 = time.perf_counter()
+        detected = segmenter.segment(obs)
+        t1 = time.perf_counter()
+        keep = filter_instances(detected, obs.depth, obs.K, obs.cam_pose, bin_geo, keep_label=target)
+        instances = [detected[i] for i in keep]
+        if not instances:
+            status = "bin_empty" if target is None else "target_not_found"
+            break
+        graph = OcclusionGraph(instances)
+        cache: dict[int, SuctionPoint | None] = {}
+
+        def suction_of(i: int) -> SuctionPoint | None:
+            if i not in cache:
+                cache[i] = find_suction_point(obs.depth, obs.K, obs.cam_pose,
+                                              instances[i].visible, bin_geo)
+            return cache[i]
+
+        def quality(i: int) -> float:
+            sp = suction_of(i)
+            return -1.0 if sp is None else sp.quality
+
+        decision = decide(spec.strategy, instances, graph, target, quality)
+        choice = choose(decision, suction_of, arm)
+        t2 = time.perf_counter()
+
+        before = containers(world)
+        chosen = instances[choice.index] if choice.index is not None else None
+        intended = match_instance(chosen.visible, obs.truth) if chosen is not None else None
+        if choice.plan is None:
+            result = None
+            facts = AttemptFacts(destination=decision.destination, before=before, after=before,
+                                 intended=intended, planned=False, target=target_id)
+        else:
+            result = arm.execute(choice.plan)
+            world.settle()
+            facts = AttemptFacts(destination=decision.destination, before=before,
+                                 after=containers(world), intended=intended,
+                                 sealed=result.sealed, held_after_lift=result.held_after_lift,
+                                 target=target_id)
+        verdict = classify(facts)
+        ok = verdict.outcome is Outcome.SUCCESS
+        successes += ok
+        failures_in_a_row = 0 if ok else failures_in_a_row + 1
+        truth_of = {t.instance_id: t for t in obs.truth}
+        rec = {
+            "attempt": attempt,
+            "object": chosen.name if chosen is not None else None,
+            "label": chosen.label if chosen is not None else None,
+            "instance_id": intended,
+            "is_target": intended is not None and intended == target_id,
+            "occluded_ratio": (round(graph.occluded_ratio(choice.index), 4)
+                               if choice.index is not None else None),
+            "true_occluded_ratio": (round(truth_of[intended].occluded_ratio, 4)
+                                    if intended in truth_of else None),
+            "reason": decision.reason, "destination": decision.destination,
+            "n_instances": len(instances), "n_detected": len(detected),
+            "n_fully_visible": len(graph.fully_visible()),
+            "broken_edges": len(graph.broken_edges),
+            "candidates_tried": choice.tried,
+            "suction": None if choice.suction is None else {
+                "position": _vec(choice.suction.position), "normal": _vec(choice.suction.normal),
+                "approach": _vec(choice.suction.approach),
+                "quality": round(choice.suction.quality, 4), "pixel": list(choice.suction.pixel)},
+            "outcome": verdict.outcome.value, "detail": verdict.detail,
+            "left_source": list(verdict.left_source),
+            "perception_ms": round(1e3 * (t1 - t0), 3),
+            "plan_ms": round(1e3 * (t2 - t1), 3),
+            "motion_s": round(result.motion_s, 4) if result is not None else 0.0,
+            "compute_s": round(t2 - t0, 5),
+            "motion_detail": result.detail if result is not None else "",
+        }
+        if (spec.keep_frames and attempt == 0) or not ok:
+            rec["frame"] = pack_frame(obs.rgb, instances, graph, choice.index,
+                                      f"attempt {attempt}: {rec['object']} -> {rec['outcome']}")
+        emit(rec)
+        n_attempts += 1
+
+        after = facts.after
+        if target_id is not None:
+            if after.get(target_id) == CARDBOARD_BOX:
+                picks_to_target = attempt + 1
+                status = "completed"
+                break
+            if after.get(target_id) != SOURCE_BIN:
+                status = "target_lost"
+                break
+        if failures_in_a_row >= spec.max_failures_in_a_row:
+            status = "stuck"
+            break
+    final = containers(world)
+    if target is None:
+        completed = all(final.get(i) == DESTINATION_BIN for i in pile_ids)
+    else:
+        completed = final.get(target_id) == CARDBOARD_BOX
+    if status == "bin_empty":
+        status = "completed" if completed else "incomplete"
+    record.update(status=status, completed=completed, attempts=n_attempts, successes=successes,
+                  target_boxed=target is not None and completed,
+                  picks_to_target=picks_to_target,
+                  left_in_source=sum(1 for i in pile_ids if final.get(i) == SOURCE_BIN))
+    return record

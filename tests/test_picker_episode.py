@@ -1,0 +1,97 @@
+"""The task loop's logic in the simulated cell, with a stand-in arm that moves the object under the
+suction point straight to its destination (the real arm is exercised by the end-to-end test)."""
+import numpy as np
+import pybullet as pb
+import pytest
+
+from perception.oracle import OracleSegmenter
+from picker.episode import PickResult, TaskSpec, run_task
+from scenes.catalog import resolve
+from scenes.world import World
+
+BOOK, CRAYONS, ERASER = (0.50, 0.0, 0.017), (0.52, 0.02, 0.037), (0.40, -0.13, 0.03)
+
+
+class TeleportArm:
+    """Plans everything; executing a plan puts the body under the suction point into the middle
+    of the destination, as a perfect arm would."""
+
+    def __init__(self, world, reachable=True):
+        self.world, self.reachable, self.picked = world, reachable, []
+
+    def plan(self, suction, destination):
+        return (suction, destination) if self.reachable else None
+
+    def execute(self, plan):
+        suction, destination = plan
+        w = self.world
+        p = np.asarray(suction.position)
+        hit = pb.rayTest((p + [0, 0, 0.05]).tolist(), (p - [0, 0, 0.01]).tolist(),
+                         physicsClientId=w.client)[0][0]
+        obj = next((o for o in w.objects if o.body_id == hit), None)
+        if obj is None:
+            return PickResult(None, False, 1.0, "no body under the cup")
+        box = next(c for c in w.layout.containers if c.name == destination)
+        pb.resetBasePositionAndOrientation(obj.body_id, (*box.center_xy, 0.06), (0, 0, 0, 1),
+                                           physicsClientId=w.client)
+        self.picked.append(obj.spec.name)
+        return PickResult(obj.instance_id, True, 4.0)
+
+
+@pytest.fixture()
+def world():
+    w = World()
+    w.add_object(resolve("green_book"), BOOK)
+    w.add_object(resolve("crayons"), CRAYONS)  # lies on the book
+    w.add_object(resolve("expo_eraser"), ERASER)
+    w.settle()
+    yield w
+    w.close()
+
+
+def test_random_picking_clears_the_bin_top_first(world):
+    arm, records = TeleportArm(world), []
+    ep = run_task(world, OracleSegmenter(), arm, TaskSpec(max_attempts=10), records.append)
+    assert ep["status"] == "completed" and ep["completed"] and ep["attempts"] == 3
+    assert arm.picked.index("crayons") < arm.picked.index("composition_book")
+    assert [r["outcome"] for r in records] == ["success"] * 3
+    first = records[0]
+    assert first["reason"] == "fully_visible" and first["n_instances"] == 3
+    assert first["plan_ms"] > 0 and first["motion_s"] == 4.0
+    assert first["suction"]["quality"] > 0.5
+    assert all(r["destination"] == "destination_bin" for r in records)
+
+
+def test_naive_picking_pulls_the_book_first(world):
+    arm = TeleportArm(world)
+    run_task(world, OracleSegmenter(), arm, TaskSpec(strategy="naive", max_attempts=10),
+             lambda r: None)
+    assert arm.picked[0] == "composition_book"  # the largest visible area
+
+
+def test_target_picking_removes_the_obstacle_then_boxes_the_target(world):
+    arm, records = TeleportArm(world), []
+    ep = run_task(world, OracleSegmenter(), arm, TaskSpec(target_label=8, max_attempts=10),
+                  records.append)
+    assert arm.picked == ["crayons", "composition_book"]
+    assert [r["destination"] for r in records] == ["destination_bin", "cardboard_box"]
+    assert ep["status"] == "completed" and ep["target_boxed"]
+    assert ep["picks_to_target"] == 2 and ep["min_obstacles"] == 1
+    assert records[1]["is_target"] and not records[0]["is_target"]
+
+
+def test_absent_target_ends_as_target_not_found(world):
+    arm = TeleportArm(world)
+    ep = run_task(world, OracleSegmenter(), arm, TaskSpec(target_label=37, max_attempts=10),
+                  lambda r: None)
+    assert ep["status"] == "target_not_found" and not ep["target_boxed"]
+    assert len(arm.picked) == 3  # random picking emptied the bin looking for it
+
+
+def test_an_arm_that_reaches_nothing_is_stuck(world):
+    records = []
+    ep = run_task(world, OracleSegmenter(), TeleportArm(world, reachable=False),
+                  TaskSpec(max_attempts=10, max_failures_in_a_row=2), records.append)
+    assert [r["outcome"] for r in records] == ["unreachable"] * 2
+    assert ep["status"] == "stuck" and ep["left_in_source"] == 3
+    assert "frame" in records[0]  # failures keep their decision frame
