@@ -1,0 +1,458 @@
+"""The arm in the cell: plans a pick as a chain of segments and runs it in the simulator.
+
+A pick, for a suction point p, an approach axis a (the direction the cup moves into the surface)
+and a place position:
+
+    approach   joint segment from the current configuration to above the pick (transfer height)
+    descend    straight down to the pre-pick point p − d·a above the source bin's rim, then along
+               a towards p: fast, slowing to the guard speed `guard_distance` before p, and at the
+               guard speed up to `max_overshoot` past p; the vacuum is on; stops on the cup's first
+               contact (pybullet contact points), or at the end of its travel
+    seal       holds still for `seal_time` while the vacuum builds
+    lift       back along the descent line, then straight up to the transfer height
+    transfer   joint segment to above the place position
+    lower      straight down to the place position
+    release    vacuum off, holds still for `release_time`
+    retreat    straight back up to the transfer height
+
+Joint segments are ruckig trajectories; straight lines are Cartesian paths timed by ruckig
+(`motion.trajectory`). Each simulation step sends the trajectory's joint positions to pybullet's
+position motors, whose effort is limited to the Panda's joint torques. The suction cup is
+simulated by `SuctionGripper`. Everything downstream of the plan (contact, seal, what is lifted,
+what falls) comes from pybullet.
+"""
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+import numpy as np
+import pybullet as pb
+
+from motion.collision import obstacles_from_pybullet
+from motion.robot import Robot, RobotBody
+from motion.suction import SuctionEvent, SuctionGripper, SuctionSettings
+from motion.trajectory import (CartesianLimits, HoldSegment, JointLimits, JointSegment, Line,
+                               LineSegment, PlanningError, Segment)
+from scenes.cell import CellLayout
+
+DOWN = np.array([0.0, 0.0, -1.0])  # the top-down approach
+
+
+@dataclass(frozen=True)
+class ArmSettings:
+    speed: float = 1.0  # fraction of the Panda's joint velocity limits (acceleration: speed²...)
+    free_line: CartesianLimits = CartesianLimits(0.4, 2.0, 40.0)  # lines with nothing held
+    loaded_line: CartesianLimits = CartesianLimits(0.3, 1.5, 30.0)  # lines while holding
+    brake_line: CartesianLimits = CartesianLimits(0.4, 10.0, 500.0)  # braking on contact
+    guard_speed: float = 0.05  # m/s, the end of the descent
+    guard_distance: float = 0.03  # m before the suction point where the guard speed is reached
+    max_overshoot: float = 0.03  # m past the suction point where the descent ends
+    min_pre_distance: float = 0.05  # m, the shortest descent line before the suction point
+    rim_clearance: float = 0.04  # m, the descent line starts at least this high above the rim
+    carry_clearance: float = 0.22  # m below the tip kept above every rim during the transfer
+    seal_time: float = 0.10  # s of dwell after contact
+    release_time: float = 0.30  # s of dwell after the vacuum is off
+    collision_check_dt: float = 0.02  # s between collision checks along joint segments
+    lift_threshold: float = 0.02  # m a body must rise during the lift to count as lifted
+
+
+@dataclass
+class StageRecord:
+    """One stage of an executed motion."""
+
+    name: str
+    duration_s: float  # simulated time
+    held: int | None  # body sealed to the cup at the end of the stage
+    tracking_max_mm: float  # largest distance of the tip from the planned tip
+    events: list[SuctionEvent] = field(default_factory=list)
+
+
+@dataclass
+class PickRecord:
+    """What happened when a pick plan was executed (from the simulator)."""
+
+    stages: list[StageRecord]
+    contact: bool  # the cup touched something during the descent
+    contact_body: int | None  # what it touched first
+    stopped_by: str  # "contact" or "travel" (the descent ran its full length)
+    stop_offset_m: float  # where the cup stopped along the approach axis, from the suction point
+    # (negative: before it, the surface was higher than expected)
+    sealed: bool  # a seal formed on some body
+    sealed_body: int | None
+    held_after_lift: int | None
+    lifted: tuple[int, ...]  # bodies that rose with the tool during the lift (held one included)
+    released: int | None  # the body let go at the place position (None: nothing held there)
+    motion_time_s: float
+    tracking_max_mm: float
+
+    @property
+    def held(self) -> dict[str, int | None]:
+        """Stage name → body held at its end."""
+        return {s.name: s.held for s in self.stages}
+
+    @property
+    def events(self) -> list[tuple[str, SuctionEvent]]:
+        return [(s.name, e) for s in self.stages for e in s.events]
+
+
+@dataclass
+class MotionRecord:
+    duration_s: float
+    tracking_max_mm: float
+    held: int | None
+
+
+@dataclass
+class PickPlan:
+    """A planned pick: every segment of known geometry, ready to run from `q_start`."""
+
+    suction_point: np.ndarray
+    approach: np.ndarray
+    place_position: np.ndarray
+    q_start: np.ndarray
+    to_above_pick: JointSegment
+    down_line: Line | None  # above the pick → pre-pick (None when they coincide)
+    descent_line: Line  # pre-pick → suction point + overshoot
+    contact_s: float  # arc length of the suction point on descent_line
+    guard_s: float  # where the guard speed is reached
+    transfer: JointSegment
+    lower_line: Line | None  # above the place → place position
+    planning_time_s: float  # wall-clock
+
+    @property
+    def planned_motion_time_s(self) -> float:
+        """Duration if the cup touches at the suction point (dwell times excluded)."""
+        return self.to_above_pick.duration + self.transfer.duration
+
+
+class Arm:
+    """The Panda with its suction cup in a pybullet client of the cell.
+
+    `can_seal(body_id)` says whether the cup can seal on a body (porous or mesh objects cannot);
+    all bodies can when None. `static_ids` are the bodies the arm must not hit (the table and the
+    containers); None takes every static body present in the client (build the cell first).
+    """
+
+    def __init__(self, client: int, layout: CellLayout | None = None,
+                 can_seal: Callable[[int], bool] | None = None,
+                 settings: ArmSettings | None = None,
+                 suction: SuctionSettings | None = None,
+                 static_ids: list[int] | None = None):
+        self.client = client
+        self.layout = layout or CellLayout()
+        self.settings = settings or ArmSettings()
+        if static_ids is None:
+            static_ids = _static_bodies(client)
+            if not static_ids:
+                raise ValueError("the client has no static bodies: build the cell first, or pass "
+                                 "static_ids=[] to plan without obstacles")
+        self.static_ids = list(static_ids)
+        self.robot = Robot(self.layout.arm_base_pose, obstacles_from_pybullet(client, static_ids))
+        self.body: RobotBody = self.robot.load_into(client)
+        self.dt = float(pb.getPhysicsEngineParameters(physicsClientId=client)["fixedTimeStep"])
+        self.gripper = SuctionGripper(client, self.body, can_seal, suction, self.dt)
+        self.limits = JointLimits.of(self.robot, self.settings.speed)
+        self.last_plan_error = ""
+        self._hold(self.robot.home)
+
+    # State -------------------------------------------------------------------------------------
+    @property
+    def q(self) -> np.ndarray:
+        states = pb.getJointStates(self.body.body_id, self.body.joint_indices,
+                                   physicsClientId=self.client)
+        return np.array([s[0] for s in states])
+
+    def tip_position(self) -> np.ndarray:
+        return np.asarray(pb.getLinkState(self.body.body_id, self.body.tip_link,
+                                          computeForwardKinematics=True,
+                                          physicsClientId=self.client)[4])
+
+    def reset(self, q=None) -> None:
+        """Teleport the arm to q (home when None) at rest, vacuum off (between episodes)."""
+        self.gripper.release()
+        q = self.robot.home if q is None else np.asarray(q, dtype=float)
+        for j, qj in zip(self.body.joint_indices, q):
+            pb.resetJointState(self.body.body_id, j, float(qj), 0.0, physicsClientId=self.client)
+        self._hold(q)
+
+    # Planning ----------------------------------------------------------------------------------
+    def plan_pick(self, suction_point, place_position, approach=DOWN) -> PickPlan | None:
+        """Plan a pick from the arm's present configuration; None when some part of it is
+        unreachable or would hit the cell (the reason is in `last_plan_error`)."""
+        p = _vector(suction_point, "suction_point")
+        place = _vector(place_position, "place_position")
+        a = _vector(approach, "approach")
+        norm = float(np.linalg.norm(a))
+        if norm < 1e-9:
+            raise ValueError("approach must be a non-zero direction")
+        a = a / norm
+        start = time.perf_counter()
+        try:
+            plan = self._plan_pick(p, place, a)
+        except PlanningError as err:
+            self.last_plan_error = str(err)
+            return None
+        plan.planning_time_s = time.perf_counter() - start
+        self.last_plan_error = ""
+        return plan
+
+    def _plan_pick(self, p: np.ndarray, place: np.ndarray, a: np.ndarray) -> PickPlan:
+        s, robot = self.settings, self.robot
+        q_start = self.q
+        rim = self._rim_below(p)
+        z_transfer = max(box.rim_z for box in self.layout.containers) + s.carry_clearance
+        # pre-pick: back along the approach axis until above the rim (at least min_pre_distance)
+        d_pre = s.min_pre_distance
+        if a[2] < -1e-6:
+            d_pre = max(d_pre, (rim + s.rim_clearance - p[2]) / -a[2])
+        p_pre = p - d_pre * a
+        q_pre = robot.ik(_pose(p_pre, a), q_start, free_yaw=True)
+        if q_pre is None:
+            raise PlanningError(f"pre-pick {np.round(p_pre, 3)} is unreachable")
+        descent = Line(robot, q_pre, p + s.max_overshoot * a,
+                       collision_free_length=max(d_pre - 0.005, 0.0))
+        # above the pick, at the transfer height, same tool orientation
+        down_line = None
+        q_above = q_pre
+        if z_transfer > p_pre[2] + 1e-3:
+            up = Line(robot, q_pre, np.array([p_pre[0], p_pre[1], z_transfer]))
+            down_line, q_above = up, up.q(up.length)
+        # above the place, top-down
+        p_place_above = np.array([place[0], place[1], max(z_transfer, place[2])])
+        q_place_above = robot.ik(_pose(p_place_above, DOWN), q_above, free_yaw=True)
+        if q_place_above is None:
+            raise PlanningError(f"above the place position {np.round(p_place_above, 3)} is "
+                                "unreachable")
+        lower_line = None
+        if p_place_above[2] - place[2] > 1e-3:
+            lower_line = Line(robot, q_place_above, place)
+        to_above = JointSegment.plan("approach", q_start, q_above, self.limits, robot)
+        self._check_segment(to_above)
+        transfer = JointSegment.plan("transfer", q_above, q_place_above, self.limits, robot)
+        self._check_segment(transfer)
+        return PickPlan(p, a, place, q_start, to_above, down_line, descent, d_pre,
+                        max(d_pre - s.guard_distance, 0.0), transfer, lower_line, 0.0)
+
+    def _rim_below(self, p: np.ndarray) -> float:
+        """Rim height of the container whose opening holds p's (x, y); the table's top if none."""
+        rims = [box.rim_z for box in self.layout.containers if box.contains_xy(p[:2])]
+        return max(rims) if rims else 0.0
+
+    def _check_segment(self, seg: JointSegment) -> None:
+        ts = np.arange(0.0, seg.duration, self.settings.collision_check_dt)
+        for t in [*ts, seg.duration]:
+            if self.robot.in_collision(seg.state(t)[0]):
+                raise PlanningError(f"{seg.name}: the arm would hit the cell at t = {t:.2f} s")
+
+    def plan_to(self, q_goal, name: str = "move") -> JointSegment | None:
+        """A checked joint segment from the present configuration to q_goal, or None."""
+        try:
+            seg = JointSegment.plan(name, self.q, np.asarray(q_goal, dtype=float), self.limits,
+                                    self.robot)
+            self._check_segment(seg)
+        except PlanningError as err:
+            self.last_plan_error = str(err)
+            return None
+        return seg
+
+    # Execution ---------------------------------------------------------------------------------
+    def go_home(self) -> MotionRecord:
+        """Move to the home (observation) configuration, out of the camera's view of the bin."""
+        seg = self.plan_to(self.robot.home, "home")
+        if seg is None:
+            raise PlanningError(f"no way home: {self.last_plan_error}")
+        stage, _ = self._run(seg)
+        return MotionRecord(stage.duration_s, stage.tracking_max_mm, stage.held)
+
+    def pick(self, suction_point, place_position, approach=DOWN) -> PickRecord | None:
+        """plan_pick then execute; None when the pick cannot be planned."""
+        plan = self.plan_pick(suction_point, place_position, approach)
+        return None if plan is None else self.execute(plan)
+
+    def execute(self, plan: PickPlan) -> PickRecord:
+        """Run a pick plan in the simulator (it must start where the arm is)."""
+        if np.abs(self.q - plan.q_start).max() > 1e-3:
+            raise ValueError("the plan starts elsewhere than the arm is: plan again from here")
+        s = self.settings
+        stages: list[StageRecord] = []
+        stages.append(self._run_stage(plan.to_above_pick))
+        if plan.down_line is not None:
+            line = plan.down_line
+            seg = LineSegment.plan("descend", line, line.length, 0.0,
+                                   line.s_limits(self.limits, s.free_line.scaled(s.speed)))
+            stages.append(self._run_stage(seg))
+        # the descent: vacuum on, fast then guarded, stop on contact
+        line = plan.descent_line
+        self.gripper.activate()
+        fast_limits = line.s_limits(self.limits, s.free_line.scaled(s.speed))
+        guard = min(s.guard_speed, fast_limits[0])
+        segs = []
+        if plan.guard_s > 1e-4:
+            segs.append(LineSegment.plan("descend", line, 0.0, plan.guard_s, fast_limits,
+                                         v_to=guard))
+        segs.append(LineSegment.plan("descend", line, plan.guard_s, line.length,
+                                     (guard, fast_limits[1], fast_limits[2]),
+                                     v_from=guard if segs else 0.0))
+        contact_body, s_stop, stopped_by = None, line.length, "travel"
+        descend = StageRecord("descend", 0.0, None, 0.0)
+        for seg in segs:
+            part, hit = self._run(seg, stop_on_contact=True)
+            _merge(descend, part)
+            if hit is not None:
+                t_hit, contact_body = hit
+                s_c, v_c, a_c = seg.s_state(t_hit)
+                brake = LineSegment.stop("descend", line, s_c, v_c, a_c,
+                                         line.s_limits(self.limits, s.brake_line))
+                part, _ = self._run(brake)
+                _merge(descend, part)
+                s_stop, stopped_by = min(brake.s_state(brake.duration)[0], line.length), "contact"
+                break
+        descend.held = self.gripper.grasped
+        stages.append(descend)
+        q_stop = line.q(s_stop)
+        stages.append(self._run_stage(HoldSegment("seal", q_stop, s.seal_time)))
+        sealed_body = next((e.body for st in stages for e in st.events if e.kind == "sealed"),
+                           None)
+        # lift: back along the descent line, then up to the transfer height
+        heights = self._body_heights()
+        lift = StageRecord("lift", 0.0, None, 0.0)
+        loaded = s.loaded_line.scaled(s.speed)
+        if s_stop > 1e-4:
+            _merge(lift, self._run_stage(LineSegment.plan(
+                "lift", line, s_stop, 0.0, line.s_limits(self.limits, loaded))))
+        if plan.down_line is not None:
+            up = plan.down_line
+            _merge(lift, self._run_stage(LineSegment.plan(
+                "lift", up, 0.0, up.length, up.s_limits(self.limits, loaded))))
+        lift.held = self.gripper.grasped
+        stages.append(lift)
+        after = self._body_heights()
+        lifted = tuple(b for b, z in after.items() if z - heights.get(b, z) > s.lift_threshold)
+        held_after_lift = self.gripper.grasped
+        released = None
+        if held_after_lift is not None:
+            stages.append(self._run_stage(plan.transfer))
+            if self.gripper.grasped is not None and plan.lower_line is not None:
+                low = plan.lower_line
+                stages.append(self._run_stage(LineSegment.plan(
+                    "lower", low, 0.0, low.length, low.s_limits(self.limits, loaded))))
+            released = self.gripper.grasped
+            q_here = self.q_planned
+            self.gripper.release()
+            stages.append(self._run_stage(HoldSegment("release", q_here, s.release_time)))
+            if plan.lower_line is not None and self._at_line_end(plan.lower_line):
+                low = plan.lower_line
+                stages.append(self._run_stage(LineSegment.plan(
+                    "retreat", low, low.length, 0.0,
+                    low.s_limits(self.limits, s.free_line.scaled(s.speed)))))
+        self.gripper.release()
+        moving = [st.tracking_max_mm for st in stages]
+        return PickRecord(
+            stages=stages, contact=contact_body is not None, contact_body=contact_body,
+            stopped_by=stopped_by, stop_offset_m=float(s_stop - plan.contact_s),
+            sealed=sealed_body is not None, sealed_body=sealed_body,
+            held_after_lift=held_after_lift, lifted=lifted, released=released,
+            motion_time_s=float(sum(st.duration_s for st in stages)),
+            tracking_max_mm=float(max(moving)))
+
+    # Stepping ----------------------------------------------------------------------------------
+    def _at_line_end(self, line: Line) -> bool:
+        return bool(np.abs(self.q_planned - line.q(line.length)).max() < 1e-3)
+
+    def _hold(self, q: np.ndarray) -> None:
+        self.q_planned = np.asarray(q, dtype=float).copy()
+        self._command(self.q_planned)
+
+    def _command(self, q: np.ndarray) -> None:
+        # pybullet's motor sets the next step's joint velocity to kp·(q_target − q)/dt
+        # + kd·(v_target − v) + v: with kp = kd = 1 and v_target = 0 each joint reaches its
+        # sampled position in one step, unless its torque limit holds it back.
+        pb.setJointMotorControlArray(
+            self.body.body_id, self.body.joint_indices, pb.POSITION_CONTROL,
+            targetPositions=q.tolist(), targetVelocities=[0.0] * len(q),
+            positionGains=[1.0] * len(q), velocityGains=[1.0] * len(q),
+            forces=self.robot.effort_max.tolist(), physicsClientId=self.client)
+
+    def _run_stage(self, seg: Segment) -> StageRecord:
+        return self._run(seg)[0]
+
+    def _run(self, seg: Segment, stop_on_contact: bool = False
+             ) -> tuple[StageRecord, tuple[float, int] | None]:
+        """Step the simulator along a segment: (its record, None). With stop_on_contact it stops
+        at the cup's first contact and returns (record, (time in the segment, body touched))."""
+        record = StageRecord(seg.name, 0.0, None, 0.0)
+        n = max(int(math.ceil(seg.duration / self.dt - 1e-9)), 1)
+        hit = None
+        for k in range(1, n + 1):
+            t = min(k * self.dt, seg.duration)
+            q = seg.state(t)[0]
+            self._hold(q)
+            pb.stepSimulation(physicsClientId=self.client)
+            record.duration_s += self.dt
+            event = self.gripper.step()
+            if event is not None:
+                record.events.append(event)
+            planned = self.robot.fk(q)[:3, 3]
+            err = float(np.linalg.norm(self.tip_position() - planned)) * 1e3
+            record.tracking_max_mm = max(record.tracking_max_mm, err)
+            if stop_on_contact:
+                touching = self.gripper.contacts()
+                if touching:
+                    hit = (t, touching[0][0])
+                    break
+        record.held = self.gripper.grasped
+        return record, hit
+
+    def _body_heights(self) -> dict[int, float]:
+        """Base heights of the dynamic bodies of the client (not the arm)."""
+        out = {}
+        for i in range(pb.getNumBodies(physicsClientId=self.client)):
+            b = pb.getBodyUniqueId(i, physicsClientId=self.client)
+            if b == self.body.body_id or pb.getDynamicsInfo(b, -1,
+                                                            physicsClientId=self.client)[0] <= 0:
+                continue
+            out[b] = pb.getBasePositionAndOrientation(b, physicsClientId=self.client)[0][2]
+        return out
+
+
+def _merge(total: StageRecord, part: StageRecord) -> None:
+    total.duration_s += part.duration_s
+    total.tracking_max_mm = max(total.tracking_max_mm, part.tracking_max_mm)
+    total.events.extend(part.events)
+    total.held = part.held
+
+
+def _static_bodies(client: int) -> list[int]:
+    ids = []
+    for i in range(pb.getNumBodies(physicsClientId=client)):
+        b = pb.getBodyUniqueId(i, physicsClientId=client)
+        if (pb.getNumJoints(b, physicsClientId=client) == 0
+                and pb.getDynamicsInfo(b, -1, physicsClientId=client)[0] <= 0.0):
+            ids.append(b)
+    return ids
+
+
+def _vector(v, name: str) -> np.ndarray:
+    try:
+        v = np.asarray(v, dtype=float)
+    except (TypeError, ValueError):
+        raise ValueError(f"{name} must be 3 numbers (x, y, z in m)") from None
+    if v.shape != (3,):
+        raise ValueError(f"{name} must be 3 numbers (x, y, z in m), got shape {v.shape}")
+    if not np.all(np.isfinite(v)):
+        raise ValueError(f"{name} has NaN or infinite entries: {v.tolist()}")
+    return v
+
+
+def _pose(position: np.ndarray, axis: np.ndarray) -> np.ndarray:
+    """A pose at `position` whose z axis is `axis` (the yaw about it arbitrary)."""
+    z = axis / np.linalg.norm(axis)
+    ref = np.array([1.0, 0.0, 0.0]) if abs(z[0]) < 0.9 else np.array([0.0, 1.0, 0.0])
+    x = ref - (ref @ z) * z
+    x /= np.linalg.norm(x)
+    T = np.eye(4)
+    T[:3, 0], T[:3, 1], T[:3, 2], T[:3, 3] = x, np.cross(z, x), z, position
+    return T

@@ -1,0 +1,143 @@
+"""Inverse kinematics of one frame of a Pinocchio model by damped least squares.
+
+Each attempt runs Newton steps `dq = Jᵀ (J Jᵀ + λ I)⁻¹ e` with λ growing with the squared error
+(Levenberg-Marquardt style damping: well-conditioned far from the goal, quadratic convergence near
+it). Joint limits are an active set: a joint whose step would cross its limit is stopped at the
+limit and the step is solved again with the remaining joints. When an attempt stalls, the solver
+restarts from the next seed. With `free_yaw` the rotation about the frame's z axis is left free:
+the task has five rows (position and the two tilt components of the rotation error).
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import eigenpy
+import numpy as np
+import pinocchio as pin
+
+_LWA = pin.LOCAL_WORLD_ALIGNED
+
+
+@dataclass(frozen=True)
+class IkSettings:
+    accept_position_m: float = 1e-3  # a solution is returned only within these
+    accept_angle_rad: float = float(np.deg2rad(1.0))
+    converge_position_m: float = 1e-6  # iterate until this close (far inside the acceptance)
+    converge_angle_rad: float = 1e-5
+    iterations_per_attempt: int = 30
+    max_attempts: int = 40  # the first from q_init, the rest from restart seeds
+    damping: float = 1e-3  # λ = damping · |e|² + damping_floor
+    damping_floor: float = 1e-9
+    max_step_rad: float = 0.5  # the largest joint change of one Newton step
+    stall_window: int = 4  # an attempt stops when its squared error fell less than
+    stall_ratio: float = 0.5  # this factor over the last stall_window iterations
+    restart_q7_step_rad: float = 0.4  # the closed-form restarts sweep q7 on this grid first,
+    restart_q7_min_step_rad: float = 0.05  # then on finer ones down to this step
+    max_closed_form_candidates: int = 200  # closed-form solutions tried (each checked)
+    local_radius_m: float = 0.05  # a target this close to the start is tracked by Newton
+    local_angle_rad: float = 0.5  # steps from the start before any global search
+
+
+def yaw_about_z(R_from: np.ndarray, R_to: np.ndarray) -> float:
+    """The angle ψ for which R_from · Rz(ψ) is closest to R_to (the best rotation about R_from's
+    own z axis)."""
+    A = R_from.T @ R_to
+    return float(np.arctan2(A[1, 0] - A[0, 1], A[0, 0] + A[1, 1]))
+
+
+def rot_z(psi: float) -> np.ndarray:
+    c, s = np.cos(psi), np.sin(psi)
+    return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+
+
+class DlsSolver:
+    """Damped-least-squares IK of `frame_id` (poses in the model's base frame)."""
+
+    def __init__(self, model: pin.Model, frame_id: int, settings: IkSettings | None = None):
+        self.model = model
+        self.data = model.createData()
+        self.frame_id = frame_id
+        self.settings = settings or IkSettings()
+        self.q_min = model.lowerPositionLimit.copy()
+        self.q_max = model.upperPositionLimit.copy()
+
+    # One attempt ----------------------------------------------------------------------------
+    def attempt(self, q: np.ndarray, p_t: np.ndarray, R_t: np.ndarray, free_yaw: bool,
+                iterations: int) -> tuple[np.ndarray, bool, int]:
+        """Newton steps from q. Returns (q, converged, iterations used)."""
+        s = self.settings
+        model, data, fid = self.model, self.data, self.frame_id
+        lo, hi = self.q_min, self.q_max
+        tol_p2, tol_r2 = s.converge_position_m ** 2, s.converge_angle_rad ** 2
+        rows = 5 if free_yaw else 6
+        max_step2 = s.max_step_rad ** 2
+        e = np.empty(rows)
+        history: list[float] = []
+        for it in range(iterations):
+            J6 = pin.computeFrameJacobian(model, data, q, fid, _LWA)
+            M = data.oMf[fid]
+            R = M.rotation
+            e[:3] = p_t - M.translation
+            if free_yaw:
+                # tilt error: the rotation taking the current z axis onto the target's, expressed
+                # in the current x and y axes (the yaw row is dropped).
+                z, z_t = R[:, 2], R_t[:, 2]
+                axis = np.cross(z, z_t)
+                sin_a = np.sqrt(axis @ axis)
+                angle = np.arctan2(sin_a, z @ z_t)
+                w = axis * (angle / sin_a) if sin_a > 1e-12 else (
+                    np.zeros(3) if angle < 1.0 else R[:, 0] * angle)
+                B = R[:, :2]
+                e[3:] = B.T @ w
+                J = np.vstack((J6[:3], B.T @ J6[3:]))
+            else:
+                e[3:] = R @ pin.log3(R.T @ R_t)
+                J = J6
+            e2 = e @ e
+            if e2 < tol_p2:
+                ep2 = e[:3] @ e[:3]
+                if ep2 < tol_p2 and e2 - ep2 < tol_r2:
+                    return q, True, it
+            # a stalled attempt (a joint limit, a singularity, a local minimum): give up early
+            history.append(e2)
+            if it >= s.stall_window and e2 > s.stall_ratio * history[it - s.stall_window]:
+                return q, False, it
+            lam = s.damping * e2 + s.damping_floor
+            A = J @ J.T
+            A.flat[:: rows + 1] += lam
+            dq = J.T @ eigenpy.LLT(A).solve(e)
+            q_new = q + dq
+            out = (q_new < lo) | (q_new > hi)
+            if out.any():
+                # active set: pin the joints at their limits, solve again with the others
+                q_lim = np.minimum(np.maximum(q_new, lo), hi)
+                step_out = q_lim[out] - q[out]
+                Jf = J.copy()
+                Jf[:, out] = 0.0
+                A = Jf @ Jf.T
+                A.flat[:: rows + 1] += lam
+                dq = Jf.T @ eigenpy.LLT(A).solve(e - J[:, out] @ step_out)
+                dq[out] = step_out
+            n2 = dq @ dq
+            if n2 > max_step2:
+                dq *= np.sqrt(max_step2 / n2)
+            q = np.minimum(np.maximum(q + dq, lo), hi)
+        return q, False, iterations
+
+    # Errors of a candidate --------------------------------------------------------------------
+    def errors(self, q: np.ndarray, p_t: np.ndarray, R_t: np.ndarray, free_yaw: bool
+               ) -> tuple[float, float]:
+        """(position error m, angle error rad) of q; with free_yaw the angle between z axes."""
+        pin.framesForwardKinematics(self.model, self.data, q)
+        M = self.data.oMf[self.frame_id]
+        dp = float(np.linalg.norm(p_t - M.translation))
+        if free_yaw:
+            c = float(np.clip(M.rotation[:, 2] @ R_t[:, 2], -1.0, 1.0))
+            return dp, float(np.arccos(c))
+        return dp, float(np.linalg.norm(pin.log3(M.rotation.T @ R_t)))
+
+    def acceptable(self, q: np.ndarray, p_t: np.ndarray, R_t: np.ndarray, free_yaw: bool) -> bool:
+        if np.any(q < self.q_min) or np.any(q > self.q_max):
+            return False
+        dp, da = self.errors(q, p_t, R_t, free_yaw)
+        return dp <= self.settings.accept_position_m and da <= self.settings.accept_angle_rad

@@ -1,0 +1,237 @@
+"""The Panda with its suction tool: kinematics (Pinocchio) and the body it becomes in pybullet, both
+from the one description of `motion.description`.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+import pinocchio as pin
+import pybullet as pb
+
+from motion import description
+from motion.closed_form import PandaClosedForm, PandaGeometry
+from motion.collision import CollisionChecker, Obstacle
+from motion.ik import DlsSolver, IkSettings
+
+# Franka Emika, "Panda: robot and interface specifications" (limits of joint space). Position and
+# velocity limits are read from the URDF, which carries the same numbers.
+PANDA_ACCELERATION_LIMITS = np.array([15.0, 7.5, 10.0, 12.5, 15.0, 20.0, 20.0])  # rad/s²
+PANDA_JERK_LIMITS = np.array([7500.0, 3750.0, 5000.0, 6250.0, 7500.0, 10000.0, 10000.0])  # rad/s³
+
+# Home and observation pose: the tool points down above the table's near edge, well behind the
+# camera's view of the source bin (the camera at (0.5, 0, 0.95) sees x ≥ 0.35 at the arm's height).
+HOME_Q = np.array([0.0, -0.95, 0.0, -2.65, 0.0, 1.70, math.pi / 4])
+
+
+_LAST_ROW = np.array([0.0, 0.0, 0.0, 1.0])
+_I3 = np.eye(3)
+
+
+def check_pose(T, name: str = "target") -> np.ndarray:
+    """T as a 4×4 float array; ValueError naming the problem when it is not a rigid transform."""
+    try:
+        T = np.asarray(T, dtype=float)
+    except (TypeError, ValueError) as err:
+        raise ValueError(f"{name} must be a 4×4 homogeneous transform: {err}") from None
+    if T.shape != (4, 4):
+        raise ValueError(f"{name} must be a 4×4 homogeneous transform, got shape {T.shape}")
+    if not np.all(np.isfinite(T)):
+        raise ValueError(f"{name} has NaN or infinite entries")
+    if np.abs(T[3] - _LAST_ROW).max() > 1e-9:
+        raise ValueError(f"{name}'s last row must be (0, 0, 0, 1), got {T[3].tolist()}")
+    R = T[:3, :3]
+    if np.abs(R.T @ R - _I3).max() > 1e-6 or np.linalg.det(R) < 0:
+        raise ValueError(f"{name}'s upper-left 3×3 block is not a rotation matrix")
+    return T
+
+
+@dataclass
+class RobotBody:
+    """The arm as a pybullet body: ids of the joints and links that motion uses."""
+
+    client: int
+    body_id: int
+    joint_indices: list[int]  # pybullet indices of panda_joint1..7
+    tip_link: int
+    cup_link: int
+    tube_link: int
+
+
+class Robot:
+    """Kinematics of the Panda with the suction tool, in the world frame.
+
+    `obstacles` (static shapes, world frame) make `ik` reject solutions whose arm touches them.
+    """
+
+    def __init__(self, base_pose: np.ndarray | None = None,
+                 obstacles: list[Obstacle] | None = None,
+                 ik_settings: IkSettings | None = None):
+        self.urdf_text = description.compose_urdf()
+        self.urdf_path = description.urdf_file(self.urdf_text)
+        model, geometry = pin.buildModelsFromUrdf(
+            str(self.urdf_path), geometry_types=[pin.GeometryType.COLLISION])
+        self.model = model
+        self.data = model.createData()
+        self.nq = model.nq
+        self.tip_frame = model.getFrameId(description.TIP_LINK)
+        self.q_min = model.lowerPositionLimit.copy()
+        self.q_max = model.upperPositionLimit.copy()
+        self.v_max = model.velocityLimit.copy()  # rad/s
+        self.a_max = PANDA_ACCELERATION_LIMITS.copy()
+        self.j_max = PANDA_JERK_LIMITS.copy()
+        self.effort_max = model.effortLimit.copy()  # N·m
+        self.home = HOME_Q.copy()
+        self.base_pose = np.eye(4) if base_pose is None else check_pose(base_pose, "base_pose")
+        self._base_inv = np.linalg.inv(self.base_pose)
+        self.dls = DlsSolver(model, self.tip_frame, ik_settings)
+        self.closed_form = PandaClosedForm(PandaGeometry.from_model(model, self.tip_frame),
+                                           self.q_min, self.q_max)
+        self.collision = CollisionChecker(model, geometry, obstacles or [], self.base_pose)
+        # fixed pseudo-random restart seeds: the same target always gives the same answer
+        rng = np.random.default_rng(0)
+        self._restart_seeds = [self.q_min + (self.q_max - self.q_min) * rng.random(self.nq)
+                               for _ in range(self.dls.settings.max_attempts)]
+
+    # Kinematics -------------------------------------------------------------------------------
+    def _check_q(self, q) -> np.ndarray:
+        q = np.asarray(q, dtype=float)
+        if q.shape != (self.nq,):
+            raise ValueError(f"a joint vector has {self.nq} entries, got shape {q.shape}")
+        if not np.all(np.isfinite(q)):
+            raise ValueError("joint vector has NaN or infinite entries")
+        return q
+
+    def fk(self, q) -> np.ndarray:
+        """4×4 world pose of the tool tip (on the cup's axis at its face, z = approach)."""
+        q = self._check_q(q)
+        pin.framesForwardKinematics(self.model, self.data, q)
+        return self.base_pose @ self.data.oMf[self.tip_frame].homogeneous
+
+    def within_limits(self, q) -> bool:
+        q = np.asarray(q, dtype=float)
+        return bool(np.all(q >= self.q_min) and np.all(q <= self.q_max))
+
+    def in_collision(self, q) -> bool:
+        """Does the arm at q touch the table or a container (the obstacles given)?"""
+        return self.collision.in_collision(self._check_q(q))
+
+    def clearance(self, q) -> float:
+        """Distance (m) from the arm to the nearest obstacle (negative: penetration)."""
+        return self.collision.min_distance(self._check_q(q))
+
+    # Inverse kinematics -------------------------------------------------------------------------
+    def ik(self, target, q_init=None, free_yaw: bool = False,
+           check_collision: bool = True) -> np.ndarray | None:
+        """Joint vector putting the tool tip at `target` (4×4, world), or None.
+
+        A solution is returned only when it is within 1 mm and 1° of the target (with free_yaw the
+        angle is that between the tool axes: the rotation about the suction axis is free), inside
+        the joint limits and, with check_collision, clear of the obstacles. A target near
+        fk(q_init) (q_init: home when None) is first tracked by Newton steps from q_init; the
+        search is global: the Panda's closed-form solutions over a sweep of q7 (nearest to q_init
+        first), each polished by Newton steps on Pinocchio's kinematics; Newton restarts from
+        fixed seeds cover the poses where the closed form degenerates.
+        """
+        T = self._base_inv @ check_pose(target)
+        q0 = self.home if q_init is None else self._check_q(q_init)
+        q0 = np.minimum(np.maximum(q0, self.q_min), self.q_max)
+        p_t, R_t = T[:3, 3].copy(), T[:3, :3].copy()
+        collide = check_collision and self.collision.n_obstacles > 0
+        s = self.dls.settings
+
+        def accept(q):
+            return self.dls.acceptable(q, p_t, R_t, free_yaw) and not (
+                collide and self.collision.in_collision(q))
+
+        tried_local = False
+        if self._near(q0, p_t, R_t, free_yaw):
+            # a target close to where the arm is (a point of a path): Newton steps from there
+            tried_local = True
+            q, converged, _ = self.dls.attempt(q0.copy(), p_t, R_t, free_yaw,
+                                               s.iterations_per_attempt)
+            if converged and accept(q):
+                return q
+        for k, q in enumerate(self._closed_form_candidates(T, q0, free_yaw)):
+            if k >= s.max_closed_form_candidates:
+                break
+            # the closed form is exact up to rounding; Newton steps on Pinocchio's kinematics
+            # polish it and the acceptance test confirms it
+            q, _, _ = self.dls.attempt(q, p_t, R_t, free_yaw, 3)
+            if accept(q):
+                return q
+        # degenerate poses the closed form cannot handle: Newton steps from q0, then from seeds
+        seeds = ([] if tried_local else [q0]) + list(self._restart_seeds)
+        for seed in seeds[: s.max_attempts]:
+            q, converged, _ = self.dls.attempt(seed.copy(), p_t, R_t, free_yaw,
+                                               s.iterations_per_attempt)
+            if converged and accept(q):
+                return q
+        return None
+
+    def _near(self, q0: np.ndarray, p_t: np.ndarray, R_t: np.ndarray, free_yaw: bool) -> bool:
+        dp, da = self.dls.errors(q0, p_t, R_t, free_yaw)
+        s = self.dls.settings
+        return dp <= s.local_radius_m and da <= s.local_angle_rad
+
+    def _closed_form_candidates(self, T: np.ndarray, q0: np.ndarray, free_yaw: bool):
+        """Solutions of the closed form over a coarse-to-fine sweep of q7 starting at q0's, those
+        nearest to q0 first within each q7. With free_yaw a rotation of the target about the tool
+        axis is a shift of q7: the sweep covers the full turn, and q7 is then set to q0's."""
+        T7 = self.closed_form.split(self.closed_form.frame7(T))
+        lo7, hi7 = float(self.q_min[6]), float(self.q_max[6])
+        weights = 1.0 / (self.q_max - self.q_min)
+        for q7 in q7_sweep(float(q0[6]), lo7, hi7, free_yaw, self.dls.settings):
+            sols = self.closed_form.solve(T7, q7, check_q7=not free_yaw)
+            if free_yaw:
+                for sol in sols:
+                    sol[6] = float(q0[6])
+            sols.sort(key=lambda sol: float(np.sum(((np.asarray(sol) - q0) * weights) ** 2)))
+            for sol in sols:
+                yield np.asarray(sol)
+
+    # Simulation ---------------------------------------------------------------------------------
+    def load_into(self, client: int, q=None) -> RobotBody:
+        """Load the arm into a pybullet client at its base pose, joints at q (home when None)."""
+        q = self.home if q is None else self._check_q(q)
+        pos = self.base_pose[:3, 3].tolist()
+        orn = quaternion_xyzw(self.base_pose[:3, :3])
+        body = pb.loadURDF(str(self.urdf_path), pos, orn, useFixedBase=True,
+                           flags=pb.URDF_USE_INERTIA_FROM_FILE, physicsClientId=client)
+        names = {pb.getJointInfo(body, j, physicsClientId=client)[1].decode(): j
+                 for j in range(pb.getNumJoints(body, physicsClientId=client))}
+        links = {pb.getJointInfo(body, j, physicsClientId=client)[12].decode(): j
+                 for j in range(pb.getNumJoints(body, physicsClientId=client))}
+        joints = [names[n] for n in description.ARM_JOINTS]
+        for j, qj in zip(joints, q):
+            pb.resetJointState(body, j, float(qj), 0.0, physicsClientId=client)
+        return RobotBody(client, body, joints, links[description.TIP_LINK],
+                         links[description.CUP_LINK], links[description.TUBE_LINK])
+
+
+def q7_sweep(start: float, lo: float, hi: float, full_turn: bool, settings: IkSettings):
+    """Values of q7 to try: a coarse grid around `start`, then the midpoints of the grid, halving
+    the step down to settings.restart_q7_min_step_rad. Within [lo, hi], or over the whole turn
+    (wrapped to [-π, π)) when full_turn."""
+    span = 2.0 * math.pi if full_turn else hi - lo
+    step = settings.restart_q7_step_rad
+    passes = [(step, 0.0)]
+    while step / 2.0 >= settings.restart_q7_min_step_rad - 1e-12:
+        passes.append((step, 0.5))
+        step /= 2.0
+    for step, shift in passes:
+        n = int(span / step) + 1
+        for off in sorted(((k + shift) * step for k in range(-n - 1, n + 1)), key=abs):
+            q7 = start + off
+            if full_turn:
+                if abs(off) <= math.pi:
+                    yield (q7 + math.pi) % (2.0 * math.pi) - math.pi
+            elif lo <= q7 <= hi:
+                yield q7
+
+
+def quaternion_xyzw(R: np.ndarray) -> list[float]:
+    """pybullet's (x, y, z, w) quaternion of a rotation matrix."""
+    q = pin.Quaternion(np.asarray(R, dtype=float))
+    return [q.x, q.y, q.z, q.w]

@@ -1,0 +1,270 @@
+"""Time-optimal, jerk-limited trajectories with ruckig: joint-space segments between two states and
+Cartesian straight lines of the tool tip.
+
+A joint segment is one ruckig state-to-state trajectory of the seven joints. A Cartesian line is
+first a geometric path: the line is sampled every few millimetres, each sample is solved by IK
+from the previous one (so the arm stays on one branch), and each joint is fitted by a Chebyshev
+polynomial in the arc length s (checked against the line to a few hundredths of a millimetre).
+The line is then timed by a one-dimensional ruckig profile s(t) whose limits are derived from the
+joint limits through the chain rule:
+
+    q̇ = q'(s) ṡ,   q̈ = q''(s) ṡ² + q'(s) s̈,   q⃛ = q'''(s) ṡ³ + 3 q''(s) ṡ s̈ + q'(s) s⃛,
+
+with the maxima of |q'|, |q''| and |q'''| along the line, so every joint stays within its velocity,
+acceleration and jerk limits.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.polynomial import chebyshev as cheb
+from ruckig import ControlInterface, InputParameter, Result, Ruckig, Trajectory
+
+from motion.robot import Robot
+
+
+class PlanningError(RuntimeError):
+    """A segment could not be planned (unreachable, colliding or a ruckig failure)."""
+
+
+@dataclass(frozen=True)
+class JointLimits:
+    velocity: np.ndarray  # rad/s
+    acceleration: np.ndarray  # rad/s²
+    jerk: np.ndarray  # rad/s³
+
+    @classmethod
+    def of(cls, robot: Robot, speed: float = 1.0) -> "JointLimits":
+        """The Panda's published limits times `speed` (velocity), speed² (acceleration) and
+        speed³ (jerk): the same paths, slowed down uniformly in time."""
+        if not 0.0 < speed <= 1.0:
+            raise ValueError(f"speed factor must be in (0, 1], got {speed}")
+        return cls(robot.v_max * speed, robot.a_max * speed ** 2, robot.j_max * speed ** 3)
+
+
+@dataclass(frozen=True)
+class CartesianLimits:
+    """Limits of the tool tip's speed along a straight line."""
+
+    velocity: float = 0.4  # m/s
+    acceleration: float = 2.0  # m/s²
+    jerk: float = 40.0  # m/s³
+
+    def scaled(self, speed: float) -> "CartesianLimits":
+        return CartesianLimits(self.velocity * speed, self.acceleration * speed ** 2,
+                               self.jerk * speed ** 3)
+
+
+class Segment:
+    """A timed motion: `state(t)` gives (q, q̇, q̈) for 0 ≤ t ≤ duration (clamped outside)."""
+
+    name: str
+    duration: float
+
+    def state(self, t: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        raise NotImplementedError
+
+    def sample(self, dt: float) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """(t, q, q̇, q̈) every dt, both ends included."""
+        n = max(int(np.ceil(self.duration / dt)), 1)
+        ts = np.linspace(0.0, self.duration, n + 1)
+        states = [self.state(t) for t in ts]
+        return (ts, np.array([s[0] for s in states]), np.array([s[1] for s in states]),
+                np.array([s[2] for s in states]))
+
+    @property
+    def end(self) -> np.ndarray:
+        return self.state(self.duration)[0]
+
+
+class JointSegment(Segment):
+    """A ruckig trajectory of all joints from one state to another."""
+
+    def __init__(self, name: str, trajectory: Trajectory):
+        self.name = name
+        self.trajectory = trajectory
+        self.duration = float(trajectory.duration)
+
+    @classmethod
+    def plan(cls, name: str, q_from, q_to, limits: JointLimits, robot: Robot,
+             v_from=None, v_to=None, a_from=None) -> "JointSegment":
+        n = len(q_from)
+        inp = InputParameter(n)
+        inp.current_position = np.asarray(q_from, dtype=float).tolist()
+        inp.current_velocity = (np.zeros(n) if v_from is None else np.asarray(v_from)).tolist()
+        inp.current_acceleration = (np.zeros(n) if a_from is None else np.asarray(a_from)).tolist()
+        inp.target_position = np.asarray(q_to, dtype=float).tolist()
+        inp.target_velocity = (np.zeros(n) if v_to is None else np.asarray(v_to)).tolist()
+        inp.target_acceleration = [0.0] * n
+        inp.max_velocity = limits.velocity.tolist()
+        inp.max_acceleration = limits.acceleration.tolist()
+        inp.max_jerk = limits.jerk.tolist()
+        inp.min_position = robot.q_min.tolist()
+        inp.max_position = robot.q_max.tolist()
+        traj = Trajectory(n)
+        result = Ruckig(n).calculate(inp, traj)
+        if result not in (Result.Working, Result.Finished):
+            raise PlanningError(f"{name}: ruckig could not plan the joint segment ({result})")
+        return cls(name, traj)
+
+    def state(self, t: float):
+        p, v, a = self.trajectory.at_time(min(max(t, 0.0), self.duration))
+        return np.asarray(p), np.asarray(v), np.asarray(a)
+
+
+class Line:
+    """The joint path of a straight line of the tool tip at constant orientation, as Chebyshev
+    polynomials of the arc length s ∈ [0, length] (m)."""
+
+    def __init__(self, robot: Robot, q_start: np.ndarray, p_end: np.ndarray,
+                 spacing: float = 0.005, tolerance: float = 5e-5, max_degree: int = 15,
+                 collision_free_length: float | None = None):
+        """`collision_free_length`: the first metres of the line whose IK must be clear of the
+        obstacles (all of it when None); beyond, the cup is meant to touch something."""
+        T0 = robot.fk(q_start)
+        self.start_pose = T0
+        self.p0 = T0[:3, 3].copy()
+        self.p1 = np.asarray(p_end, dtype=float).copy()
+        delta = self.p1 - self.p0
+        self.length = float(np.linalg.norm(delta))
+        if self.length < 1e-4:
+            raise PlanningError(f"line: {self.length * 1e3:.3f} mm is too short to be a line")
+        self.direction = delta / self.length if self.length > 0 else np.zeros(3)
+        n = max(int(np.ceil(self.length / spacing)), 2)
+        s = np.linspace(0.0, self.length, n + 1)
+        qs = [np.asarray(q_start, dtype=float)]
+        for si in s[1:]:
+            T = T0.copy()
+            T[:3, 3] = self.p0 + self.direction * si
+            check = collision_free_length is None or si <= collision_free_length + 1e-9
+            q = robot.ik(T, qs[-1], check_collision=check)
+            if q is None:
+                raise PlanningError(f"line: no collision-free IK at {si:.3f} m of "
+                                    f"{self.length:.3f} m (tip at {np.round(T[:3, 3], 3)})")
+            if np.abs(q - qs[-1]).max() > 0.2:
+                raise PlanningError(f"line: the arm would jump between IK branches at {si:.3f} m")
+            qs.append(q)
+        qs = np.array(qs)
+        x = self._x(s)
+        dense = np.linspace(-1.0, 1.0, 4 * n + 1)
+        for degree in range(3, min(max_degree, n) + 1):
+            coef = cheb.chebfit(x, qs, degree)
+            q_dense = cheb.chebval(dense, coef).T
+            if (np.any(q_dense < robot.q_min) or np.any(q_dense > robot.q_max)):
+                continue
+            expected = self.p0 + np.outer((dense + 1.0) / 2.0 * self.length, self.direction)
+            err = max(np.linalg.norm(robot.fk(q)[:3, 3] - p) for q, p in zip(q_dense, expected))
+            if err <= tolerance:
+                break
+        else:
+            raise PlanningError(f"line: no polynomial of degree ≤ {max_degree} follows the line "
+                                f"within {tolerance * 1e3:.2f} mm")
+        self.degree = degree
+        self.fit_error = float(err)
+        self.coef = coef  # (degree + 1) × nq, in x = 2 s / length − 1
+        scale = 2.0 / self.length
+        self.d1 = cheb.chebder(coef, 1) * scale
+        self.d2 = cheb.chebder(coef, 2) * scale ** 2
+        self.d3 = cheb.chebder(coef, 3) * scale ** 3 if degree >= 3 else np.zeros((1, robot.nq))
+        self.bound1 = np.abs(cheb.chebval(dense, self.d1)).max(axis=1)
+        self.bound2 = np.abs(cheb.chebval(dense, self.d2)).max(axis=1)
+        self.bound3 = np.abs(cheb.chebval(dense, self.d3)).max(axis=1)
+        self.q_samples = qs
+        self.s_samples = s
+
+    def _x(self, s):
+        return 2.0 * np.asarray(s) / self.length - 1.0
+
+    def q(self, s: float) -> np.ndarray:
+        return cheb.chebval(self._x(s), self.coef)
+
+    def derivatives(self, s: float) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        x = self._x(s)
+        return (cheb.chebval(x, self.coef), cheb.chebval(x, self.d1), cheb.chebval(x, self.d2),
+                cheb.chebval(x, self.d3))
+
+    def point(self, s: float) -> np.ndarray:
+        return self.p0 + self.direction * s
+
+    def s_limits(self, joint: JointLimits, cart: CartesianLimits) -> tuple[float, float, float]:
+        """(ṡ, s̈, s⃛) maxima that keep every joint within `joint` and the tip within `cart`."""
+        D1 = np.maximum(self.bound1, 1e-9)
+        D2, D3 = self.bound2, self.bound3
+        v = min(cart.velocity, float(np.min(joint.velocity / D1)))
+        for _ in range(30):
+            a = min(cart.acceleration, float(np.min((joint.acceleration - D2 * v * v) / D1)))
+            if a > 0:
+                j = min(cart.jerk, float(np.min((joint.jerk - D3 * v ** 3 - 3 * D2 * v * a) / D1)))
+                if j > 0:
+                    return v, a, j
+            v *= 0.7
+        raise PlanningError("line: the joint limits leave no speed along the line")
+
+
+class LineSegment(Segment):
+    """A Line travelled from s_from to s_to by a ruckig profile of s."""
+
+    def __init__(self, name: str, line: Line, trajectory: Trajectory):
+        self.name = name
+        self.line = line
+        self.trajectory = trajectory
+        self.duration = float(trajectory.duration)
+
+    @classmethod
+    def plan(cls, name: str, line: Line, s_from: float, s_to: float,
+             limits: tuple[float, float, float], v_from: float = 0.0, v_to: float = 0.0,
+             a_from: float = 0.0) -> "LineSegment":
+        inp = InputParameter(1)
+        inp.current_position, inp.current_velocity = [s_from], [v_from]
+        inp.current_acceleration = [a_from]
+        inp.target_position, inp.target_velocity, inp.target_acceleration = [s_to], [v_to], [0.0]
+        inp.max_velocity, inp.max_acceleration, inp.max_jerk = ([limits[0]], [limits[1]],
+                                                                [limits[2]])
+        traj = Trajectory(1)
+        result = Ruckig(1).calculate(inp, traj)
+        if result not in (Result.Working, Result.Finished):
+            raise PlanningError(f"{name}: ruckig could not time the line ({result})")
+        return cls(name, line, traj)
+
+    @classmethod
+    def stop(cls, name: str, line: Line, s: float, v: float, a: float,
+             limits: tuple[float, float, float]) -> "LineSegment":
+        """Brake to rest from the state (s, ṡ, s̈) as fast as the limits allow."""
+        inp = InputParameter(1)
+        inp.control_interface = ControlInterface.Velocity
+        inp.current_position, inp.current_velocity, inp.current_acceleration = [s], [v], [a]
+        inp.target_velocity, inp.target_acceleration = [0.0], [0.0]
+        inp.max_velocity, inp.max_acceleration, inp.max_jerk = ([max(limits[0], abs(v))],
+                                                                [limits[1]], [limits[2]])
+        traj = Trajectory(1)
+        result = Ruckig(1).calculate(inp, traj)
+        if result not in (Result.Working, Result.Finished):
+            raise PlanningError(f"{name}: ruckig could not brake ({result})")
+        return cls(name, line, traj)
+
+    def s_state(self, t: float) -> tuple[float, float, float]:
+        p, v, a = self.trajectory.at_time(min(max(t, 0.0), self.duration))
+        return p[0], v[0], a[0]
+
+    def state(self, t: float):
+        s, sd, sdd = self.s_state(t)
+        s = min(max(s, 0.0), self.line.length)
+        q, d1, d2, _ = self.line.derivatives(s)
+        return q, d1 * sd, d2 * sd * sd + d1 * sdd
+
+    def tip_target(self, t: float) -> np.ndarray:
+        return self.line.point(min(max(self.s_state(t)[0], 0.0), self.line.length))
+
+
+class HoldSegment(Segment):
+    """Standing still at q for a while (waiting for a seal, or for a released object to fall)."""
+
+    def __init__(self, name: str, q: np.ndarray, duration: float):
+        self.name = name
+        self.q = np.asarray(q, dtype=float).copy()
+        self.duration = float(duration)
+
+    def state(self, t: float):
+        z = np.zeros_like(self.q)
+        return self.q.copy(), z, z.copy()
