@@ -14,6 +14,7 @@ from typing import Any, Callable, Protocol, Sequence
 
 import numpy as np
 
+from perception.oracle import OracleSegmenter
 from perception.types import Instance, Segmenter
 from picker.filters import filter_instances
 from picker.occlusion import OcclusionGraph
@@ -22,6 +23,7 @@ from picker.outcomes import (SOURCE_BIN, AttemptFacts, Outcome, classify, contai
 from picker.report import pack_frame
 from picker.strategies import CARDBOARD_BOX, DESTINATION_BIN, Decision, decide
 from picker.suction_point import BinGeometry, SuctionPoint, find_suction_point
+from picker.trials import TrialConfig, UsageError, pile_pool, target_spec
 
 MAX_CANDIDATES = 6  # candidates of one decision tried for a suction point and a motion plan
 MAX_FAILURES_IN_A_ROW = 5  # an episode that fails this often in a row is stuck
@@ -205,3 +207,48 @@ def run_task(world, segmenter: Segmenter, arm: Arm, spec: TaskSpec,
                   picks_to_target=picks_to_target,
                   left_in_source=sum(1 for i in pile_ids if final.get(i) == SOURCE_BIN))
     return record
+
+
+# -- one episode of a trial run ---------------------------------------------------------------
+
+def make_segmenter(name: str) -> Segmenter:
+    if name == "oracle":
+        return OracleSegmenter()
+    if name == "learned":
+        try:
+            from perception.segmenter import LearnedSegmenter
+        except ImportError as err:
+            raise UsageError(f"--perception learned needs perception.segmenter.LearnedSegmenter, "
+                             f"which cannot be loaded ({err}); use --perception oracle") from None
+        return LearnedSegmenter()
+    raise UsageError(f"unknown perception {name!r}; valid: oracle, learned")
+
+
+def make_arm(world) -> Arm:
+    from picker.arm import MotionArm
+    return MotionArm(world)
+
+
+def run_episode(config: TrialConfig, index: int, seed: int, emit: Callable[[dict], None],
+                gui: bool = False) -> dict:
+    """One episode of a trial run: a fresh world, a pile from `seed`, the task loop."""
+    from scenes.world import World  # the simulator loads only where an episode runs
+
+    rng = np.random.default_rng(seed)
+    target = target_spec(config.target) if config.target else None
+    segmenter = make_segmenter(config.perception)
+    with World(gui=gui) as world:
+        pile = world.spawn_pile(rng, config.n_objects, object_ids=pile_pool(target),
+                                must_include=target.id if target else None)
+        record = {"objects": [o.spec.name for o in pile], "n_objects": len(pile),
+                  "target": target.name if target else None}
+        if target is not None and all(o.spec.id != target.id for o in pile):
+            return {**record, "status": "target_not_in_scene", "completed": False,
+                    "target_boxed": False, "attempts": 0,
+                    "detail": f"{target.name} is not in the scene: it fell out of the source bin "
+                              f"while the pile was dropped; try another --seed"}
+        arm = make_arm(world)
+        spec = TaskSpec(strategy=config.strategy, target_label=target.id if target else None,
+                        max_attempts=ATTEMPTS_PER_OBJECT * len(pile) + 2,
+                        keep_frames=index < FRAMES_OF_FIRST_EPISODES)
+        return {**record, **run_task(world, segmenter, arm, spec, emit)}

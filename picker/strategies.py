@@ -8,12 +8,14 @@ it costs a suction-point search, so the strategies ask it only of the objects wh
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Callable, Sequence
+from typing import TYPE_CHECKING, Callable, Sequence
 
 import numpy as np
 
-from perception.types import Instance
 from picker.occlusion import OcclusionGraph
+
+if TYPE_CHECKING:  # the type only: perception's module pulls in the simulator's camera
+    from perception.types import Instance
 
 DESTINATION_BIN = "destination_bin"
 CARDBOARD_BOX = "cardboard_box"

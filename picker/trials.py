@@ -26,8 +26,11 @@ from typing import Callable, Iterable
 import numpy as np
 
 from picker.outcomes import FAILURES, Outcome
+from picker.strategies import STRATEGIES
+from scenes.catalog import SUCTIONABLE_IDS, ObjectSpec, resolve
 
 TASKS = ("random", "target")
+DEFAULT_N_OBJECTS = 8  # objects per pile of the demo and the trials
 PERCEPTIONS = ("oracle", "learned")
 RUN_FILE, ATTEMPTS_FILE, EPISODES_FILE, SUMMARY_FILE = (
     "run.json", "attempts.jsonl", "episodes.jsonl", "summary.json")
@@ -48,12 +51,30 @@ class UsageError(ValueError):
     """Bad input from the command line: reported in one line, exit status 2."""
 
 
+def target_spec(name: str) -> ObjectSpec:
+    """The catalog object of a target name (or alias, any case); UsageError listing the valid
+    names otherwise."""
+    try:
+        return resolve(name)
+    except ValueError as err:
+        raise UsageError(str(err)) from None
+
+
+def pile_pool(target: ObjectSpec | None) -> list[int]:
+    """Catalog ids piles are drawn from: the objects a suction cup can hold, as in the paper's
+    trials, and the target whatever it is."""
+    ids = list(SUCTIONABLE_IDS)
+    if target is not None and target.id not in ids:
+        ids.append(target.id)
+    return ids
+
+
 @dataclass(frozen=True)
 class TrialConfig:
     task: str = "random"  # "random" or "target"
     episodes: int = 1
     seed: int = 0
-    n_objects: int = 8  # objects dropped into the source bin per episode
+    n_objects: int = DEFAULT_N_OBJECTS  # objects dropped into the source bin per episode
     strategy: str = "occlusion"
     perception: str = "oracle"
     target: str | None = None  # catalog name of the target (target task)
@@ -61,14 +82,21 @@ class TrialConfig:
     def __post_init__(self):
         if self.task not in TASKS:
             raise UsageError(f"unknown task {self.task!r}; valid: {', '.join(TASKS)}")
+        if self.strategy not in STRATEGIES:
+            raise UsageError(f"unknown strategy {self.strategy!r}; valid: {', '.join(STRATEGIES)}")
         if self.perception not in PERCEPTIONS:
             raise UsageError(f"unknown perception {self.perception!r}; valid: {', '.join(PERCEPTIONS)}")
         if self.episodes < 1:
             raise UsageError(f"--episodes must be at least 1, got {self.episodes}")
-        if self.n_objects < 1:
-            raise UsageError(f"--objects must be at least 1, got {self.n_objects}")
         if (self.task == "target") != (self.target is not None):
             raise UsageError("the target task needs --object NAME, and only it takes one")
+        target = target_spec(self.target) if self.target is not None else None
+        if target is not None:
+            object.__setattr__(self, "target", target.name)  # one spelling per object
+        pool = pile_pool(target)
+        if not 1 <= self.n_objects <= len(pool):
+            raise UsageError(f"--objects must lie in 1..{len(pool)} (the objects a suction cup "
+                             f"can hold), got {self.n_objects}")
 
     def differences(self, other: "TrialConfig") -> list[str]:
         """Fields, other than the number of episodes, in which two runs differ."""
@@ -185,33 +213,45 @@ class _RunFiles:
         self.episodes.close()
 
 
+def check_run_dir(config: TrialConfig, out: Path, resume: bool) -> None:
+    """Refuses a folder that holds another run, or a run to resume with other settings (reads
+    only; safe to call before anything starts)."""
+    run_file = out / RUN_FILE
+    has_data = any((out / name).exists() for name in (ATTEMPTS_FILE, EPISODES_FILE))
+    if not (run_file.exists() or has_data):
+        return
+    if not resume:
+        raise UsageError(f"{out} already holds a run: pass --resume to continue it, "
+                         "or choose another --out")
+    if not run_file.exists():
+        raise UsageError(f"{out} holds results but no {RUN_FILE}: cannot resume it")
+    try:
+        previous = TrialConfig(**json.loads(run_file.read_text())["config"])
+    except (ValueError, KeyError, TypeError) as err:
+        raise UsageError(f"{run_file} is not a run description ({err})") from None
+    diff = previous.differences(config)
+    if diff:
+        raise UsageError(f"{out} was run with other settings ({', '.join(diff)}): "
+                         "resume with the same ones, or choose another --out")
+
+
 def prepare_run(config: TrialConfig, out: Path, resume: bool) -> list[int]:
     """Checks the run folder, keeps the finished episodes of an earlier run (when resuming) and
     returns the indices still to run."""
+    check_run_dir(config, out, resume)
     out.mkdir(parents=True, exist_ok=True)
     run_file = out / RUN_FILE
-    has_data = any((out / name).exists() for name in (ATTEMPTS_FILE, EPISODES_FILE))
-    if run_file.exists() or has_data:
-        if not resume:
-            raise UsageError(f"{out} already holds a run: pass --resume to continue it, "
-                             "or choose another --out")
-        if not run_file.exists():
-            raise UsageError(f"{out} holds results but no {RUN_FILE}: cannot resume it")
-        previous = TrialConfig(**json.loads(run_file.read_text())["config"])
-        diff = previous.differences(config)
-        if diff:
-            raise UsageError(f"{out} was run with other settings ({', '.join(diff)}): "
-                             "resume with the same ones, or choose another --out")
     episodes = {}
     for rec in read_jsonl(out / EPISODES_FILE):
         episodes.setdefault(rec["episode"], rec)
-    done = {i for i in episodes if i < config.episodes}
+    done = set(episodes)  # all kept, even beyond a smaller --episodes: nothing is thrown away
     attempts = [a for a in read_jsonl(out / ATTEMPTS_FILE) if a["episode"] in done]
     # Rewrite both streams without the unfinished episodes' lines, atomically.
     _write_atomic(out / ATTEMPTS_FILE, "".join(json.dumps(a, sort_keys=True) + "\n" for a in attempts))
     _write_atomic(out / EPISODES_FILE, "".join(json.dumps(episodes[i], sort_keys=True) + "\n"
                                                for i in sorted(done)))
-    write_json(run_file, {"config": asdict(config)})
+    planned = max([config.episodes] + [i + 1 for i in done])
+    write_json(run_file, {"config": {**asdict(config), "episodes": planned}})
     return [i for i in range(config.episodes) if i not in done]
 
 

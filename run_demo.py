@@ -1,0 +1,195 @@
+"""The picking demo and its trial statistics.
+
+  python run_demo.py random [--seed S] [--objects N] [--perception oracle|learned]
+                            [--strategy occlusion|naive] [--gui] [--out DIR]
+  python run_demo.py target --object green_book [same options]
+  python run_demo.py stats --task random|target [--object NAME] --episodes K [--seed S]
+                           [--workers W] [--strategy occlusion,naive] [--out DIR] [--resume] [--json]
+
+`random` moves every object of a seeded pile from the source bin to the destination bin; `target`
+removes what hides the target into the destination bin, then puts the target into the cardboard
+box. Both print one line per attempt and a summary. `stats` runs headless trials into DIR
+(attempts.jsonl, episodes.jsonl, summary.json, report.md with figures); with several strategies,
+each gets DIR/<strategy>/ on the same seeds and DIR/report.md sets them side by side.
+Exit status: 0, or 2 for bad input (one line on stderr).
+"""
+from __future__ import annotations
+
+import argparse
+import functools
+import json
+import sys
+import tempfile
+from pathlib import Path
+
+# Only modules that do not load the simulator come first: bad input is refused in one line,
+# before pybullet prints its banner.
+from picker.trials import (DEFAULT_N_OBJECTS, TASKS, TrialConfig, UsageError, check_run_dir,
+                           run_trials)
+
+
+class _Parser(argparse.ArgumentParser):
+    def error(self, message: str) -> None:  # one line, exit 2
+        raise UsageError(f"{message} (see: python run_demo.py {self.prog.split()[-1]} --help)"
+                         if " " in self.prog else message)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = _Parser(prog="run_demo.py", description=__doc__.split("\n\n")[0])
+    sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser,
+                                metavar="{random,target,stats}")
+
+    def common(p, many_strategies=False):
+        p.add_argument("--seed", type=int, default=0, help="seed of the piles (default 0)")
+        p.add_argument("--objects", type=int, default=DEFAULT_N_OBJECTS,
+                       help=f"objects per pile (default {DEFAULT_N_OBJECTS})")
+        p.add_argument("--perception", default="oracle", help="oracle | learned (default oracle)")
+        p.add_argument("--strategy", default="occlusion",
+                       help="occlusion | naive" + (", or both: occlusion,naive" if many_strategies
+                                                   else "") + " (default occlusion)")
+        p.add_argument("--out", type=Path, default=None, help="folder for the records")
+
+    for name, text in (("random", "clear a pile into the destination bin"),
+                       ("target", "dig out one object and put it into the cardboard box")):
+        p = sub.add_parser(name, help=text)
+        if name == "target":
+            p.add_argument("--object", required=True, help="the target, e.g. green_book")
+        common(p)
+        p.add_argument("--gui", action="store_true", help="open the pybullet window")
+    p = sub.add_parser("stats", help="headless trials with statistics and a report")
+    p.add_argument("--task", required=True, help="random | target")
+    p.add_argument("--object", default=None, help="the target of the target task")
+    p.add_argument("--episodes", type=int, required=True)
+    p.add_argument("--workers", type=int, default=1, help="parallel processes (default 1)")
+    p.add_argument("--resume", action="store_true", help="continue an interrupted run in --out")
+    p.add_argument("--json", action="store_true", help="print the summary as JSON")
+    common(p, many_strategies=True)
+    return parser
+
+
+def _check_perception(name: str) -> None:
+    if name == "learned":
+        import importlib.util
+        if importlib.util.find_spec("perception.segmenter") is None:
+            raise UsageError("--perception learned needs perception.segmenter.LearnedSegmenter, "
+                             "which is not there; use --perception oracle")
+        from picker.episode import make_segmenter
+        make_segmenter(name)  # raises UsageError when no trained model is available
+
+
+def _print_attempt(rec: dict) -> None:
+    occ = rec.get("occluded_ratio")
+    print(f"  #{rec['attempt']:<2d} {str(rec.get('object')):28s} "
+          f"occluded {'  –  ' if occ is None else f'{100 * occ:4.1f}%'}  "
+          f"-> {rec.get('destination', ''):15s} {rec['outcome']:13s} "
+          f"plan {rec.get('plan_ms') or 0:6.1f} ms  motion {rec.get('motion_s', 0):5.2f} s"
+          + (f"  ({rec['detail']})" if rec["outcome"] != "success" and rec.get("detail") else ""),
+          flush=True)
+
+
+def _print_summary(s: dict) -> None:
+    def pct(v):
+        return "–" if v is None else f"{100 * v:.1f}%"
+
+    fails = ", ".join(f"{k} {v}" for k, v in s["failures"].items() if v) or "none"
+    print(f"{s['attempts']} attempts, {s['successes']} successes ({pct(s['success_rate'])}); "
+          f"failures: {fails}")
+    pph, plan = s["picks_per_hour"], s["mean_plan_ms"]
+    print(f"episodes completed {s['episodes_completed']}/{s['episodes']}; picks per hour "
+          f"{'–' if pph is None else f'{pph:.0f}'}; mean plan time "
+          f"{'–' if plan is None else f'{plan:.1f} ms'}")
+    if s["task"] == "target":
+        print(f"target in the box in {pct(s['target_success_rate'])} of episodes; mean picks to "
+              f"target {s['mean_picks_to_target']}, mean minimal obstacles {s['mean_min_obstacles']}")
+
+
+def demo(args) -> int:
+    config = TrialConfig(task=args.command, episodes=1, seed=args.seed, n_objects=args.objects,
+                         strategy=args.strategy, perception=args.perception,
+                         target=args.object if args.command == "target" else None)
+    _check_perception(args.perception)
+    from picker.episode import run_episode
+    target = config.target
+    if args.out:
+        check_run_dir(config, args.out, resume=False)
+    with tempfile.TemporaryDirectory() as tmp:
+        out = args.out or Path(tmp) / "run"
+        print(f"{args.command} picking, seed {args.seed}, {config.n_objects} objects, "
+              f"{args.strategy} strategy, {args.perception} perception"
+              + (f", target {target}" if target else ""), flush=True)
+        episodes = []
+        summary = run_trials(config, out, functools.partial(run_episode, gui=args.gui),
+                             on_attempt=_print_attempt, on_episode=episodes.append)
+        ep = episodes[0]
+        if ep["status"] == "target_not_in_scene":
+            raise UsageError(ep["detail"])
+        if ep["status"] == "error":
+            print(ep["traceback"], file=sys.stderr)
+        print(f"episode {ep['status']}: {ep.get('successes', 0)} of {ep.get('n_objects', 0)} "
+              f"objects picked, {ep.get('left_in_source', '–')} left in the source bin")
+        _print_summary(summary)
+        if args.out:
+            print(f"records in {out}")
+    return 0
+
+
+def stats(args) -> int:
+    task = args.task
+    if task not in TASKS:
+        raise UsageError(f"unknown task {task!r}; valid: {', '.join(TASKS)}")
+    if task == "target" and not args.object:
+        raise UsageError("the target task needs --object NAME")
+    if task == "random" and args.object:
+        raise UsageError("--object belongs to the target task (--task target)")
+    strategies = [s.strip() for s in args.strategy.split(",") if s.strip()]
+    if not strategies or len(set(strategies)) != len(strategies):
+        raise UsageError("--strategy takes one name or distinct names joined by commas")
+    configs = {s: TrialConfig(task=task, episodes=args.episodes, seed=args.seed,
+                              n_objects=args.objects, strategy=s, perception=args.perception,
+                              target=args.object) for s in strategies}
+    if args.workers < 1:
+        raise UsageError(f"--workers must be at least 1, got {args.workers}")
+    out = args.out or Path("runs") / f"stats-{task}"
+    for strategy, config in configs.items():
+        check_run_dir(config, out / strategy if len(configs) > 1 else out, args.resume)
+    _check_perception(args.perception)
+    from picker.episode import run_episode
+    from picker.report import write_report
+    runs, summaries = {}, {}
+    for strategy, config in configs.items():
+        run_dir = out / strategy if len(strategies) > 1 else out
+        done = [0]
+
+        def progress(ep, strategy=strategy):
+            done[0] += 1
+            if not args.json:
+                print(f"[{strategy}] episode {ep['episode']} {ep['status']} "
+                      f"({done[0]} this run)", flush=True)
+
+        summaries[strategy] = run_trials(config, run_dir, run_episode, workers=args.workers,
+                                         resume=args.resume, on_episode=progress)
+        runs[strategy] = run_dir
+        write_report({strategy: run_dir}, run_dir)
+    if len(strategies) > 1:
+        write_report(runs, out, title=f"{task} picking: " + " versus ".join(strategies))
+    if args.json:
+        print(json.dumps(summaries if len(strategies) > 1 else summaries[strategies[0]]))
+    else:
+        for strategy, s in summaries.items():
+            print(f"== {strategy} ({runs[strategy]})")
+            _print_summary(s)
+        print(f"report: {out / 'report.md'}")
+    return 0
+
+
+def main(argv: list[str] | None = None) -> int:
+    try:
+        args = build_parser().parse_args(argv)
+        return demo(args) if args.command in ("random", "target") else stats(args)
+    except UsageError as err:
+        print(f"run_demo.py: error: {err}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,59 @@
+"""run_demo.py's refusals of bad input: exit status 2, one line on stderr naming the problem and
+what is valid, and nothing written."""
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))  # run_demo.py lives at the root, outside the packages
+import run_demo  # noqa: E402
+
+
+@pytest.mark.parametrize("argv, expected", [
+    (["target", "--object", "blue_thing"], "unknown object 'blue_thing'; valid names: avery_binder"),
+    (["target"], "--object"),
+    (["random", "--objects", "0"], "--objects must lie in 1..23"),
+    (["random", "--objects", "24"], "--objects must lie in 1..23"),
+    (["random", "--strategy", "greedy"], "unknown strategy 'greedy'; valid: occlusion, naive"),
+    (["random", "--perception", "magic"], "unknown perception 'magic'; valid: oracle, learned"),
+    (["random", "--seed", "x"], "invalid int value: 'x'"),
+    (["stats", "--task", "sort", "--episodes", "2"], "unknown task 'sort'; valid: random, target"),
+    (["stats", "--task", "target", "--episodes", "2"], "the target task needs --object NAME"),
+    (["stats", "--task", "random", "--object", "green_book", "--episodes", "2"], "--task target"),
+    (["stats", "--task", "random", "--episodes", "0"], "--episodes must be at least 1"),
+    (["stats", "--task", "random", "--episodes", "2", "--workers", "0"], "--workers must be at least 1"),
+    (["stats", "--task", "random", "--episodes", "2", "--strategy", "occlusion,occlusion"], "distinct"),
+    (["stats", "--task", "random"], "--episodes"),
+    ([], "required"),
+])
+def test_bad_input_exits_2_with_one_line(argv, expected, capsys, tmp_path):
+    code = run_demo.main(argv + (["--out", str(tmp_path / "o")] if argv and argv[0] == "stats" else []))
+    err = capsys.readouterr().err
+    assert code == 2
+    assert err.count("\n") == 1 and err.startswith("run_demo.py: error: ")
+    assert expected in err
+    assert not (tmp_path / "o").exists()
+
+
+def test_a_folder_holding_another_run_is_refused(tmp_path, capsys):
+    out = tmp_path / "o"
+    out.mkdir()
+    (out / "attempts.jsonl").write_text("")
+    assert run_demo.main(["stats", "--task", "random", "--episodes", "1", "--out", str(out)]) == 2
+    assert "--resume" in capsys.readouterr().err
+    (out / "run.json").write_text('{"config": {"task": "random", "episodes": 1, "seed": 0, '
+                                  '"n_objects": 8, "strategy": "naive", "perception": "oracle", '
+                                  '"target": null}}')
+    assert run_demo.main(["stats", "--task", "random", "--episodes", "1", "--out", str(out),
+                          "--resume"]) == 2
+    assert "other settings (strategy)" in capsys.readouterr().err
+
+
+def test_the_process_exits_2_before_the_simulator_loads():
+    proc = subprocess.run([sys.executable, "run_demo.py", "target", "--object", "nothing"],
+                          cwd=ROOT, capture_output=True, text=True, timeout=60)
+    assert proc.returncode == 2
+    assert proc.stderr.count("\n") == 1 and "valid names" in proc.stderr
+    assert proc.stdout == ""
