@@ -134,14 +134,19 @@ class Arm:
     `can_seal(body_id)` says whether the cup can seal on a body (porous or mesh objects cannot);
     all bodies can when None. `static_ids` are the bodies the arm must not hit (the table and the
     containers); None takes every static body present in the client (build the cell first).
+    `step` advances the simulation by one time step (default: pybullet's stepSimulation); pass the
+    world's own stepper to keep its clock.
     """
 
     def __init__(self, client: int, layout: CellLayout | None = None,
                  can_seal: Callable[[int], bool] | None = None,
                  settings: ArmSettings | None = None,
                  suction: SuctionSettings | None = None,
-                 static_ids: list[int] | None = None):
+                 static_ids: list[int] | None = None,
+                 step: Callable[[], None] | None = None):
         self.client = client
+        # one simulation step; the world's own stepper keeps its clock right
+        self._step = step or (lambda: pb.stepSimulation(physicsClientId=client))
         self.layout = layout or CellLayout()
         self.settings = settings or ArmSettings()
         if static_ids is None:
@@ -340,9 +345,11 @@ class Arm:
                 stages.append(self._run_stage(LineSegment.plan(
                     "lower", low, 0.0, low.length, low.s_limits(self.limits, loaded))))
             released = self.gripper.grasped
-            q_here = self.q_planned
-            self.gripper.release()
-            stages.append(self._run_stage(HoldSegment("release", q_here, s.release_time)))
+            event = self.gripper.release()
+            stage = self._run_stage(HoldSegment("release", self.q_planned, s.release_time))
+            if event is not None:
+                stage.events.insert(0, event)
+            stages.append(stage)
             if plan.lower_line is not None and self._at_line_end(plan.lower_line):
                 low = plan.lower_line
                 stages.append(self._run_stage(LineSegment.plan(
@@ -390,7 +397,7 @@ class Arm:
             t = min(k * self.dt, seg.duration)
             q = seg.state(t)[0]
             self._hold(q)
-            pb.stepSimulation(physicsClientId=self.client)
+            self._step()
             record.duration_s += self.dt
             event = self.gripper.step()
             if event is not None:

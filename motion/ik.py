@@ -24,18 +24,17 @@ class IkSettings:
     accept_angle_rad: float = float(np.deg2rad(1.0))
     converge_position_m: float = 1e-6  # iterate until this close (far inside the acceptance)
     converge_angle_rad: float = 1e-5
-    iterations_per_attempt: int = 30
-    max_attempts: int = 40  # the first from q_init, the rest from restart seeds
-    damping: float = 1e-3  # λ = damping · |e|² + damping_floor
+    iterations_per_attempt: int = 20
+    max_attempts: int = 20  # Newton restarts from fixed seeds, the last resort
+    damping: float = 0.03  # λ = damping · |e|² + damping_floor
     damping_floor: float = 1e-9
-    max_step_rad: float = 0.5  # the largest joint change of one Newton step
+    max_step_rad: float = 1.5  # the largest joint step (norm) of one Newton step
     stall_window: int = 4  # an attempt stops when its squared error fell less than
     stall_ratio: float = 0.5  # this factor over the last stall_window iterations
     restart_q7_step_rad: float = 0.4  # the closed-form restarts sweep q7 on this grid first,
     restart_q7_min_step_rad: float = 0.05  # then on finer ones down to this step
     max_closed_form_candidates: int = 200  # closed-form solutions tried (each checked)
-    local_radius_m: float = 0.05  # a target this close to the start is tracked by Newton
-    local_angle_rad: float = 0.5  # steps from the start before any global search
+    restart_q7_pool: int = 3  # values of q7 whose solutions are ranked together first
 
 
 def yaw_about_z(R_from: np.ndarray, R_to: np.ndarray) -> float:
@@ -60,6 +59,7 @@ class DlsSolver:
         self.settings = settings or IkSettings()
         self.q_min = model.lowerPositionLimit.copy()
         self.q_max = model.upperPositionLimit.copy()
+        self._eye5, self._eye6 = np.eye(5), np.eye(6)
 
     # One attempt ----------------------------------------------------------------------------
     def attempt(self, q: np.ndarray, p_t: np.ndarray, R_t: np.ndarray, free_yaw: bool,
@@ -69,7 +69,9 @@ class DlsSolver:
         model, data, fid = self.model, self.data, self.frame_id
         lo, hi = self.q_min, self.q_max
         tol_p2, tol_r2 = s.converge_position_m ** 2, s.converge_angle_rad ** 2
+        tol2 = tol_p2 + tol_r2
         rows = 5 if free_yaw else 6
+        eye = self._eye5 if free_yaw else self._eye6
         max_step2 = s.max_step_rad ** 2
         e = np.empty(rows)
         history: list[float] = []
@@ -93,32 +95,32 @@ class DlsSolver:
             else:
                 e[3:] = R @ pin.log3(R.T @ R_t)
                 J = J6
-            e2 = e @ e
-            if e2 < tol_p2:
-                ep2 = e[:3] @ e[:3]
+            e2 = e.dot(e)
+            if e2 < tol2:
+                ep2 = e[:3].dot(e[:3])
                 if ep2 < tol_p2 and e2 - ep2 < tol_r2:
                     return q, True, it
             # a stalled attempt (a joint limit, a singularity, a local minimum): give up early
             history.append(e2)
             if it >= s.stall_window and e2 > s.stall_ratio * history[it - s.stall_window]:
                 return q, False, it
-            lam = s.damping * e2 + s.damping_floor
-            A = J @ J.T
-            A.flat[:: rows + 1] += lam
-            dq = J.T @ eigenpy.LLT(A).solve(e)
+            A = J.dot(J.T)
+            A += (s.damping * e2 + s.damping_floor) * eye
+            dq = J.T.dot(eigenpy.LLT(A).solve(e))
             q_new = q + dq
-            out = (q_new < lo) | (q_new > hi)
-            if out.any():
+            q_lim = np.minimum(np.maximum(q_new, lo), hi)
+            clipped = q_lim - q_new
+            if clipped.dot(clipped) > 0.0:
                 # active set: pin the joints at their limits, solve again with the others
-                q_lim = np.minimum(np.maximum(q_new, lo), hi)
+                out = clipped != 0.0
                 step_out = q_lim[out] - q[out]
                 Jf = J.copy()
                 Jf[:, out] = 0.0
-                A = Jf @ Jf.T
-                A.flat[:: rows + 1] += lam
-                dq = Jf.T @ eigenpy.LLT(A).solve(e - J[:, out] @ step_out)
+                A = Jf.dot(Jf.T)
+                A += (s.damping * e2 + s.damping_floor) * eye
+                dq = Jf.T.dot(eigenpy.LLT(A).solve(e - J[:, out].dot(step_out)))
                 dq[out] = step_out
-            n2 = dq @ dq
+            n2 = dq.dot(dq)
             if n2 > max_step2:
                 dq *= np.sqrt(max_step2 / n2)
             q = np.minimum(np.maximum(q + dq, lo), hi)

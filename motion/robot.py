@@ -13,7 +13,7 @@ import pybullet as pb
 from motion import description
 from motion.closed_form import PandaClosedForm, PandaGeometry
 from motion.collision import CollisionChecker, Obstacle
-from motion.ik import DlsSolver, IkSettings
+from motion.ik import DlsSolver, IkSettings, rot_z, yaw_about_z
 
 # Franka Emika, "Panda: robot and interface specifications" (limits of joint space). Position and
 # velocity limits are read from the URDF, which carries the same numbers.
@@ -128,10 +128,13 @@ class Robot:
 
         A solution is returned only when it is within 1 mm and 1° of the target (with free_yaw the
         angle is that between the tool axes: the rotation about the suction axis is free), inside
-        the joint limits and, with check_collision, clear of the obstacles. A target near
-        fk(q_init) (q_init: home when None) is first tracked by Newton steps from q_init; the
-        search is global: the Panda's closed-form solutions over a sweep of q7 (nearest to q_init
-        first), each polished by Newton steps on Pinocchio's kinematics; Newton restarts from
+        the joint limits and, with check_collision, clear of the obstacles.
+
+        The first attempt is damped-least-squares Newton steps on Pinocchio's kinematics from
+        q_init (home when None): the solution the arm reaches continuously from there. When it
+        fails (a joint limit, a local minimum), the restarts are the Panda's closed-form solutions
+        over a sweep of q7 from q_init's (with free_yaw, from the yaw the tool has at q_init),
+        nearest to q_init first, each polished by Newton steps and checked; Newton attempts from
         fixed seeds cover the poses where the closed form degenerates.
         """
         T = self._base_inv @ check_pose(target)
@@ -145,14 +148,16 @@ class Robot:
             return self.dls.acceptable(q, p_t, R_t, free_yaw) and not (
                 collide and self.collision.in_collision(q))
 
-        tried_local = False
-        if self._near(q0, p_t, R_t, free_yaw):
-            # a target close to where the arm is (a point of a path): Newton steps from there
-            tried_local = True
-            q, converged, _ = self.dls.attempt(q0.copy(), p_t, R_t, free_yaw,
-                                               s.iterations_per_attempt)
-            if converged and accept(q):
-                return q
+        q, converged, _ = self.dls.attempt(q0.copy(), p_t, R_t, free_yaw,
+                                           s.iterations_per_attempt)
+        if converged and accept(q):
+            return q
+        if free_yaw:
+            # the target's yaw is arbitrary: take the one the tool has at q0, so that the sweep
+            # starts where the wrist need not turn
+            R0 = self.fk(q0)[:3, :3]
+            T = T.copy()
+            T[:3, :3] = R_t @ rot_z(yaw_about_z(R_t, R0))
         for k, q in enumerate(self._closed_form_candidates(T, q0, free_yaw)):
             if k >= s.max_closed_form_candidates:
                 break
@@ -161,35 +166,48 @@ class Robot:
             q, _, _ = self.dls.attempt(q, p_t, R_t, free_yaw, 3)
             if accept(q):
                 return q
-        # degenerate poses the closed form cannot handle: Newton steps from q0, then from seeds
-        seeds = ([] if tried_local else [q0]) + list(self._restart_seeds)
-        for seed in seeds[: s.max_attempts]:
+        # poses the closed form cannot handle (singular): Newton steps from fixed seeds
+        for seed in self._restart_seeds[: s.max_attempts]:
             q, converged, _ = self.dls.attempt(seed.copy(), p_t, R_t, free_yaw,
                                                s.iterations_per_attempt)
             if converged and accept(q):
                 return q
         return None
 
-    def _near(self, q0: np.ndarray, p_t: np.ndarray, R_t: np.ndarray, free_yaw: bool) -> bool:
-        dp, da = self.dls.errors(q0, p_t, R_t, free_yaw)
-        s = self.dls.settings
-        return dp <= s.local_radius_m and da <= s.local_angle_rad
-
     def _closed_form_candidates(self, T: np.ndarray, q0: np.ndarray, free_yaw: bool):
-        """Solutions of the closed form over a coarse-to-fine sweep of q7 starting at q0's, those
-        nearest to q0 first within each q7. With free_yaw a rotation of the target about the tool
-        axis is a shift of q7: the sweep covers the full turn, and q7 is then set to q0's."""
+        """Solutions of the closed form for the first values of q7 on a coarse grid around q0's
+        that have some, nearest to q0 first; then the rest of the grid and ever finer grids (for poses reachable only in a narrow
+        range of q7). With free_yaw a rotation of the target about the tool axis is a shift of
+        q7: the sweep covers the full turn, and q7 is then set to q0's."""
         T7 = self.closed_form.split(self.closed_form.frame7(T))
         lo7, hi7 = float(self.q_min[6]), float(self.q_max[6])
         weights = 1.0 / (self.q_max - self.q_min)
-        for q7 in q7_sweep(float(q0[6]), lo7, hi7, free_yaw, self.dls.settings):
-            sols = self.closed_form.solve(T7, q7, check_q7=not free_yaw)
-            if free_yaw:
-                for sol in sols:
-                    sol[6] = float(q0[6])
-            sols.sort(key=lambda sol: float(np.sum(((np.asarray(sol) - q0) * weights) ** 2)))
-            for sol in sols:
-                yield np.asarray(sol)
+
+        def solutions(q7s):
+            found = []
+            for q7 in q7s:
+                for sol in self.closed_form.solve(T7, q7, check_q7=not free_yaw):
+                    if free_yaw:
+                        sol[6] = float(q0[6])
+                    found.append(np.asarray(sol))
+            found.sort(key=lambda sol: float(np.sum(((sol - q0) * weights) ** 2)))
+            return found
+
+        passes = q7_passes(float(q0[6]), lo7, hi7, free_yaw, self.dls.settings)
+        # the first few values of q7 with solutions, nearest first; then one q7 at a time
+        first, rest, fruitful = [], [], 0
+        for q7 in passes[0]:
+            if fruitful >= self.dls.settings.restart_q7_pool:
+                rest.append(q7)
+                continue
+            found = solutions([q7])
+            fruitful += bool(found)
+            first.extend(found)
+        first.sort(key=lambda sol: float(np.sum(((sol - q0) * weights) ** 2)))
+        yield from first
+        for q7s in [rest, *passes[1:]]:
+            for q7 in q7s:
+                yield from solutions([q7])
 
     # Simulation ---------------------------------------------------------------------------------
     def load_into(self, client: int, q=None) -> RobotBody:
@@ -210,25 +228,31 @@ class Robot:
                          links[description.CUP_LINK], links[description.TUBE_LINK])
 
 
-def q7_sweep(start: float, lo: float, hi: float, full_turn: bool, settings: IkSettings):
-    """Values of q7 to try: a coarse grid around `start`, then the midpoints of the grid, halving
-    the step down to settings.restart_q7_min_step_rad. Within [lo, hi], or over the whole turn
-    (wrapped to [-π, π)) when full_turn."""
+def q7_passes(start: float, lo: float, hi: float, full_turn: bool,
+              settings: IkSettings) -> list[list[float]]:
+    """Values of q7 to try, pass by pass: a coarse grid around `start`, then the midpoints of the
+    grid so far, halving the step down to settings.restart_q7_min_step_rad; each pass ordered by
+    distance from `start`. Within [lo, hi], or over the whole turn (wrapped to [-π, π)) when
+    full_turn."""
     span = 2.0 * math.pi if full_turn else hi - lo
     step = settings.restart_q7_step_rad
-    passes = [(step, 0.0)]
+    grids = [(step, 0.0)]
     while step / 2.0 >= settings.restart_q7_min_step_rad - 1e-12:
-        passes.append((step, 0.5))
+        grids.append((step, 0.5))
         step /= 2.0
-    for step, shift in passes:
+    passes = []
+    for step, shift in grids:
         n = int(span / step) + 1
+        values = []
         for off in sorted(((k + shift) * step for k in range(-n - 1, n + 1)), key=abs):
             q7 = start + off
             if full_turn:
                 if abs(off) <= math.pi:
-                    yield (q7 + math.pi) % (2.0 * math.pi) - math.pi
+                    values.append((q7 + math.pi) % (2.0 * math.pi) - math.pi)
             elif lo <= q7 <= hi:
-                yield q7
+                values.append(q7)
+        passes.append(values)
+    return passes
 
 
 def quaternion_xyzw(R: np.ndarray) -> list[float]:

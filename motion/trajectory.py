@@ -118,7 +118,8 @@ class Line:
     polynomials of the arc length s ∈ [0, length] (m)."""
 
     def __init__(self, robot: Robot, q_start: np.ndarray, p_end: np.ndarray,
-                 spacing: float = 0.005, tolerance: float = 5e-5, max_degree: int = 15,
+                 spacing: float = 0.005, tolerance: float = 5e-5, angle_tolerance: float = 5e-5,
+                 max_degree: int = 15,
                  collision_free_length: float | None = None):
         """`collision_free_length`: the first metres of the line whose IK must be clear of the
         obstacles (all of it when None); beyond, the cup is meant to touch something."""
@@ -154,12 +155,16 @@ class Line:
             if (np.any(q_dense < robot.q_min) or np.any(q_dense > robot.q_max)):
                 continue
             expected = self.p0 + np.outer((dense + 1.0) / 2.0 * self.length, self.direction)
-            err = max(np.linalg.norm(robot.fk(q)[:3, 3] - p) for q, p in zip(q_dense, expected))
-            if err <= tolerance:
+            err, turn = 0.0, 0.0
+            for q, p in zip(q_dense, expected):
+                T = robot.fk(q)
+                err = max(err, float(np.linalg.norm(T[:3, 3] - p)))
+                turn = max(turn, float(np.abs(T[:3, :3] - T0[:3, :3]).max()))
+            if err <= tolerance and turn <= angle_tolerance:
                 break
         else:
             raise PlanningError(f"line: no polynomial of degree ≤ {max_degree} follows the line "
-                                f"within {tolerance * 1e3:.2f} mm")
+                                f"within {tolerance * 1e3:.2f} mm and {angle_tolerance} rad")
         self.degree = degree
         self.fit_error = float(err)
         self.coef = coef  # (degree + 1) × nq, in x = 2 s / length − 1

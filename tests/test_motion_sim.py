@@ -1,0 +1,213 @@
+"""The arm and its suction cup in pybullet: picks and places, seals only where a cup can, drops what
+it cannot hold, lets go on release, drags along what rests on the held object, stays out of the
+camera's view at home."""
+import math
+
+import numpy as np
+import pybullet as pb
+import pytest
+
+from motion.executor import Arm
+from motion.suction import SuctionSettings
+from scenes.camera import Camera
+from scenes.cell import Cell, CellLayout
+
+LAYOUT = CellLayout()
+
+
+@pytest.fixture(scope="module")
+def world():
+    client = pb.connect(pb.DIRECT)
+    pb.setGravity(0, 0, -9.81, physicsClientId=client)
+    pb.setTimeStep(1.0 / 240.0, physicsClientId=client)
+    cell = Cell.build(client, LAYOUT)
+    sealable: set[int] = set()
+    arm = Arm(client, LAYOUT, can_seal=lambda body: body in sealable)
+    yield client, cell, arm, sealable
+    pb.disconnect(client)
+
+
+@pytest.fixture
+def scene(world):
+    """The shared world with the arm at home; bodies added by a test are removed after it."""
+    client, cell, arm, sealable = world
+    arm.reset()
+    added: list[int] = []
+
+    def box(half, position, mass=0.3, sealable_=True, rpy=(0.0, 0.0, 0.0), fixed=False):
+        col = pb.createCollisionShape(pb.GEOM_BOX, halfExtents=half, physicsClientId=client)
+        orn = pb.getQuaternionFromEuler(rpy)
+        body = pb.createMultiBody(mass, col, basePosition=position, baseOrientation=orn,
+                                  physicsClientId=client)
+        pb.changeDynamics(body, -1, lateralFriction=0.6, physicsClientId=client)
+        if fixed:  # dynamic, yet held in place by the world
+            pb.createConstraint(body, -1, -1, -1, pb.JOINT_FIXED, [0, 0, 0], [0, 0, 0], position,
+                                childFrameOrientation=orn, physicsClientId=client)
+        if sealable_:
+            sealable.add(body)
+        added.append(body)
+        return body
+
+    def settle(seconds=0.3):
+        for _ in range(int(seconds * 240)):
+            pb.stepSimulation(physicsClientId=client)
+
+    yield client, arm, box, settle
+    for i in reversed(range(pb.getNumConstraints(physicsClientId=client))):
+        pb.removeConstraint(pb.getConstraintUniqueId(i, physicsClientId=client),
+                            physicsClientId=client)
+    for body in added:
+        pb.removeBody(body, physicsClientId=client)
+    sealable.clear()
+
+
+def position(client, body):
+    return np.asarray(pb.getBasePositionAndOrientation(body, physicsClientId=client)[0])
+
+
+def top(client, body):
+    return pb.getAABB(body, physicsClientId=client)[1][2]
+
+
+DEST = LAYOUT.destination_bin
+PLACE = (*DEST.center_xy, DEST.rim_z + 0.10)
+
+
+def test_lifts_a_box_from_the_table_and_places_it_in_the_destination_bin(scene):
+    client, arm, box, settle = scene
+    b = box([0.05, 0.04, 0.03], [0.35, 0.30, 0.03])
+    settle()
+    rec = arm.pick([0.35, 0.30, top(client, b)], PLACE)
+    assert rec is not None, arm.last_plan_error
+    assert rec.contact and rec.contact_body == b and rec.stopped_by == "contact"
+    assert rec.sealed and rec.sealed_body == b
+    assert rec.held_after_lift == b and rec.lifted == (b,)
+    assert rec.released == b
+    assert rec.held["transfer"] == b and rec.held["release"] is None
+    settle(0.5)
+    p = position(client, b)
+    assert DEST.contains_xy(p[:2]) and p[2] < DEST.rim_z  # inside the destination bin
+    assert rec.tracking_max_mm <= 2.0
+    assert 2.0 < rec.motion_time_s < 15.0
+    assert pb.getNumConstraints(physicsClientId=client) == 0  # the seal is gone
+
+
+@pytest.mark.parametrize("tilt_deg, seals", [(45.0, False), (10.0, True)])
+def test_seals_only_on_surfaces_facing_the_cup(scene, tilt_deg, seals):
+    client, arm, box, settle = scene
+    # a dynamic box held in place, its top face tilted about x
+    b = box([0.06, 0.06, 0.02], [0.5, 0.0, 0.08], rpy=(math.radians(tilt_deg), 0, 0), fixed=True)
+    settle(0.1)
+    rec = arm.pick([0.5, 0.0, 0.08 + 0.02 / math.cos(math.radians(tilt_deg))], PLACE)
+    assert rec is not None, arm.last_plan_error
+    assert rec.contact and rec.contact_body == b
+    assert rec.sealed is seals
+
+
+def test_a_body_that_cannot_be_sealed_is_touched_not_held(scene):
+    client, arm, box, settle = scene
+    b = box([0.05, 0.05, 0.03], [0.5, 0.05, 0.04], sealable_=False)
+    settle()
+    rec = arm.pick([0.5, 0.05, top(client, b)], PLACE)
+    assert rec.contact and rec.contact_body == b
+    assert not rec.sealed and rec.held_after_lift is None and rec.lifted == ()
+    assert DEST.contains_xy(position(client, b)[:2]) is False
+
+
+@pytest.mark.parametrize("mass, held", [(4.0, False), (1.0, True)])
+def test_a_body_heavier_than_the_vacuum_holds_falls_when_lifted(scene, mass, held):
+    client, arm, box, settle = scene
+    capacity = arm.gripper.settings.max_force_n
+    assert (mass * 9.81 > capacity) is not held  # the two cases lie either side of the capacity
+    b = box([0.05, 0.05, 0.03], [0.5, -0.05, 0.04], mass=mass)
+    settle()
+    rec = arm.pick([0.5, -0.05, top(client, b)], PLACE)
+    assert rec.sealed and rec.sealed_body == b
+    assert (rec.held_after_lift == b) is held
+    if not held:
+        assert ("lift", "dropped") in [(stage, e.kind) for stage, e in rec.events]
+        settle(0.5)
+        assert position(client, b)[2] < 0.1  # back in the source bin
+        assert rec.released is None
+
+
+def test_release_lets_go(scene):
+    client, arm, box, settle = scene
+    b = box([0.04, 0.04, 0.03], [0.5, 0.0, 0.04])
+    settle()
+    plan = arm.plan_pick([0.5, 0.0, top(client, b)], PLACE)
+    rec = arm.execute(plan)
+    assert rec.released == b
+    assert arm.gripper.grasped is None and not arm.gripper.active
+    z_release = PLACE[2]
+    settle(0.5)
+    assert position(client, b)[2] < z_release - 0.1  # it fell away from the cup
+    assert ("release", "released") in [(stage, e.kind) for stage, e in rec.events]
+
+
+def test_what_rests_on_the_held_body_comes_along(scene):
+    client, arm, box, settle = scene
+    board = box([0.12, 0.05, 0.005], [0.5, 0.0, 0.015], mass=0.15)
+    rider = box([0.02, 0.02, 0.02], [0.57, 0.0, 0.041], mass=0.05, sealable_=False)
+    settle()
+    rec = arm.pick([0.44, 0.0, top(client, board)], PLACE)
+    assert rec.sealed_body == board
+    assert set(rec.lifted) == {board, rider}  # a double pick, from friction alone
+
+
+def test_home_keeps_the_arm_out_of_the_camera_view_of_the_bin(world):
+    client, cell, arm, _ = world
+    arm.reset()
+    camera = Camera()
+    seg = camera.render(client)[2]
+    # the bin's opening at rim height, projected: everything seen inside the bin is within it
+    lo, hi = LAYOUT.source_bin.inner_bounds()
+    corners = np.array([[x, y, LAYOUT.source_bin.rim_z, 1.0] for x in (lo[0], hi[0])
+                        for y in (lo[1], hi[1])])
+    cam = (np.linalg.inv(camera.pose) @ corners.T)[:3]
+    uv = (camera.K @ cam)[:2] / cam[2]
+    u0, v0 = np.floor(uv.min(axis=1)).astype(int)
+    u1, v1 = np.ceil(uv.max(axis=1)).astype(int)
+    assert 0 <= u0 and u1 < camera.width and 0 <= v0 and v1 < camera.height
+    assert not np.any(seg[v0:v1 + 1, u0:u1 + 1] == arm.body.body_id)
+    # and it keeps a margin: the closest arm pixel is at least 10 px from the opening
+    rows, cols = np.nonzero(seg == arm.body.body_id)
+    if rows.size:
+        gap = np.maximum(np.maximum(u0 - cols, cols - u1), np.maximum(v0 - rows, rows - v1))
+        assert gap.min() >= 10
+
+
+def test_go_home_returns_to_home(scene):
+    client, arm, box, settle = scene
+    b = box([0.04, 0.04, 0.03], [0.55, 0.1, 0.04])
+    settle()
+    arm.pick([0.55, 0.1, top(client, b)], PLACE)
+    rec = arm.go_home()
+    assert np.abs(arm.q - arm.robot.home).max() < 1e-3
+    assert rec.tracking_max_mm <= 2.0 and rec.duration_s > 0
+
+
+def test_unreachable_picks_are_none_not_errors(scene):
+    client, arm, box, settle = scene
+    assert arm.plan_pick([1.6, 0.0, 0.05], PLACE) is None
+    assert "unreachable" in arm.last_plan_error
+    assert arm.plan_pick([0.5, 0.0, 0.05], [2.0, 0.0, 0.3]) is None
+    # straight into the bin's floor: the descent's collision check refuses it
+    assert arm.plan_pick([0.5, 0.0, -0.02], PLACE) is None
+
+
+@pytest.mark.parametrize("point, approach, message", [
+    ([np.nan, 0, 0.05], (0, 0, -1), "NaN"), ([0.5, 0.0], (0, 0, -1), "3 numbers"),
+    ([0.5, 0, 0.05], (0, 0, 0), "non-zero")])
+def test_malformed_requests_raise(scene, point, approach, message):
+    client, arm, box, settle = scene
+    with pytest.raises(ValueError, match=message):
+        arm.plan_pick(point, PLACE, approach)
+
+
+def test_the_suction_settings_are_realistic():
+    s = SuctionSettings()
+    # the holding force is what the pressure difference exerts on the cup's area
+    pressure_kpa = s.max_force_n / (math.pi * s.cup_radius_m ** 2) / 1e3
+    assert 15 < pressure_kpa < 80  # between a blower's vacuum and an ejector's
+    assert s.max_tilt_deg == 20.0 and s.drop_drift_m == 0.01

@@ -1,0 +1,147 @@
+"""Trajectories: ruckig joint segments and timed Cartesian lines stay within the Panda's limits,
+reach their goals, and have the durations that theory gives."""
+import numpy as np
+import pytest
+
+from motion.robot import Robot
+from motion.trajectory import (CartesianLimits, JointLimits, JointSegment, Line, LineSegment,
+                               PlanningError)
+
+DT = 1e-3  # s, sampling step of the checks
+
+
+@pytest.fixture(scope="module")
+def robot():
+    return Robot()
+
+
+def top_down(x, y, z):
+    T = np.eye(4)
+    T[:3, :3] = np.diag([1.0, -1.0, -1.0])
+    T[:3, 3] = (x, y, z)
+    return T
+
+
+def finite_jerk(acc, dt):
+    return np.diff(acc, axis=0) / dt
+
+
+def assert_within(seg, limits, tol=1.02):
+    """Sampled velocity, acceleration and (finite-difference) jerk within the limits."""
+    _, q, qd, qdd = seg.sample(DT)
+    assert np.all(np.abs(qd) <= limits.velocity * tol + 1e-9)
+    assert np.all(np.abs(qdd) <= limits.acceleration * tol + 1e-9)
+    jerk = finite_jerk(qdd, seg.duration / (len(qdd) - 1))
+    assert np.all(np.abs(jerk) <= limits.jerk * tol + 1e-6)
+    return q, qd, qdd
+
+
+@pytest.mark.parametrize("speed", [1.0, 0.5])
+def test_joint_segments_respect_the_limits_and_reach_the_goal(robot, speed):
+    limits = JointLimits.of(robot, speed)
+    rng = np.random.default_rng(0)
+    for _ in range(5):
+        a = robot.q_min + (robot.q_max - robot.q_min) * rng.random(7)
+        b = robot.q_min + (robot.q_max - robot.q_min) * rng.random(7)
+        seg = JointSegment.plan("move", a, b, limits, robot)
+        q, qd, qdd = assert_within(seg, limits)
+        assert np.allclose(q[0], a, atol=1e-9) and np.allclose(q[-1], b, atol=1e-9)
+        assert np.allclose(qd[-1], 0, atol=1e-9) and np.allclose(qdd[-1], 0, atol=1e-6)
+        assert np.all(q >= robot.q_min - 1e-9) and np.all(q <= robot.q_max + 1e-9)
+        # no joint can be faster than its velocity limit allows
+        assert seg.duration >= np.max(np.abs(b - a) / limits.velocity) - 1e-9
+
+
+def test_joint_segment_with_boundary_velocities_passes_them(robot):
+    limits = JointLimits.of(robot)
+    v0 = 0.3 * limits.velocity * np.array([1, -1, 1, -1, 1, -1, 1])
+    seg = JointSegment.plan("pass", robot.home, robot.home + 0.4, limits, robot, v_from=v0,
+                            v_to=-v0 / 2)
+    assert_within(seg, limits)
+    assert np.allclose(seg.state(0.0)[1], v0) and np.allclose(seg.state(seg.duration)[1], -v0 / 2)
+
+
+def test_long_single_joint_move_takes_the_time_optimal_duration(robot):
+    # rest to rest over a distance long enough to reach every limit: the jerk-limited optimum is
+    # d/v + v/a + a/j (accelerate at full jerk to a, cruise at v, mirror it to stop)
+    limits = JointLimits.of(robot)
+    a = robot.home.copy()
+    b = a.copy()
+    b[0] += 3.0
+    v, acc, j = limits.velocity[0], limits.acceleration[0], limits.jerk[0]
+    seg = JointSegment.plan("yaw", a, b, limits, robot)
+    assert seg.duration == pytest.approx(3.0 / v + v / acc + acc / j, rel=1e-6)
+
+
+def test_speed_factor_scales_time_exactly(robot):
+    # limits (s·v, s²·a, s³·j) give the same path 1/s times slower
+    a, b = robot.home, robot.home + np.array([0.8, -0.3, 0.5, 0.6, -0.9, 0.4, 1.2])
+    full = JointSegment.plan("full", a, b, JointLimits.of(robot, 1.0), robot)
+    half = JointSegment.plan("half", a, b, JointLimits.of(robot, 0.5), robot)
+    assert half.duration == pytest.approx(2 * full.duration, rel=1e-6)
+    for t in np.linspace(0, full.duration, 7):
+        assert np.allclose(half.state(2 * t)[0], full.state(t)[0], atol=1e-6)
+    with pytest.raises(ValueError, match="speed"):
+        JointLimits.of(robot, 1.5)
+
+
+def test_cartesian_line_is_straight_and_within_joint_limits(robot):
+    q0 = robot.ik(top_down(0.5, 0.05, 0.40))
+    line = Line(robot, q0, np.array([0.5, 0.05, 0.05]))
+    limits = JointLimits.of(robot)
+    cart = CartesianLimits()
+    seg = LineSegment.plan("down", line, 0.0, line.length, line.s_limits(limits, cart))
+    q, qd, qdd = assert_within(seg, limits)
+    R0 = robot.fk(q0)[:3, :3]
+    for qi in q[::20]:
+        T = robot.fk(qi)
+        # on the line x = 0.5, y = 0.05 within 0.1 mm, orientation kept
+        assert np.hypot(T[0, 3] - 0.5, T[1, 3] - 0.05) < 1e-4
+        assert np.abs(T[:3, :3] - R0).max() < 1e-4
+    assert np.linalg.norm(robot.fk(q[-1])[:3, 3] - [0.5, 0.05, 0.05]) < 1e-4
+    # the tip's speed along the line never exceeds the Cartesian limit
+    tips = np.array([robot.fk(qi)[:3, 3] for qi in q])
+    speed = np.linalg.norm(np.diff(tips, axis=0), axis=1) / DT
+    assert speed.max() <= cart.velocity * 1.01
+
+
+def test_line_segment_passes_a_waypoint_at_speed(robot):
+    q0 = robot.ik(top_down(0.45, -0.05, 0.30))
+    line = Line(robot, q0, np.array([0.45, -0.05, 0.05]))
+    lim = line.s_limits(JointLimits.of(robot), CartesianLimits())
+    first = LineSegment.plan("fast", line, 0.0, 0.15, lim, v_to=0.05)
+    second = LineSegment.plan("slow", line, 0.15, line.length, (0.05, lim[1], lim[2]),
+                              v_from=0.05)
+    assert first.s_state(first.duration)[1] == pytest.approx(0.05)
+    assert second.s_state(0.0)[1] == pytest.approx(0.05)
+    assert np.allclose(first.end, second.state(0.0)[0], atol=1e-9)
+    assert max(second.s_state(t)[1] for t in np.linspace(0, second.duration, 50)) <= 0.05 + 1e-9
+
+
+def test_braking_comes_to_rest(robot):
+    q0 = robot.ik(top_down(0.5, 0.0, 0.30))
+    line = Line(robot, q0, np.array([0.5, 0.0, 0.10]))
+    lim = line.s_limits(JointLimits.of(robot), CartesianLimits(0.4, 10.0, 500.0))
+    stop = LineSegment.stop("brake", line, 0.1, 0.05, 0.0, lim)
+    s_end, v_end, a_end = stop.s_state(stop.duration)
+    assert v_end == pytest.approx(0.0, abs=1e-9) and a_end == pytest.approx(0.0, abs=1e-9)
+    # from 5 cm/s at 10 m/s² and 500 m/s³ the stop takes well under a millimetre
+    assert 0.1 < s_end < 0.1 + 1e-3
+
+
+def test_unreachable_line_is_a_planning_error(robot):
+    q0 = robot.ik(top_down(0.6, 0.0, 0.30))
+    with pytest.raises(PlanningError):
+        Line(robot, q0, np.array([1.6, 0.0, 0.30]))
+
+
+def test_line_duration_is_time_optimal_in_s(robot):
+    q0 = robot.ik(top_down(0.4, 0.2, 0.35))
+    line = Line(robot, q0, np.array([0.4, 0.2, 0.15]))
+    assert line.length == pytest.approx(0.20, abs=1e-6)
+    v, a, j = line.s_limits(JointLimits.of(robot), CartesianLimits(0.2, 2.0, 40.0))
+    assert v <= 0.2 and a <= 2.0 and j <= 40.0
+    seg = LineSegment.plan("down", line, 0.0, line.length, (v, a, j))
+    # long enough to reach every limit of s: the optimum is L/v + v/a + a/j
+    assert line.length > v * v / a + v * a / j
+    assert seg.duration == pytest.approx(line.length / v + v / a + a / j, rel=1e-6)
