@@ -1,0 +1,64 @@
+"""motion: the Franka Panda with a suction tool, its kinematics, its trajectories, and the simulated
+suction cup.
+
+The arm for the picker
+----------------------
+    from motion import Arm, DOWN
+
+    arm = Arm(client, layout, can_seal=lambda body_id: catalog_says_suctionable(body_id),
+              step=world.step)           # loads the arm into the scene's pybullet client, at home
+    plan = arm.plan_pick(suction_point,   # (3,) world m, on the surface to pick
+                         place_position,  # (3,) world m, where the cup lets go, above a container
+                         approach=DOWN)   # (3,) unit: the direction the cup moves into the surface
+    if plan is None:                      # unreachable, or the arm would hit the cell
+        print(arm.last_plan_error)
+    else:
+        record = arm.execute(plan)        # PickRecord, from the simulator
+    arm.go_home()                         # MotionRecord; home keeps the arm out of the camera's view
+
+`Arm(client, layout=None, can_seal=None, settings=ArmSettings(), suction=SuctionSettings(),
+static_ids=None, step=None)`: `can_seal(body_id) -> bool` tells whether the cup can seal on a
+body (default: every body); `static_ids` are what the arm must not hit (default: every static body
+in the client, so build the cell first); `step()` advances the simulation one time step (default
+pybullet's stepSimulation; pass the world's stepper to keep its clock).
+
+`Arm.plan_pick(...) -> PickPlan | None` is pure planning (IK, collision checks, trajectories; no
+simulation step). `Arm.pick(...)` is plan then execute (None if no plan).
+`Arm.execute(plan) -> PickRecord` runs the stages approach, descend (guarded: stops on the cup's
+first contact, or `max_overshoot` past the point), seal (dwell), lift, transfer, lower, release,
+retreat. The transfer and what follows run only while something is held. The record says:
+  motion_time_s, stages (name, duration_s, held, tracking_max_mm, suction events),
+  contact / contact_body / stopped_by ("contact" or "travel") / stop_offset_m,
+  sealed / sealed_body, held_after_lift, lifted (bodies that rose with the tool: the held one and
+  any dragged along), released (what was let go at the place), tracking_max_mm, and
+  `record.held` (stage name -> body held at its end).
+`Arm.go_home() -> MotionRecord(duration_s, tracking_max_mm, held)`; `Arm.reset(q=None)`
+teleports the arm home between episodes; `Arm.q`, `Arm.tip_position()`.
+
+Nothing is scripted: a seal needs the cup's face on a dynamic body with the surface normal within
+20° of the cup's axis; the vacuum's holding force is a force limit on the grasp constraint, so
+heavy or trapped objects slide off; a grasp point that drifts 1 cm breaks the seal; a freely
+hanging object whose moment about the cup exceeds the rim's capacity peels off; what rests on the
+held object comes along by friction.
+
+The pieces
+----------
+    description  the one URDF (Panda of example-robot-data + assets/suction_tool.urdf)
+    robot        Robot: fk(q) -> 4×4 tip pose, ik(target, q_init=None, free_yaw=False) -> q or
+                 None (within 1 mm and 1°, inside the limits, clear of the cell), load_into(client)
+    ik           damped-least-squares Newton steps on Pinocchio's kinematics
+    closed_form  the Panda's closed-form IK for a given q7 (restart seeds of the IK)
+    collision    the arm against the cell's static bodies (Pinocchio + coal)
+    trajectory   ruckig joint segments, Cartesian lines timed by ruckig
+    suction      SuctionGripper: activate(), release(), grasped, step()
+    executor     Arm, PickPlan, PickRecord
+    benchmark    python -m motion.benchmark [--json]
+"""
+from motion.executor import DOWN, Arm, ArmSettings, MotionRecord, PickPlan, PickRecord, StageRecord
+from motion.robot import Robot
+from motion.suction import SuctionEvent, SuctionGripper, SuctionSettings
+from motion.trajectory import CartesianLimits, JointLimits, PlanningError
+
+__all__ = ["DOWN", "Arm", "ArmSettings", "CartesianLimits", "JointLimits", "MotionRecord",
+           "PickPlan", "PickRecord", "PlanningError", "Robot", "StageRecord", "SuctionEvent",
+           "SuctionGripper", "SuctionSettings"]

@@ -35,7 +35,7 @@ from motion.collision import obstacles_from_pybullet
 from motion.robot import Robot, RobotBody
 from motion.suction import SuctionEvent, SuctionGripper, SuctionSettings
 from motion.trajectory import (CartesianLimits, HoldSegment, JointLimits, JointSegment, Line,
-                               LineSegment, PlanningError, Segment)
+                               LineSegment, PlanningError, Segment, pass_speed)
 from scenes.cell import CellLayout
 
 DOWN = np.array([0.0, 0.0, -1.0])  # the top-down approach
@@ -45,16 +45,18 @@ DOWN = np.array([0.0, 0.0, -1.0])  # the top-down approach
 class ArmSettings:
     speed: float = 1.0  # fraction of the Panda's joint velocity limits (acceleration: speed²...)
     free_line: CartesianLimits = CartesianLimits(0.4, 2.0, 40.0)  # lines with nothing held
-    loaded_line: CartesianLimits = CartesianLimits(0.3, 1.5, 30.0)  # lines while holding
+    loaded_line: CartesianLimits = CartesianLimits(0.35, 2.0, 40.0)  # lines while holding
     brake_line: CartesianLimits = CartesianLimits(0.4, 10.0, 500.0)  # braking on contact
     guard_speed: float = 0.05  # m/s, the end of the descent
-    guard_distance: float = 0.03  # m before the suction point where the guard speed is reached
+    guard_distance: float = 0.02  # m before the suction point where the guard speed is reached
     max_overshoot: float = 0.03  # m past the suction point where the descent ends
     min_pre_distance: float = 0.05  # m, the shortest descent line before the suction point
     rim_clearance: float = 0.04  # m, the descent line starts at least this high above the rim
     carry_clearance: float = 0.22  # m below the tip kept above every rim during the transfer
+    loaded_speed: float = 0.7  # the transfer's joint limits, relative to `speed`: a held object
+    # feels the tool's accelerations
     seal_time: float = 0.10  # s of dwell after contact
-    release_time: float = 0.30  # s of dwell after the vacuum is off
+    release_time: float = 0.25  # s of dwell after the vacuum is off
     collision_check_dt: float = 0.02  # s between collision checks along joint segments
     lift_threshold: float = 0.02  # m a body must rise during the lift to count as lifted
 
@@ -107,25 +109,29 @@ class MotionRecord:
 
 @dataclass
 class PickPlan:
-    """A planned pick: every segment of known geometry, ready to run from `q_start`."""
+    """A planned pick: every segment of known geometry, ready to run from `q_start`.
+
+    The descent line runs from above the pick (top-down approach) or from the pre-pick point
+    (tilted approach, reached by the vertical `entry_line`) to `max_overshoot` past the suction
+    point. Segments meet at rest, or at speed where the path runs straight on: the approach flows
+    into the first line at `entry_speed`, the lift into the transfer at `exit_speed`, the transfer
+    into the lower line at `lower_speed` (ṡ, m/s)."""
 
     suction_point: np.ndarray
     approach: np.ndarray
     place_position: np.ndarray
     q_start: np.ndarray
     to_above_pick: JointSegment
-    down_line: Line | None  # above the pick → pre-pick (None when they coincide)
-    descent_line: Line  # pre-pick → suction point + overshoot
+    entry_line: Line | None  # above the pick → pre-pick, for a tilted approach
+    descent_line: Line
     contact_s: float  # arc length of the suction point on descent_line
     guard_s: float  # where the guard speed is reached
+    entry_speed: float
+    exit_speed: float
     transfer: JointSegment
     lower_line: Line | None  # above the place → place position
+    lower_speed: float
     planning_time_s: float  # wall-clock
-
-    @property
-    def planned_motion_time_s(self) -> float:
-        """Duration if the cup touches at the suction point (dwell times excluded)."""
-        return self.to_above_pick.duration + self.transfer.duration
 
 
 class Arm:
@@ -160,7 +166,11 @@ class Arm:
         self.dt = float(pb.getPhysicsEngineParameters(physicsClientId=client)["fixedTimeStep"])
         self.gripper = SuctionGripper(client, self.body, can_seal, suction, self.dt)
         self.limits = JointLimits.of(self.robot, self.settings.speed)
+        self.loaded_limits = JointLimits.of(self.robot,
+                                            self.settings.speed * self.settings.loaded_speed)
         self.last_plan_error = ""
+        self.trace: list[np.ndarray] | None = None  # a list: every commanded q is appended
+        self._offset = self.dt  # time into the next segment of its first sample
         self._hold(self.robot.home)
 
     # State -------------------------------------------------------------------------------------
@@ -181,6 +191,7 @@ class Arm:
         q = self.robot.home if q is None else np.asarray(q, dtype=float)
         for j, qj in zip(self.body.joint_indices, q):
             pb.resetJointState(self.body.body_id, j, float(qj), 0.0, physicsClientId=self.client)
+        self._offset = self.dt
         self._hold(q)
 
     # Planning ----------------------------------------------------------------------------------
@@ -207,39 +218,105 @@ class Arm:
     def _plan_pick(self, p: np.ndarray, place: np.ndarray, a: np.ndarray) -> PickPlan:
         s, robot = self.settings, self.robot
         q_start = self.q
-        rim = self._rim_below(p)
+        free = s.free_line.scaled(s.speed)
+        loaded = s.loaded_line.scaled(s.speed)
         z_transfer = max(box.rim_z for box in self.layout.containers) + s.carry_clearance
         # pre-pick: back along the approach axis until above the rim (at least min_pre_distance)
         d_pre = s.min_pre_distance
         if a[2] < -1e-6:
-            d_pre = max(d_pre, (rim + s.rim_clearance - p[2]) / -a[2])
+            d_pre = max(d_pre, (self._rim_below(p) + s.rim_clearance - p[2]) / -a[2])
+        vertical = float(a @ DOWN) > math.cos(math.radians(1.0))
+        if vertical:  # one straight line from the transfer height down
+            d_pre = max(d_pre, z_transfer - p[2])
         p_pre = p - d_pre * a
         q_pre = robot.ik(_pose(p_pre, a), q_start, free_yaw=True)
         if q_pre is None:
             raise PlanningError(f"pre-pick {np.round(p_pre, 3)} is unreachable")
         descent = Line(robot, q_pre, p + s.max_overshoot * a,
                        collision_free_length=max(d_pre - 0.005, 0.0))
-        # above the pick, at the transfer height, same tool orientation
-        down_line = None
-        q_above = q_pre
-        if z_transfer > p_pre[2] + 1e-3:
-            up = Line(robot, q_pre, np.array([p_pre[0], p_pre[1], z_transfer]))
-            down_line, q_above = up, up.q(up.length)
-        # above the place, top-down
+        guard_s = max(d_pre - s.guard_distance, 0.0)
+        entry_line, q_above = None, q_pre
+        if not vertical and z_transfer > p_pre[2] + 1e-3:
+            entry_line = Line(robot, q_pre, np.array([p_pre[0], p_pre[1], z_transfer]))
+            q_above = entry_line.q(entry_line.length)
+        first = entry_line or descent  # the line the approach runs into, and the lift leaves by
+        s_above = first.length if entry_line is not None else 0.0
+        heading = 1.0 if entry_line is not None else -1.0  # ṡ's sign when leaving upwards
+        run_in = guard_s if entry_line is None else first.length
+        entry_speed = pass_speed(first.s_limits(self.limits, free), run_in)
+        run_out = max(guard_s - s.guard_distance, 0.0) if entry_line is None else first.length
+        exit_speed = pass_speed(first.s_limits(self.loaded_limits, loaded), run_out)
+        # above the place, top-down, and the lower line
         p_place_above = np.array([place[0], place[1], max(z_transfer, place[2])])
         q_place_above = robot.ik(_pose(p_place_above, DOWN), q_above, free_yaw=True)
         if q_place_above is None:
             raise PlanningError(f"above the place position {np.round(p_place_above, 3)} is "
                                 "unreachable")
-        lower_line = None
+        lower_line, lower_speed = None, 0.0
         if p_place_above[2] - place[2] > 1e-3:
             lower_line = Line(robot, q_place_above, place)
-        to_above = JointSegment.plan("approach", q_start, q_above, self.limits, robot)
-        self._check_segment(to_above)
-        transfer = JointSegment.plan("transfer", q_above, q_place_above, self.limits, robot)
-        self._check_segment(transfer)
-        return PickPlan(p, a, place, q_start, to_above, down_line, descent, d_pre,
-                        max(d_pre - s.guard_distance, 0.0), transfer, lower_line, 0.0)
+            lower_speed = pass_speed(lower_line.s_limits(self.loaded_limits, loaded),
+                                     lower_line.length)
+        to_above, _, stopped = self._joint_segment(
+            "approach", (q_start, 0.0), (first, s_above, -heading * entry_speed), self.limits)
+        entry_speed = 0.0 if stopped else entry_speed
+        transfer, stopped_out, stopped_in = self._joint_segment(
+            "transfer", (first, s_above, heading * exit_speed), (lower_line, 0.0, lower_speed)
+            if lower_line is not None else (q_place_above, 0.0), self.loaded_limits)
+        exit_speed = 0.0 if stopped_out else exit_speed
+        lower_speed = 0.0 if stopped_in else lower_speed
+        return PickPlan(p, a, place, q_start, to_above, entry_line, descent, d_pre, guard_s,
+                        entry_speed, exit_speed, transfer, lower_line, lower_speed, 0.0)
+
+    def _joint_segment(self, name: str, start: tuple, end: tuple, limits: JointLimits
+                       ) -> tuple[JointSegment, bool, bool]:
+        """A checked joint segment between two boundaries, each (q, 0.0) at rest or (line, s, ṡ):
+        the point s of a line, left or entered at speed ṡ. When a moving boundary makes ruckig
+        fail or the arm collide, it is brought to rest: returns (segment, start brought to rest,
+        end brought to rest)."""
+        def state(b, rest):
+            if len(b) == 2:
+                return np.asarray(b[0], dtype=float), None, None
+            q, qd, qdd = b[0].joint_state(b[1], b[2])
+            return (q, None, None) if rest or b[2] == 0.0 else (q, qd, qdd)
+
+        moving = (len(start) == 3 and start[2] != 0.0, len(end) == 3 and end[2] != 0.0)
+        error = PlanningError(f"{name}: no segment")
+        for rest0, rest1 in ((False, False), (True, False), (False, True), (True, True)):
+            if (rest0 and not moving[0]) or (rest1 and not moving[1]):
+                continue
+            q0, v0, a0 = state(start, rest0)
+            q1, v1, a1 = state(end, rest1)
+            try:
+                seg = JointSegment.plan(name, q0, q1, limits, self.robot, v_from=v0, a_from=a0,
+                                        v_to=v1, a_to=a1)
+                self._check_segment(seg)
+            except PlanningError as err:
+                error = err
+                continue
+            return seg, rest0 and moving[0], rest1 and moving[1]
+        raise error
+
+    def _vertical_lift(self, plan: PickPlan, q_stop: np.ndarray):
+        """([(line, s_from, s_to, ṡ at the end)], transfer, ṡ into the lower line): straight up
+        from q_stop to the transfer height, running on into a transfer; Nones if there is none."""
+        s = self.settings
+        loaded = s.loaded_line.scaled(s.speed)
+        z_transfer = max(box.rim_z for box in self.layout.containers) + s.carry_clearance
+        p = self.robot.fk(q_stop)[:3, 3]
+        if z_transfer - p[2] < 1e-3:
+            return None, None, None
+        try:
+            up = Line(self.robot, q_stop, np.array([p[0], p[1], z_transfer]))
+            v_exit = pass_speed(up.s_limits(self.loaded_limits, loaded), up.length)
+            low = plan.lower_line
+            end = (low, 0.0, plan.lower_speed) if low is not None else (plan.transfer.end, 0.0)
+            transfer, stopped, stopped_in = self._joint_segment(
+                "transfer", (up, up.length, v_exit), end, self.loaded_limits)
+        except PlanningError:
+            return None, None, None
+        v_exit = 0.0 if stopped else v_exit
+        return [(up, 0.0, up.length, v_exit)], transfer, 0.0 if stopped_in else plan.lower_speed
 
     def _rim_below(self, p: np.ndarray) -> float:
         """Rim height of the container whose opening holds p's (x, y); the table's top if none."""
@@ -282,25 +359,28 @@ class Arm:
         if np.abs(self.q - plan.q_start).max() > 1e-3:
             raise ValueError("the plan starts elsewhere than the arm is: plan again from here")
         s = self.settings
-        stages: list[StageRecord] = []
-        stages.append(self._run_stage(plan.to_above_pick))
-        if plan.down_line is not None:
-            line = plan.down_line
-            seg = LineSegment.plan("descend", line, line.length, 0.0,
-                                   line.s_limits(self.limits, s.free_line.scaled(s.speed)))
-            stages.append(self._run_stage(seg))
-        # the descent: vacuum on, fast then guarded, stop on contact
+        free = s.free_line.scaled(s.speed)
+        loaded = s.loaded_line.scaled(s.speed)
+        stages: list[StageRecord] = [self._run_stage(plan.to_above_pick)]
         line = plan.descent_line
+        fast = line.s_limits(self.limits, free)
+        guard = min(s.guard_speed, fast[0])
+        if plan.entry_line is not None:  # tilted approach: down to the pre-pick point first
+            entry = plan.entry_line
+            stages.append(self._run_stage(LineSegment.plan(
+                "descend", entry, entry.length, 0.0, entry.s_limits(self.limits, free),
+                v_from=-plan.entry_speed)))
+            v_in = 0.0
+        else:
+            v_in = plan.entry_speed
+        # the descent: vacuum on, fast then at the guard speed, stopping on contact
         self.gripper.activate()
-        fast_limits = line.s_limits(self.limits, s.free_line.scaled(s.speed))
-        guard = min(s.guard_speed, fast_limits[0])
         segs = []
         if plan.guard_s > 1e-4:
-            segs.append(LineSegment.plan("descend", line, 0.0, plan.guard_s, fast_limits,
-                                         v_to=guard))
+            segs.append(LineSegment.plan("descend", line, 0.0, plan.guard_s, fast,
+                                         v_from=v_in, v_to=guard))
         segs.append(LineSegment.plan("descend", line, plan.guard_s, line.length,
-                                     (guard, fast_limits[1], fast_limits[2]),
-                                     v_from=guard if segs else 0.0))
+                                     (guard, fast[1], fast[2]), v_from=guard if segs else v_in))
         contact_body, s_stop, stopped_by = None, line.length, "travel"
         descend = StageRecord("descend", 0.0, None, 0.0)
         for seg in segs:
@@ -311,27 +391,40 @@ class Arm:
                 s_c, v_c, a_c = seg.s_state(t_hit)
                 brake = LineSegment.stop("descend", line, s_c, v_c, a_c,
                                          line.s_limits(self.limits, s.brake_line))
-                part, _ = self._run(brake)
-                _merge(descend, part)
+                _merge(descend, self._run_stage(brake))
                 s_stop, stopped_by = min(brake.s_state(brake.duration)[0], line.length), "contact"
                 break
         descend.held = self.gripper.grasped
         stages.append(descend)
-        q_stop = line.q(s_stop)
-        stages.append(self._run_stage(HoldSegment("seal", q_stop, s.seal_time)))
+        stages.append(self._run_stage(HoldSegment("seal", line.q(s_stop), s.seal_time)))
         sealed_body = next((e.body for st in stages for e in st.events if e.kind == "sealed"),
                            None)
-        # lift: back along the descent line, then up to the transfer height
+        # lift: back along the descent line (and up the entry line), running on into the transfer
         heights = self._body_heights()
         lift = StageRecord("lift", 0.0, None, 0.0)
-        loaded = s.loaded_line.scaled(s.speed)
-        if s_stop > 1e-4:
-            _merge(lift, self._run_stage(LineSegment.plan(
-                "lift", line, s_stop, 0.0, line.s_limits(self.limits, loaded))))
-        if plan.down_line is not None:
-            up = plan.down_line
-            _merge(lift, self._run_stage(LineSegment.plan(
-                "lift", up, 0.0, up.length, up.s_limits(self.limits, loaded))))
+        transfer, v_low = plan.transfer, plan.lower_speed
+        if plan.entry_line is None:
+            lift_segs = [(line, s_stop, 0.0, -plan.exit_speed)]
+        else:
+            # a tilted approach still lifts straight up: pulled along the approach axis, an
+            # object is dragged sideways through its neighbours or into a wall
+            lift_segs, transfer, v_low = self._vertical_lift(plan, line.q(s_stop))
+            if lift_segs is None:  # no straight way up: back along the approach, then up
+                transfer, v_low = plan.transfer, plan.lower_speed
+                lift_segs = [(line, s_stop, 0.0, 0.0),
+                             (plan.entry_line, 0.0, plan.entry_line.length, plan.exit_speed)]
+        for seg_line, s_from, s_to, v_to in lift_segs:
+            if abs(s_to - s_from) < 1e-6:
+                continue
+            lim = seg_line.s_limits(self.loaded_limits, loaded)
+            try:
+                seg = LineSegment.plan("lift", seg_line, s_from, s_to, lim, v_to=v_to)
+            except PlanningError:
+                # too short a lift to reach the transfer's speed (the cup touched early): stop,
+                # and start the transfer from rest
+                seg = LineSegment.plan("lift", seg_line, s_from, s_to, lim)
+                transfer = None
+            _merge(lift, self._run_stage(seg))
         lift.held = self.gripper.grasped
         stages.append(lift)
         after = self._body_heights()
@@ -339,22 +432,26 @@ class Arm:
         held_after_lift = self.gripper.grasped
         released = None
         if held_after_lift is not None:
-            stages.append(self._run_stage(plan.transfer))
-            if self.gripper.grasped is not None and plan.lower_line is not None:
-                low = plan.lower_line
+            low = plan.lower_line
+            if transfer is None:
+                end = (low, 0.0, v_low) if low is not None else (plan.transfer.end, 0.0)
+                transfer, _, stopped = self._joint_segment("transfer", (self.q_planned, 0.0),
+                                                           end, self.loaded_limits)
+                v_low = 0.0 if stopped else v_low
+            stages.append(self._run_stage(transfer))
+            if self.gripper.grasped is not None and low is not None:
                 stages.append(self._run_stage(LineSegment.plan(
-                    "lower", low, 0.0, low.length, low.s_limits(self.limits, loaded))))
+                    "lower", low, 0.0, low.length, low.s_limits(self.loaded_limits, loaded),
+                    v_from=v_low)))
             released = self.gripper.grasped
             event = self.gripper.release()
             stage = self._run_stage(HoldSegment("release", self.q_planned, s.release_time))
             if event is not None:
                 stage.events.insert(0, event)
             stages.append(stage)
-            if plan.lower_line is not None and self._at_line_end(plan.lower_line):
-                low = plan.lower_line
+            if low is not None and self._at_line_end(low):
                 stages.append(self._run_stage(LineSegment.plan(
-                    "retreat", low, low.length, 0.0,
-                    low.s_limits(self.limits, s.free_line.scaled(s.speed)))))
+                    "retreat", low, low.length, 0.0, low.s_limits(self.limits, free))))
         self.gripper.release()
         moving = [st.tracking_max_mm for st in stages]
         return PickRecord(
@@ -389,15 +486,19 @@ class Arm:
     def _run(self, seg: Segment, stop_on_contact: bool = False
              ) -> tuple[StageRecord, tuple[float, int] | None]:
         """Step the simulator along a segment: (its record, None). With stop_on_contact it stops
-        at the cup's first contact and returns (record, (time in the segment, body touched))."""
+        at the cup's first contact and returns (record, (time in the segment, body touched)).
+
+        Samples lie on the simulator's clock: a segment that ends between two steps hands the
+        remainder to the next one, so that segments joined at speed run on without a stutter."""
         record = StageRecord(seg.name, 0.0, None, 0.0)
-        n = max(int(math.ceil(seg.duration / self.dt - 1e-9)), 1)
         hit = None
-        for k in range(1, n + 1):
-            t = min(k * self.dt, seg.duration)
+        t = self._offset
+        while t <= seg.duration + 1e-9:
             q = seg.state(t)[0]
             self._hold(q)
             self._step()
+            if self.trace is not None:
+                self.trace.append(q)
             record.duration_s += self.dt
             event = self.gripper.step()
             if event is not None:
@@ -410,6 +511,9 @@ class Arm:
                 if touching:
                     hit = (t, touching[0][0])
                     break
+            t += self.dt
+        # the next segment starts where this one ends (or, after a stop, at the stop's state)
+        self._offset = self.dt if hit is not None else t - seg.duration
         record.held = self.gripper.grasped
         return record, hit
 

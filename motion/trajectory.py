@@ -88,7 +88,7 @@ class JointSegment(Segment):
 
     @classmethod
     def plan(cls, name: str, q_from, q_to, limits: JointLimits, robot: Robot,
-             v_from=None, v_to=None, a_from=None) -> "JointSegment":
+             v_from=None, v_to=None, a_from=None, a_to=None) -> "JointSegment":
         n = len(q_from)
         inp = InputParameter(n)
         inp.current_position = np.asarray(q_from, dtype=float).tolist()
@@ -96,7 +96,7 @@ class JointSegment(Segment):
         inp.current_acceleration = (np.zeros(n) if a_from is None else np.asarray(a_from)).tolist()
         inp.target_position = np.asarray(q_to, dtype=float).tolist()
         inp.target_velocity = (np.zeros(n) if v_to is None else np.asarray(v_to)).tolist()
-        inp.target_acceleration = [0.0] * n
+        inp.target_acceleration = (np.zeros(n) if a_to is None else np.asarray(a_to)).tolist()
         inp.max_velocity = limits.velocity.tolist()
         inp.max_acceleration = limits.acceleration.tolist()
         inp.max_jerk = limits.jerk.tolist()
@@ -189,6 +189,12 @@ class Line:
         return (cheb.chebval(x, self.coef), cheb.chebval(x, self.d1), cheb.chebval(x, self.d2),
                 cheb.chebval(x, self.d3))
 
+    def joint_state(self, s: float, sd: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(q, q̇, q̈) at arc length s moving at ṡ = sd with s̈ = 0: how a joint segment must
+        arrive to run on into the line smoothly (or how it leaves the line)."""
+        q, d1, d2, _ = self.derivatives(s)
+        return q, d1 * sd, d2 * sd * sd
+
     def point(self, s: float) -> np.ndarray:
         return self.p0 + self.direction * s
 
@@ -207,6 +213,16 @@ class Line:
         raise PlanningError("line: the joint limits leave no speed along the line")
 
 
+def pass_speed(limits: tuple[float, float, float], distance: float) -> float:
+    """A speed (≤ the velocity limit) that a jerk-limited profile can reach from rest, or shed to
+    rest, within `distance`: v²/(2a) + v·a/j ≤ distance, an upper bound of the distance needed."""
+    v_max, a, j = limits
+    if distance <= 0.0:
+        return 0.0
+    v = -a * a / j + np.sqrt((a * a / j) ** 2 + 2.0 * a * distance)
+    return float(min(v_max, v))
+
+
 class LineSegment(Segment):
     """A Line travelled from s_from to s_to by a ruckig profile of s."""
 
@@ -220,6 +236,9 @@ class LineSegment(Segment):
     def plan(cls, name: str, line: Line, s_from: float, s_to: float,
              limits: tuple[float, float, float], v_from: float = 0.0, v_to: float = 0.0,
              a_from: float = 0.0) -> "LineSegment":
+        """Travel s_from → s_to, leaving at ṡ = v_from and arriving at ṡ = v_to (signed). A
+        profile that would leave the line (too short to reach or shed the speeds) is a
+        PlanningError."""
         inp = InputParameter(1)
         inp.current_position, inp.current_velocity = [s_from], [v_from]
         inp.current_acceleration = [a_from]
@@ -230,6 +249,9 @@ class LineSegment(Segment):
         result = Ruckig(1).calculate(inp, traj)
         if result not in (Result.Working, Result.Finished):
             raise PlanningError(f"{name}: ruckig could not time the line ({result})")
+        bound = traj.position_extrema[0]
+        if bound.min < -1e-6 or bound.max > line.length + 1e-6:
+            raise PlanningError(f"{name}: the speeds asked for would carry the tip off the line")
         return cls(name, line, traj)
 
     @classmethod

@@ -211,3 +211,28 @@ def test_the_suction_settings_are_realistic():
     pressure_kpa = s.max_force_n / (math.pi * s.cup_radius_m ** 2) / 1e3
     assert 15 < pressure_kpa < 80  # between a blower's vacuum and an ejector's
     assert s.max_tilt_deg == 20.0 and s.drop_drift_m == 0.01
+
+
+@pytest.mark.parametrize("tilt_deg", [0.0, 30.0])
+def test_the_commanded_motion_of_a_pick_stays_within_the_joint_limits(scene, tilt_deg):
+    # segments meet at speed where the path runs straight on: the joined trajectory, as sent to
+    # the motors every step, must still respect the Panda's velocity, acceleration and jerk
+    client, arm, box, settle = scene
+    tilt = math.radians(tilt_deg)
+    b = box([0.06, 0.06, 0.02], [0.5, 0.0, 0.08], rpy=(tilt, 0, 0), fixed=True)
+    normal = np.array([0.0, -math.sin(tilt), math.cos(tilt)])
+    arm.trace = []
+    try:
+        rec = arm.pick(np.array([0.5, 0.0, 0.08]) + 0.02 * normal, PLACE, approach=-normal)
+        commands = np.array(arm.trace)
+    finally:
+        arm.trace = None
+    assert rec is not None and rec.sealed_body == b
+    dt = arm.dt
+    robot = arm.robot
+    v = np.abs(np.diff(commands, axis=0)).max(axis=0) / dt
+    a = np.abs(np.diff(commands, 2, axis=0)).max(axis=0) / dt ** 2
+    j = np.abs(np.diff(commands, 3, axis=0)).max(axis=0) / dt ** 3
+    assert np.all(v <= robot.v_max * 1.01)
+    assert np.all(a <= robot.a_max * 1.02)
+    assert np.all(j <= robot.j_max * 1.05)
