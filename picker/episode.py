@@ -18,11 +18,11 @@ from perception.oracle import OracleSegmenter
 from perception.types import Instance, Segmenter
 from picker.filters import filter_instances
 from picker.occlusion import OcclusionGraph
-from picker.outcomes import (SOURCE_BIN, AttemptFacts, Outcome, classify, containers,
-                             match_instance, truth_obstacles)
+from picker.outcomes import (SOURCE_BIN, AttemptFacts, Outcome, Verdict, above_rim, classify,
+                             containers, match_instance, truth_obstacles)
 from picker.report import pack_frame
 from picker.strategies import CARDBOARD_BOX, DESTINATION_BIN, Decision, decide
-from picker.suction_point import BinGeometry, SuctionPoint, find_suction_point
+from picker.suction_point import BinGeometry, SuctionParams, SuctionPoint, find_suction_point
 from picker.trials import TrialConfig, UsageError, pile_pool, target_spec
 
 MAX_CANDIDATES = 6  # candidates of one decision tried for a suction point and a motion plan
@@ -39,6 +39,7 @@ class PickResult:
     held_after_lift: bool  # still on the cup after the lift out of the bin
     motion_s: float  # simulated duration of the arm's motion
     detail: str = ""
+    error: str | None = None  # the arm's software failed mid-motion (the attempt is an error)
 
 
 class Arm(Protocol):
@@ -59,6 +60,7 @@ class TaskSpec:
     max_attempts: int = 30
     max_failures_in_a_row: int = MAX_FAILURES_IN_A_ROW
     keep_frames: bool = False  # keep the first decision frame (failures are always kept)
+    suction: SuctionParams = field(default_factory=SuctionParams)
 
 
 @dataclass
@@ -67,20 +69,37 @@ class _Choice:
     suction: SuctionPoint | None = None
     plan: Any = None
     tried: int = 0
+    motion_plan_s: float = 0.0  # wall time spent in the arm's planner
 
 
 def choose(decision: Decision, suction_of: Callable[[int], SuctionPoint | None], arm: Arm,
            max_candidates: int = MAX_CANDIDATES) -> _Choice:
-    """The first candidate with a suction point and a motion plan."""
+    """The first candidate with a suction point and a motion plan. Candidates whose suction
+    point cannot seal (quality 0: the cup would meet the surface too obliquely) are tried only
+    after all the others."""
     choice = _Choice(index=decision.candidates[0] if decision.candidates else None)
-    for i in decision.candidates[:max_candidates]:
+
+    def plan(i: int, sp: SuctionPoint) -> bool:
         choice.tried += 1
+        t0 = time.perf_counter()
+        p = arm.plan(sp, decision.destination)
+        choice.motion_plan_s += time.perf_counter() - t0
+        if p is not None:
+            choice.index, choice.suction, choice.plan = i, sp, p
+        return p is not None
+
+    deferred = []
+    for i in decision.candidates[:max_candidates]:
         sp = suction_of(i)
         if sp is None:
-            continue
-        plan = arm.plan(sp, decision.destination)
-        if plan is not None:
-            return _Choice(i, sp, plan, choice.tried)
+            choice.tried += 1
+        elif sp.quality <= 0.0:
+            deferred.append((i, sp))
+        elif plan(i, sp):
+            return choice
+    for i, sp in deferred:
+        if plan(i, sp):
+            return choice
     return choice
 
 
@@ -99,6 +118,7 @@ def run_task(world, segmenter: Segmenter, arm: Arm, spec: TaskSpec,
     record: dict = {"n_objects": len(pile_ids), "objects": [o.spec.name for o in world.objects],
                     "target_instance": target_id}
     successes, failures_in_a_row, picks_to_target, n_attempts = 0, 0, None, 0
+    failed: dict[int, int] = {}  # label -> failed attempts on it in this episode
     status = "max_attempts"
     for attempt in range(spec.max_attempts):
         obs = world.observe()
@@ -120,7 +140,7 @@ def run_task(world, segmenter: Segmenter, arm: Arm, spec: TaskSpec,
         def suction_of(i: int) -> SuctionPoint | None:
             if i not in cache:
                 cache[i] = find_suction_point(obs.depth, obs.K, obs.cam_pose,
-                                              instances[i].visible, bin_geo)
+                                              instances[i].visible, bin_geo, spec.suction)
             return cache[i]
 
         def quality(i: int) -> float:
@@ -128,6 +148,12 @@ def run_task(world, segmenter: Segmenter, arm: Arm, spec: TaskSpec,
             return -1.0 if sp is None else sp.quality
 
         decision = decide(spec.strategy, instances, graph, target, quality)
+        if failed:
+            # An object that failed before goes after the others of the same decision, so that
+            # the loop tries something else instead of repeating itself.
+            ranked = sorted(decision.candidates, key=lambda i: failed.get(instances[i].label, 0))
+            decision = Decision(tuple(ranked), decision.destination, decision.reason,
+                                decision.target)
         choice = choose(decision, suction_of, arm)
         t2 = time.perf_counter()
 
@@ -146,9 +172,13 @@ def run_task(world, segmenter: Segmenter, arm: Arm, spec: TaskSpec,
                                  sealed=result.sealed, held_after_lift=result.held_after_lift,
                                  target=target_id)
         verdict = classify(facts)
+        if result is not None and result.error:
+            verdict = Verdict(Outcome.ERROR, result.error, verdict.left_source)
         ok = verdict.outcome is Outcome.SUCCESS
         successes += ok
         failures_in_a_row = 0 if ok else failures_in_a_row + 1
+        if not ok and chosen is not None:
+            failed[chosen.label] = failed.get(chosen.label, 0) + 1
         truth_of = {t.instance_id: t for t in obs.truth}
         rec = {
             "attempt": attempt,
@@ -173,9 +203,14 @@ def run_task(world, segmenter: Segmenter, arm: Arm, spec: TaskSpec,
             "left_source": list(verdict.left_source),
             "perception_ms": round(1e3 * (t1 - t0), 3),
             "plan_ms": round(1e3 * (t2 - t1), 3),
+            "motion_plan_ms": round(1e3 * choice.motion_plan_s, 3),
+            "decide_ms": round(1e3 * (t2 - t1 - choice.motion_plan_s), 3),
             "motion_s": round(result.motion_s, 4) if result is not None else 0.0,
             "compute_s": round(t2 - t0, 5),
             "motion_detail": result.detail if result is not None else "",
+            "placed_at": (_vec(world.object_pose(intended)[:3, 3])
+                          if intended is not None and result is not None else None),
+            "above_rim": bool(ok and above_rim(world, intended)),
         }
         if (spec.keep_frames and attempt == 0) or not ok:
             rec["frame"] = pack_frame(obs.rgb, instances, graph, choice.index,
@@ -224,9 +259,6 @@ def make_segmenter(name: str) -> Segmenter:
     raise UsageError(f"unknown perception {name!r}; valid: oracle, learned")
 
 
-def make_arm(world) -> Arm:
-    from picker.arm import MotionArm
-    return MotionArm(world)
 
 
 def run_episode(config: TrialConfig, index: int, seed: int, emit: Callable[[dict], None],
@@ -247,8 +279,10 @@ def run_episode(config: TrialConfig, index: int, seed: int, emit: Callable[[dict
                     "target_boxed": False, "attempts": 0,
                     "detail": f"{target.name} is not in the scene: it fell out of the source bin "
                               f"while the pile was dropped; try another --seed"}
-        arm = make_arm(world)
+        from picker.arm import MotionArm, suction_params  # the arm, where an episode runs
+        arm = MotionArm(world)
         spec = TaskSpec(strategy=config.strategy, target_label=target.id if target else None,
                         max_attempts=ATTEMPTS_PER_OBJECT * len(pile) + 2,
-                        keep_frames=index < FRAMES_OF_FIRST_EPISODES)
+                        keep_frames=index < FRAMES_OF_FIRST_EPISODES,
+                        suction=suction_params())
         return {**record, **run_task(world, segmenter, arm, spec, emit)}

@@ -85,9 +85,34 @@ def classify(f: AttemptFacts) -> Verdict:
 
 # -- reading the truth through the world's methods ----------------------------------------------
 
+HEAP_ALLOWANCE_M = 0.15  # how far above a destination's rim a heap of objects may rise
+
+
+def container_of(world, instance_id: int) -> str | None:
+    """The world's container of an object, or else a destination whose opening the object lies
+    over, resting on the heap of objects already put there. The cell's destination bin is
+    shallower than a pile of eight ARC objects is high, so later objects end up above its rim;
+    they count as delivered (the picking worked), and `above_rim` tells how many there are."""
+    where = world.container_of(instance_id)
+    if where is not None:
+        return where
+    pos = world.object_pose(instance_id)[:3, 3]
+    for box in world.layout.containers:
+        if box.name == SOURCE_BIN:
+            continue
+        if box.contains_xy(pos[:2]) and box.rim_z < pos[2] <= box.rim_z + HEAP_ALLOWANCE_M:
+            return box.name
+    return None
+
+
+def above_rim(world, instance_id: int) -> bool:
+    """Whether the object lies on a heap above its container's rim (see `container_of`)."""
+    return world.container_of(instance_id) is None and container_of(world, instance_id) is not None
+
+
 def containers(world) -> dict[int, str | None]:
     """Where every object of the world is now (instance id -> container name or None)."""
-    return {obj.instance_id: world.container_of(obj.instance_id) for obj in world.objects}
+    return {obj.instance_id: container_of(world, obj.instance_id) for obj in world.objects}
 
 
 def match_instance(visible: np.ndarray, truth: Sequence) -> int | None:

@@ -159,6 +159,8 @@ TABLE_ROWS = (  # (label, summary key, as percentage, digits)
     ("mean minimal obstacles (truth)", "mean_min_obstacles", False, 2),
     ("picks per hour", "picks_per_hour", False, 0), ("mean cycle (s)", "mean_cycle_s", False, 2),
     ("mean plan time (ms)", "mean_plan_ms", False, 2), ("p95 plan time (ms)", "p95_plan_ms", False, 2),
+    ("… of which decision + suction point", "mean_decide_ms", False, 2),
+    ("… of which the arm's planner (IK, trajectories)", "mean_motion_plan_ms", False, 2),
     ("errors", "errors", False, 0),
 )
 

@@ -4,8 +4,9 @@ The visible mask selects depth pixels, which become a point cloud in the world f
 original system, the largest Euclidean cluster (2 cm tolerance, at least 10 points) is kept, which
 drops stray pixels of a bleeding mask. Unlike the original, which sucked at the cluster's centroid
 from straight above, the cup goes to the surface point nearest the centroid, along the surface
-normal there when the surface is within 30° of horizontal, and straight down otherwise. The cup is
-kept clear of the bin walls.
+normal there when the surface is within 30° of horizontal; on a steeper surface, along the
+nearest direction within 30° of vertical (or straight down, as the rule was first stated). The cup
+is kept clear of the bin walls.
 """
 from __future__ import annotations
 
@@ -20,11 +21,16 @@ from scenes.camera import backproject
 CLUSTER_TOLERANCE_M = 0.02  # Euclidean clustering distance of the original
 CLUSTER_MIN_POINTS = 10  # smallest cluster of the original, in depth pixels
 MAX_TILT_DEG = 30.0  # steepest surface approached along its normal
+SEAL_MAX_TILT_DEG = 20.0  # largest angle between the cup's axis and the surface that still seals
 CUP_RADIUS_M = 0.015  # radius of the suction cup's lip
 WALL_MARGIN_M = 0.005  # gap kept between the cup's lip and a bin wall
 POINT_SPACING_M = 0.008  # the visible pixels are subsampled on a grid about this far apart...
 MAX_POINTS = 600  # ...and to at most about this many points
 MASK_ERODE_PX = 2  # mask pixels dropped at the border, where depth mixes two surfaces
+MAX_POSITIONS = 16  # places on the object tried when something stands in the cup's way
+OBSTACLE_MARGIN_M = 0.005  # gap kept around the cup's lip
+OBSTACLE_TOLERANCE_M = 0.008  # a surface this much above the suction point is in the way
+OBSTACLE_HEIGHT_M = 0.08  # how far up the tool's path is checked
 FLATNESS_SCALE_M = 0.002  # RMS deviation from a plane at which quality falls to 1/e
 
 
@@ -61,6 +67,7 @@ class SuctionPoint:
     flatness_rms_m: float  # RMS distance of the surface under the cup from its plane
     cup_fill: float  # fraction of the cup's disc with surface points under it
     n_points: int  # depth pixels of the kept cluster
+    obstructed: bool = False  # something stands in the cup's way (then quality is 0)
 
     @property
     def tilt_deg(self) -> float:
@@ -71,17 +78,27 @@ class SuctionPoint:
     def top_down(self) -> bool:
         return bool(self.approach[2] <= -1.0 + 1e-9)
 
+    @property
+    def along_normal(self) -> bool:
+        return bool(self.approach @ self.normal <= -1.0 + 1e-9)
+
 
 @dataclass(frozen=True)
 class SuctionParams:
     cluster_tolerance_m: float = CLUSTER_TOLERANCE_M
     cluster_min_points: int = CLUSTER_MIN_POINTS
     max_tilt_deg: float = MAX_TILT_DEG
+    seal_max_tilt_deg: float = SEAL_MAX_TILT_DEG
+    steep_approach: str = "cone"  # beyond max_tilt_deg: "cone" or "top_down"
     cup_radius_m: float = CUP_RADIUS_M
     wall_margin_m: float = WALL_MARGIN_M
     point_spacing_m: float = POINT_SPACING_M
     max_points: int = MAX_POINTS
     mask_erode_px: int = MASK_ERODE_PX
+    max_positions: int = MAX_POSITIONS
+    obstacle_margin_m: float = OBSTACLE_MARGIN_M
+    obstacle_tolerance_m: float = OBSTACLE_TOLERANCE_M
+    obstacle_height_m: float = OBSTACLE_HEIGHT_M
 
 
 def _erode(mask: np.ndarray, px: int) -> np.ndarray:
@@ -197,8 +214,31 @@ def find_suction_point(depth: np.ndarray, K: np.ndarray, cam_pose: np.ndarray,
         ok = bin_geometry.clearance_xy(near[:, :2]) >= clear
         near, near_px = near[ok], near_px[ok]
     j = int(np.argmin(np.linalg.norm(near - centroid, axis=1)))
-    position, (pr, pc) = near[j], near_px[j]
+    first = _evaluate(depth, K, cam_pose, d, Kc, member, near[j], tuple(near_px[j]), (r0, c0),
+                      bin_geometry, params, n_cluster_px)
+    if not first.obstructed:
+        return first
+    # Something stands in the cup's way there: the next places are the cluster's grid points,
+    # nearest to the centroid first, among those a coarse height map finds clear.
+    grid_pts, grid_px = points[keep], np.stack([rows[keep], cols[keep]], axis=1)
+    if bin_geometry is not None:
+        ok = bin_geometry.clearance_xy(grid_pts[:, :2]) >= clear
+        grid_pts, grid_px = grid_pts[ok], grid_px[ok]
+    clear_grid = _clear_from_above(depth, K, cam_pose, grid_pts, grid_px + [r0, c0], params)
+    order = [g for g in np.argsort(np.linalg.norm(grid_pts - centroid, axis=1)) if clear_grid[g]]
+    for g in order[:params.max_positions - 1]:
+        sp = _evaluate(depth, K, cam_pose, d, Kc, member, grid_pts[g], tuple(grid_px[g]),
+                       (r0, c0), bin_geometry, params, n_cluster_px)
+        if not sp.obstructed:
+            return sp
+    return first  # in the way everywhere tried: quality 0, a last resort
 
+
+def _evaluate(depth, K, cam_pose, d, Kc, member, position, pixel, offset, bin_geometry,
+              params: SuctionParams, n_cluster_px: int) -> SuctionPoint:
+    """The suction point at `position` (pixel (row, col) of the crop `d` at `offset`): the local
+    plane fit, the approach, whether anything stands in the cup's way, and the quality."""
+    pr, pc = int(pixel[0]), int(pixel[1])
     # The local fit uses every pixel under the cup, not the subsampled grid, which leaves too
     # few rows on a thin sliver of visible surface.
     half = int(np.ceil(params.cup_radius_m * Kc[0, 0] / max(float(d[pr, pc]) - params.cup_radius_m,
@@ -207,21 +247,104 @@ def find_suction_point(depth: np.ndarray, K: np.ndarray, cam_pose: np.ndarray,
     local = local[np.linalg.norm(local - position, axis=1) <= params.cup_radius_m]
     normal, rms = _plane_fit(local, towards=cam_pose[:3, 3] - position)
 
-    tilt = np.degrees(np.arccos(np.clip(normal[2], -1.0, 1.0)))
     down = np.array([0.0, 0.0, -1.0])
-    approach = -normal if tilt <= params.max_tilt_deg else down
+    approach = approach_direction(normal, params.max_tilt_deg, params.steep_approach)
     if bin_geometry is not None and not _approach_clear(position, approach, bin_geometry, params):
         approach = down
+    full_px = (pr + int(offset[0]), pc + int(offset[1]))
+    obstructed = _obstructed(depth, K, cam_pose, position, approach, full_px, params)
 
-    # Quality: the cup seals best on a flat, level surface that fills its whole lip. A full disc
-    # of radius r on a surface tilted by θ shows π r² cos θ / (pixel size)² pixels.
+    # Quality: the cup seals best on a flat, level surface that fills its whole lip, and not at
+    # all when it meets the surface more obliquely than its lip allows, or when something stands
+    # in its way. A full disc of radius r on a surface tilted by θ shows
+    # π r² cos θ / (pixel size)² pixels.
     pixel_m = float(d[pr, pc]) / float(Kc[0, 0])
     expected = np.pi * params.cup_radius_m**2 * max(normal[2], 0.2) / pixel_m**2
     fill = float(min(1.0, len(local) / expected))
-    quality = float(max(normal[2], 0.0) * np.exp(-rms / FLATNESS_SCALE_M) * fill)
-    return SuctionPoint(position=position, normal=normal, approach=approach,
-                        pixel=(int(pr) + r0, int(pc) + c0), quality=quality,
-                        flatness_rms_m=rms, cup_fill=fill, n_points=n_cluster_px)
+    misalign = np.degrees(np.arccos(np.clip(-approach @ normal, -1.0, 1.0)))
+    seals = misalign <= params.seal_max_tilt_deg and not obstructed
+    quality = float(seals * max(normal[2], 0.0) * np.exp(-rms / FLATNESS_SCALE_M) * fill)
+    return SuctionPoint(position=np.asarray(position, float), normal=normal, approach=approach,
+                        pixel=full_px, quality=quality, flatness_rms_m=rms, cup_fill=fill,
+                        n_points=n_cluster_px, obstructed=obstructed)
+
+
+def _clear_from_above(depth: np.ndarray, K: np.ndarray, cam_pose: np.ndarray, points: np.ndarray,
+                      pixels: np.ndarray, params: SuctionParams, pool: int = 2) -> np.ndarray:
+    """For many candidate points at once, whether no surface within the cup's radius + margin
+    rises above them by more than the tolerance, for a straight-down approach: a height map of
+    the surroundings, max-pooled by `pool` pixels (which only widens the check) and dilated by
+    the radius, read on every other pixel. The exact check (`_obstructed`) still judges the
+    point finally chosen."""
+    if len(points) == 0:
+        return np.zeros(0, bool)
+    radius = params.cup_radius_m + params.obstacle_margin_m
+    z_near = float(np.min(depth[pixels[:, 0], pixels[:, 1]])) - params.obstacle_height_m
+    r_px = int(np.ceil(radius * K[0, 0] / max(z_near, 0.05)))
+    r0, c0 = np.maximum(pixels.min(axis=0) - r_px - pool, 0)
+    r1, c1 = np.minimum(pixels.max(axis=0) + r_px + pool + 1, depth.shape)
+    win = depth[r0:r1:2, c0:c1:2].astype(np.float64)  # every other pixel: gaps of 2 mm at most
+    u = (np.arange(c0, c1, 2) - K[0, 2]) / K[0, 0]
+    v = (np.arange(r0, r1, 2) - K[1, 2]) / K[1, 1]
+    R = cam_pose[2, :3]  # world z of a camera ray (u, v, 1) scaled by the depth
+    height = cam_pose[2, 3] + win * (R[0] * u[None, :] + R[1] * v[:, None] + R[2])
+    height[~np.isfinite(height)] = -np.inf
+    h, w = height.shape
+    hp, wp = -(-h // pool), -(-w // pool)
+    padded = np.full((hp * pool, wp * pool), -np.inf)
+    padded[:h, :w] = height
+    coarse = padded.reshape(hp, pool, wp, pool).max(axis=(1, 3)).astype(np.float32)
+    k = 2 * int(np.ceil(r_px / (2 * pool))) + 1
+    disc = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (k, k))
+    top = cv2.dilate(coarse, disc, borderType=cv2.BORDER_CONSTANT, borderValue=-np.inf)
+    rr, cc = (pixels[:, 0] - r0) // (2 * pool), (pixels[:, 1] - c0) // (2 * pool)
+    return top[rr, cc] <= points[:, 2] + params.obstacle_tolerance_m
+
+
+def _obstructed(depth: np.ndarray, K: np.ndarray, cam_pose: np.ndarray, position: np.ndarray,
+                approach: np.ndarray, pixel: tuple[int, int], params: SuctionParams) -> bool:
+    """Whether any surface of the depth image (of whatever object) rises more than
+    `obstacle_tolerance_m` above the suction point inside the cylinder the cup sweeps on its way
+    in: radius cup + margin around the approach axis, up to `obstacle_height_m` above the point."""
+    radius = params.cup_radius_m + params.obstacle_margin_m
+    axis = -np.asarray(approach, float)  # from the surface back along the tool
+    # The cylinder's footprint in the image: its radius, plus how far its upper end leans out.
+    lean = params.obstacle_height_m * float(np.linalg.norm(axis[:2]))
+    r, c = pixel
+    half = int(np.ceil((radius + lean) * K[0, 0] / max(float(depth[r, c]) - params.obstacle_height_m,
+                                                       0.05)))
+    r0, r1 = max(r - half, 0), min(r + half + 1, depth.shape[0])
+    c0, c1 = max(c - half, 0), min(c + half + 1, depth.shape[1])
+    window = np.zeros((r1 - r0, c1 - c0), bool)
+    window[::2, ::2] = True  # every other pixel is dense enough for a 5 mm margin
+    window &= np.isfinite(depth[r0:r1, c0:c1])
+    pts = backproject(depth[r0:r1, c0:c1], crop_intrinsics(K, r0, c0), cam_pose, window)
+    v = pts - position
+    along = v @ axis
+    radial = np.linalg.norm(v - np.outer(along, axis), axis=1)
+    hit = (radial <= radius) & (along > params.obstacle_tolerance_m) & (along < params.obstacle_height_m)
+    return bool(hit.any())
+
+
+def approach_direction(normal: np.ndarray, max_tilt_deg: float, steep: str = "cone") -> np.ndarray:
+    """The direction the cup travels onto a surface of this normal: along the normal when the
+    surface is within `max_tilt_deg` of level. On a steeper one, `"top_down"` goes straight down
+    (the rule as first stated), `"cone"` goes along the edge of the cone of allowed approaches
+    nearest to the normal, which leaves the cup `tilt − max_tilt_deg` off the surface instead of
+    the whole tilt: a lip that seals up to 20° off then still holds surfaces up to 50°."""
+    n = np.asarray(normal, float) / np.linalg.norm(normal)
+    tilt = np.arccos(np.clip(n[2], -1.0, 1.0))
+    if tilt <= np.radians(max_tilt_deg):
+        return -n
+    down = np.array([0.0, 0.0, -1.0])
+    if steep == "top_down":
+        return down
+    if steep != "cone":
+        raise ValueError(f"unknown steep approach {steep!r}; valid: cone, top_down")
+    horizontal = np.array([n[0], n[1], 0.0])
+    horizontal /= np.linalg.norm(horizontal)
+    a = np.radians(max_tilt_deg)  # the approach is -(cos a · z + sin a · horizontal)
+    return -(np.cos(a) * np.array([0.0, 0.0, 1.0]) + np.sin(a) * horizontal)
 
 
 def crop_intrinsics(K: np.ndarray, r0: int, c0: int) -> np.ndarray:

@@ -380,6 +380,8 @@ def summarize(config: TrialConfig, attempts: list[dict], episodes: list[dict]) -
         "attempts": n_att, "successes": successes, "success_rate": _rate(successes, n_att),
         "failures": {o: outcomes.count(o) for o in FAILURES},
         "double_pick_rate": _rate(outcomes.count(Outcome.DOUBLE_PICK.value), n_att),
+        # successes whose object came to rest on the heap above the destination's rim
+        "delivered_above_rim": sum(1 for a in attempts if a.get("above_rim")),
         "episodes_completed": completed, "completion_rate": _rate(completed, len(episodes)),
         "errors": sum(1 for e in episodes if e.get("status") == "error"),
         "episode_status": {s: sum(1 for e in episodes if e.get("status") == s)
@@ -391,6 +393,10 @@ def summarize(config: TrialConfig, attempts: list[dict], episodes: list[dict]) -
         "p95_plan_ms": (float(np.percentile([p for p in plan_ms if p is not None], 95))
                         if any(p is not None for p in plan_ms) else None),
         "mean_perception_ms": _mean(a.get("perception_ms") for a in attempts),
+        # plan_ms = decide_ms (filters, graph, decision, suction points) + motion_plan_ms (IK,
+        # trajectories and their collision checks, in the arm's planner)
+        "mean_decide_ms": _mean(a.get("decide_ms") for a in attempts),
+        "mean_motion_plan_ms": _mean(a.get("motion_plan_ms") for a in attempts),
     }
     if config.task == "target":
         boxed = [e for e in episodes if e.get("target_boxed")]

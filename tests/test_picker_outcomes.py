@@ -127,3 +127,17 @@ def test_truth_obstacles_and_matching(staged):
     eroded = crayons.visible & np.roll(crayons.visible, 3, axis=0)
     assert match_instance(eroded, obs.truth) == 1
     assert match_instance(np.zeros_like(eroded), obs.truth) is None
+
+
+def test_an_object_on_the_heap_above_the_destination_rim_counts_as_delivered(staged):
+    from picker.outcomes import above_rim
+    rim = staged.layout.destination_bin.rim_z
+    move(staged, 2, (0.05, 0.50, rim + 0.05))  # resting on what fills the bin
+    assert staged.container_of(2) is None  # the world's own judgement: above the rim
+    assert containers(staged)[2] == DEST and above_rim(staged, 2)
+    move(staged, 2, (0.05, 0.50, rim + 0.40))  # in the air
+    assert containers(staged)[2] is None
+    move(staged, 2, (0.50, 0.0, 0.30))  # above the source bin: no heap allowance there
+    assert containers(staged)[2] is None
+    move(staged, 2, IN_DEST)
+    assert containers(staged)[2] == DEST and not above_rim(staged, 2)

@@ -3,7 +3,8 @@ cylinder whose surfaces and normals are known in closed form."""
 import numpy as np
 import pytest
 
-from picker.suction_point import BinGeometry, find_suction_point, largest_cluster
+from picker.suction_point import (BinGeometry, SuctionParams, approach_direction,
+                                  find_suction_point, largest_cluster)
 from scenes.camera import Camera
 
 CAM = Camera()
@@ -65,7 +66,7 @@ def test_plane_within_30_degrees_is_approached_along_its_normal(tilt_deg):
     assert mask[r, c]
 
 
-def test_steep_plane_gets_a_top_down_approach_and_the_right_normal():
+def test_steep_plane_keeps_the_right_normal_and_the_nearest_allowed_approach():
     p0 = np.array([0.5, 0.0, 0.06])
     n = unit([0.0, -1.0, 1.0])  # 45° from vertical
     depth, hits = plane_depth(p0, n)
@@ -73,8 +74,28 @@ def test_steep_plane_gets_a_top_down_approach_and_the_right_normal():
     sp = find_suction_point(depth, K, POSE, mask)
     assert abs((sp.position - p0) @ n) < 5e-4
     assert angle_deg(sp.normal, n) < 1.0
-    np.testing.assert_allclose(sp.approach, [0, 0, -1])
-    assert sp.top_down
+    # On the edge of the 30° cone, towards the normal: (0, -sin 30°, cos 30°) reversed, which
+    # meets the surface 15° off, within the 20° the lip seals.
+    np.testing.assert_allclose(sp.approach, [0, 0.5, -np.cos(np.radians(30))], atol=0.02)
+    assert not sp.top_down and not sp.along_normal
+    assert sp.quality > 0.5
+    # As first stated: straight down, 45° off the surface, where the lip cannot seal.
+    top = find_suction_point(depth, K, POSE, mask, params=SuctionParams(steep_approach="top_down"))
+    np.testing.assert_allclose(top.approach, [0, 0, -1])
+    assert top.quality == 0.0
+
+
+def test_approach_direction_by_hand():
+    for tilt in (0.0, 10.0, 29.0):
+        n = np.array([np.sin(np.radians(tilt)), 0.0, np.cos(np.radians(tilt))])
+        np.testing.assert_allclose(approach_direction(n, 30.0), -n)
+    n = np.array([0.0, np.sin(np.radians(60)), np.cos(np.radians(60))])
+    a = approach_direction(n, 30.0)
+    assert angle_deg(-a, [0, 0, 1]) == pytest.approx(30.0)
+    assert angle_deg(-a, n) == pytest.approx(30.0)
+    np.testing.assert_allclose(approach_direction(n, 30.0, "top_down"), [0, 0, -1])
+    with pytest.raises(ValueError, match="valid: cone, top_down"):
+        approach_direction(n, 30.0, "sideways")
 
 
 def test_cylinder_top_gives_the_top_line_and_a_vertical_normal():
@@ -92,8 +113,8 @@ def test_cylinder_top_gives_the_top_line_and_a_vertical_normal():
     assert sp.quality < 0.99  # curved under the cup: not a perfect seal
 
 
-@pytest.mark.parametrize("band, top_down", [((10.0, 35.0), False), ((35.0, 65.0), True)])
-def test_cylinder_side_normal_is_radial(band, top_down):
+@pytest.mark.parametrize("band, along_normal", [((10.0, 35.0), True), ((35.0, 65.0), False)])
+def test_cylinder_side_normal_is_radial(band, along_normal):
     axis, r = np.array([0.5, 0.0, 0.04]), 0.03
     depth, hits = cylinder_depth(axis, r)
     phi = np.degrees(np.arctan2(hits[..., 1] - axis[1], hits[..., 2] - axis[2]))
@@ -106,7 +127,8 @@ def test_cylinder_side_normal_is_radial(band, top_down):
     assert band[0] < phi_p < band[1]
     assert angle_deg(sp.normal, radial) < 3.0
     assert sp.tilt_deg == pytest.approx(phi_p, abs=3.0)
-    assert sp.top_down == top_down
+    assert sp.along_normal == along_normal
+    assert angle_deg(-sp.approach, [0, 0, 1]) <= 30.0 + 1e-6
 
 
 def test_largest_cluster_wins_and_stray_pixels_are_dropped():
@@ -160,3 +182,36 @@ def test_tilted_approach_that_would_cross_the_wall_becomes_top_down():
 def test_empty_mask_gives_none():
     depth = np.full((CAM.height, CAM.width), 0.9, np.float32)
     assert find_suction_point(depth, K, POSE, np.zeros(depth.shape, bool)) is None
+
+
+def _rect_distance(xy, lo, hi):
+    """Horizontal distance from points to an axis-aligned rectangle (0 inside)."""
+    d = np.maximum(np.maximum(lo - xy, xy - hi), 0.0)
+    return np.linalg.norm(d, axis=-1)
+
+
+def test_the_cup_keeps_clear_of_a_taller_neighbour():
+    # A flat object 5 cm up; a block 4 cm taller stands on part of it, near its centre.
+    depth, hits = plane_depth(np.array([0.5, 0.0, 0.05]), np.array([0.0, 0.0, 1.0]))
+    lo, hi = np.array([0.49, -0.01]), np.array([0.53, 0.03])
+    block = _rect_distance(hits[..., :2], lo, hi) == 0
+    depth = depth.copy()
+    depth[block] = 0.95 - 0.09
+    patch = (np.abs(hits[..., 0] - 0.5) < 0.06) & (np.abs(hits[..., 1]) < 0.05)
+    sp = find_suction_point(depth, K, POSE, patch & ~block)
+    assert not sp.obstructed and sp.quality > 0.5
+    assert sp.position[2] == pytest.approx(0.05, abs=5e-4)
+    assert _rect_distance(sp.position[:2], lo, hi) >= 0.019 + 0.005 - 1e-3
+    # Without the check the cup would have gone next to the block, into its way.
+    blind = find_suction_point(depth, K, POSE, patch & ~block,
+                               params=SuctionParams(obstacle_tolerance_m=1.0))
+    assert _rect_distance(blind.position[:2], lo, hi) < 0.019
+
+
+def test_a_slot_too_narrow_for_the_cup_gives_quality_zero():
+    depth, hits = plane_depth(np.array([0.5, 0.0, 0.05]), np.array([0.0, 0.0, 1.0]))
+    slot = (np.abs(hits[..., 0] - 0.5) < 0.05) & (np.abs(hits[..., 1]) < 0.012)
+    depth = depth.copy()
+    depth[~slot] = 0.95 - 0.10  # walls 5 cm high on both sides of a 2.4 cm slot
+    sp = find_suction_point(depth, K, POSE, slot)
+    assert sp.obstructed and sp.quality == 0.0

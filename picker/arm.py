@@ -1,0 +1,84 @@
+"""The arm as the task loop sees it: motion's Panda in the world's client, picking at a
+SuctionPoint and placing into a container named by the decision.
+
+The loop plans with the suction point alone; what the arm touched and held comes back as instance
+ids of the world, for the outcome classification only.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from motion import Arm as PandaArm
+from motion import ArmSettings, PickPlan, PlanningError, SuctionSettings
+from picker.episode import PickResult
+from picker.suction_point import SuctionParams
+
+PLACE_MARGIN_M = 0.07  # place points keep this far from the destination's walls
+PLACE_GRID = (2, 2)  # place points per container (x, y), used in turn so that objects spread
+
+
+def suction_params(settings: SuctionSettings | None = None) -> SuctionParams:
+    """The suction-point search sized for the arm's cup."""
+    s = settings or SuctionSettings()
+    return SuctionParams(cup_radius_m=s.cup_radius_m, seal_max_tilt_deg=s.max_tilt_deg)
+
+
+class MotionArm:
+    """Picks with motion's executor in `world`; objects that are not suctionable in the catalog
+    cannot be sealed on."""
+
+    def __init__(self, world, settings: ArmSettings | None = None,
+                 suction: SuctionSettings | None = None):
+        self.world = world
+        self._instance_of = {o.body_id: o.instance_id for o in world.objects}
+        self._suctionable = {o.body_id: o.spec.suctionable for o in world.objects}
+        self.arm = PandaArm(world.client, world.layout,
+                            can_seal=lambda body: self._suctionable.get(body, False),
+                            settings=settings, suction=suction,
+                            static_ids=world.cell.static_ids, step=lambda: world.step(1))
+        self._placed = {box.name: 0 for box in world.layout.containers}
+        # The height motion carries objects at: the highest rim plus its carry clearance.
+        self.transfer_z = (max(box.rim_z for box in world.layout.containers)
+                           + self.arm.settings.carry_clearance)
+        self.last_plan_error = ""
+
+    def place_position(self, destination: str) -> np.ndarray:
+        """The next place point of a container: a grid over its opening, taken in turn."""
+        box = next(b for b in self.world.layout.containers if b.name == destination)
+        lo, hi = box.inner_bounds(PLACE_MARGIN_M)
+        nx, ny = PLACE_GRID
+        k = self._placed[destination] % (nx * ny)
+        fx, fy = (k % nx + 0.5) / nx, (k // nx + 0.5) / ny
+        xy = lo + (hi - lo) * np.array([fx, fy])
+        # The cup lets go at the transfer height: the object drops into the container instead of
+        # being lowered, which saves the lowering and the retreat (about 1.4 s of a 6.6 s cycle).
+        return np.array([xy[0], xy[1], self.transfer_z])
+
+    def plan(self, suction, destination: str) -> tuple[PickPlan, str] | None:
+        plan = self.arm.plan_pick(suction.position, self.place_position(destination),
+                                  suction.approach)
+        self.last_plan_error = self.arm.last_plan_error
+        return None if plan is None else (plan, destination)
+
+    def execute(self, planned: tuple[PickPlan, str]) -> PickResult:
+        plan, destination = planned
+        try:
+            rec = self.arm.execute(plan)
+        except PlanningError as err:
+            # A fault of the arm's own software mid-motion: the attempt is an error, and the
+            # arm is put back home, vacuum off, for the loop to go on.
+            self.arm.reset()
+            return PickResult(sealed=None, held_after_lift=False, motion_s=0.0,
+                              detail="execution aborted", error=f"{type(err).__name__}: {err}")
+        self._placed[destination] += 1
+        motion_s = rec.motion_time_s
+        if rec.released is None:
+            # Nothing was carried away: the arm still hangs over the bin, in the camera's view.
+            motion_s += self.arm.go_home().duration_s
+        inst = self._instance_of.get
+        held = rec.held_after_lift
+        detail = (f"contact {'yes' if rec.contact else 'no'} ({rec.stopped_by}, "
+                  f"{1e3 * rec.stop_offset_m:+.0f} mm), lifted {len(rec.lifted)}")
+        return PickResult(sealed=inst(rec.sealed_body) if rec.sealed_body is not None else None,
+                          held_after_lift=held is not None and held == rec.sealed_body,
+                          motion_s=motion_s, detail=detail)
