@@ -3,18 +3,18 @@ suction cup.
 
 The arm for the picker
 ----------------------
-    from motion import Arm, DOWN
+    from motion import Arm, DOWN, place_above
 
     arm = Arm(client, layout, can_seal=lambda body_id: catalog_says_suctionable(body_id),
               step=world.step)           # loads the arm into the scene's pybullet client, at home
     plan = arm.plan_pick(suction_point,   # (3,) world m, on the surface to pick
-                         place_position,  # (3,) world m, where the cup lets go, above a container
+                         place_above(layout.destination_bin, 0.10),  # (3,) where the cup lets go
                          approach=DOWN)   # (3,) unit: the direction the cup moves into the surface
     if plan is None:                      # unreachable, or the arm would hit the cell
         print(arm.last_plan_error)
     else:
         record = arm.execute(plan)        # PickRecord, from the simulator
-    arm.go_home()                         # MotionRecord; home keeps the arm out of the camera's view
+    arm.go_home()                         # MotionRecord; at home the camera sees the whole bin
 
 `Arm(client, layout=None, can_seal=None, settings=ArmSettings(), suction=SuctionSettings(),
 static_ids=None, step=None)`: `can_seal(body_id) -> bool` tells whether the cup can seal on a
@@ -54,11 +54,12 @@ The pieces
     executor     Arm, PickPlan, PickRecord
     benchmark    python -m motion.benchmark [--json]
 """
-from motion.executor import DOWN, Arm, ArmSettings, MotionRecord, PickPlan, PickRecord, StageRecord
+from motion.executor import (DOWN, Arm, ArmSettings, MotionRecord, PickPlan, PickRecord,
+                             StageRecord, place_above)
 from motion.robot import Robot
 from motion.suction import SuctionEvent, SuctionGripper, SuctionSettings
 from motion.trajectory import CartesianLimits, JointLimits, PlanningError
 
 __all__ = ["DOWN", "Arm", "ArmSettings", "CartesianLimits", "JointLimits", "MotionRecord",
            "PickPlan", "PickRecord", "PlanningError", "Robot", "StageRecord", "SuctionEvent",
-           "SuctionGripper", "SuctionSettings"]
+           "SuctionGripper", "SuctionSettings", "place_above"]

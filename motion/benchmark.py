@@ -227,7 +227,8 @@ def main(argv: list[str] | None = None) -> int:
             floor = FLOORS.get(key)
             mark = ""
             if floor:
-                mark = f"   floor {floor[0]} {floor[1]}: {'ok' if figures['floors_met'][key] else 'MISSED'}"
+                verdict = "ok" if figures["floors_met"][key] else "MISSED"
+                mark = f"   floor {floor[0]} {floor[1]}: {verdict}"
             print(f"{key:28s} {value:.4g}{mark}" if isinstance(value, float)
                   else f"{key:28s} {value}{mark}")
     return 0 if all(figures["floors_met"].values()) else 1

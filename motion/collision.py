@@ -36,7 +36,8 @@ class Obstacle:
             return coal.Cylinder(self.size[0], self.size[1])
         if self.kind == "capsule":
             return coal.Capsule(self.size[0], self.size[1])
-        raise ValueError(f"obstacle kind {self.kind!r} is not one of box, sphere, cylinder, capsule")
+        raise ValueError(f"obstacle kind {self.kind!r} is not one of box, sphere, cylinder, "
+                         "capsule")
 
 
 def _pose(position, quaternion_xyzw) -> np.ndarray:

@@ -35,7 +35,8 @@ def example_robot_data_share() -> Path:
         raise RuntimeError(f"the package {PANDA_DISTRIBUTION!r} is not installed") from err
     share = Path(dist.locate_file(PANDA_SHARE))
     if not (share / PANDA_URDF).is_file():
-        raise RuntimeError(f"{PANDA_DISTRIBUTION} is installed but has no {PANDA_URDF} under {share}")
+        raise RuntimeError(f"{PANDA_DISTRIBUTION} is installed but has no {PANDA_URDF} "
+                           f"under {share}")
     return share
 
 

@@ -529,6 +529,13 @@ class Arm:
         return out
 
 
+def place_above(container, height: float = 0.10) -> np.ndarray:
+    """A place position over the middle of a container (scenes.cell.Container), `height` (m)
+    above its rim. A held object hangs below the cup by up to its own size: pass more for a big
+    one."""
+    return np.array([container.center_xy[0], container.center_xy[1], container.rim_z + height])
+
+
 def _merge(total: StageRecord, part: StageRecord) -> None:
     total.duration_s += part.duration_s
     total.tracking_max_mm = max(total.tracking_max_mm, part.tracking_max_mm)

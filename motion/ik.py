@@ -34,7 +34,10 @@ class IkSettings:
     restart_q7_step_rad: float = 0.4  # the closed-form restarts sweep q7 on this grid first,
     restart_q7_min_step_rad: float = 0.05  # then on finer ones down to this step
     max_closed_form_candidates: int = 200  # closed-form solutions tried (each checked)
-    restart_q7_pool: int = 3  # values of q7 whose solutions are ranked together first
+    restart_q7_pool: int = 2  # values of q7 whose solutions are ranked together first
+    untwist_q2_rad: float = 0.35  # closed-form solutions with |q2| below this are untwisted
+    local_radius_m: float = 0.10  # a target this close to fk(q_init), and within this angle,
+    local_angle_rad: float = 0.6  # is first tracked by Newton steps from q_init
 
 
 def yaw_about_z(R_from: np.ndarray, R_to: np.ndarray) -> float:

@@ -89,6 +89,9 @@ class Robot:
         self.closed_form = PandaClosedForm(PandaGeometry.from_model(model, self.tip_frame),
                                            self.q_min, self.q_max)
         self.collision = CollisionChecker(model, geometry, obstacles or [], self.base_pose)
+        self._q7_offsets = {False: q7_offsets(float(self.q_max[6] - self.q_min[6]),
+                                              self.dls.settings),
+                            True: q7_offsets(2.0 * math.pi, self.dls.settings)}
         # fixed pseudo-random restart seeds: the same target always gives the same answer
         rng = np.random.default_rng(0)
         self._restart_seeds = [self.q_min + (self.q_max - self.q_min) * rng.random(self.nq)
@@ -130,12 +133,16 @@ class Robot:
         angle is that between the tool axes: the rotation about the suction axis is free), inside
         the joint limits and, with check_collision, clear of the obstacles.
 
-        The first attempt is damped-least-squares Newton steps on Pinocchio's kinematics from
-        q_init (home when None): the solution the arm reaches continuously from there. When it
-        fails (a joint limit, a local minimum), the restarts are the Panda's closed-form solutions
-        over a sweep of q7 from q_init's (with free_yaw, from the yaw the tool has at q_init),
-        nearest to q_init first, each polished by Newton steps and checked; Newton attempts from
-        fixed seeds cover the poses where the closed form degenerates.
+        Two solvers share the work. Damped-least-squares Newton steps on Pinocchio's kinematics
+        from q_init (home when None) find the solution the arm reaches continuously from there;
+        they go first for a target near fk(q_init) (the next point of a path) and for a free-yaw
+        target (a goal of the planner, where the closed form's sampling of q7 can miss the
+        untwisted solution next to the shoulder's singularity q2 = 0). The Panda's closed-form
+        solutions over a sweep of q7 from q_init's (with free_yaw, from the tool's yaw at q_init),
+        nearest to q_init first, each polished by Newton steps and checked, solve any other target
+        and restart the Newton steps when they fail (a joint limit, a local minimum); Newton
+        attempts from q_init and from fixed seeds cover the poses where the closed form
+        degenerates.
         """
         T = self._base_inv @ check_pose(target)
         q0 = self.home if q_init is None else self._check_q(q_init)
@@ -148,10 +155,12 @@ class Robot:
             return self.dls.acceptable(q, p_t, R_t, free_yaw) and not (
                 collide and self.collision.in_collision(q))
 
-        q, converged, _ = self.dls.attempt(q0.copy(), p_t, R_t, free_yaw,
-                                           s.iterations_per_attempt)
-        if converged and accept(q):
-            return q
+        newton_first = free_yaw or self._near(q0, p_t, R_t)
+        if newton_first:
+            q, converged, _ = self.dls.attempt(q0.copy(), p_t, R_t, free_yaw,
+                                               s.iterations_per_attempt)
+            if converged and accept(q):
+                return q
         if free_yaw:
             # the target's yaw is arbitrary: take the one the tool has at q0, so that the sweep
             # starts where the wrist need not turn
@@ -164,21 +173,53 @@ class Robot:
             # the closed form is exact up to rounding; Newton steps on Pinocchio's kinematics
             # polish it and the acceptance test confirms it
             q, _, _ = self.dls.attempt(q, p_t, R_t, free_yaw, 3)
-            if accept(q):
-                return q
-        # poses the closed form cannot handle (singular): Newton steps from fixed seeds
-        for seed in self._restart_seeds[: s.max_attempts]:
+            if not accept(q):
+                continue
+            untwisted = self._untwist(q, q0, p_t, R_t, free_yaw)
+            return untwisted if untwisted is not None and accept(untwisted) else q
+        # poses the closed form cannot handle (singular): Newton steps from q0, then fixed seeds
+        seeds = self._restart_seeds[: s.max_attempts]
+        for seed in seeds if newton_first else [q0, *seeds]:
             q, converged, _ = self.dls.attempt(seed.copy(), p_t, R_t, free_yaw,
                                                s.iterations_per_attempt)
             if converged and accept(q):
                 return q
         return None
 
+    def _untwist(self, q: np.ndarray, q0: np.ndarray, p_t: np.ndarray, R_t: np.ndarray,
+                 free_yaw: bool) -> np.ndarray | None:
+        """Near the shoulder's singularity (q2 ≈ 0, joints 1 and 3 aligned) only q1 + q3 matters
+        much, and the sampling of q7 can land on a split of it far from q0's, the arm twisted
+        for nothing. Re-split the sum as q0 splits it and let Newton steps restore the pose:
+        the solution if it is nearer q0, else None."""
+        s = self.dls.settings
+        if abs(q[1]) > s.untwist_q2_rad:
+            return None
+        total = q[0] + q[2]
+        half = (total - (q0[0] + q0[2])) / 2.0
+        seed = q.copy()
+        seed[0], seed[2] = q0[0] + half, q0[2] + half
+        if np.abs(seed[[0, 2]] - q[[0, 2]]).max() < 0.2:
+            return None  # already split like q0
+        seed = np.minimum(np.maximum(seed, self.q_min), self.q_max)
+        sol, converged, _ = self.dls.attempt(seed, p_t, R_t, free_yaw, s.iterations_per_attempt)
+        if not converged:
+            return None
+        w = 1.0 / (self.q_max - self.q_min)
+        if np.sum(((sol - q0) * w) ** 2) >= np.sum(((q - q0) * w) ** 2):
+            return None
+        return sol
+
+    def _near(self, q0: np.ndarray, p_t: np.ndarray, R_t: np.ndarray) -> bool:
+        dp, da = self.dls.errors(q0, p_t, R_t, False)
+        return dp <= self.dls.settings.local_radius_m and da <= self.dls.settings.local_angle_rad
+
     def _closed_form_candidates(self, T: np.ndarray, q0: np.ndarray, free_yaw: bool):
-        """Solutions of the closed form for the first values of q7 on a coarse grid around q0's
-        that have some, nearest to q0 first; then the rest of the grid and ever finer grids (for poses reachable only in a narrow
-        range of q7). With free_yaw a rotation of the target about the tool axis is a shift of
-        q7: the sweep covers the full turn, and q7 is then set to q0's."""
+        """Closed-form solutions, q7 swept on a coarse grid from the value that turns the tool
+        from its yaw at q0 to the target's: those of the first few values of q7 that have any,
+        nearest to q0 first; then the rest of the grid and ever finer grids (for poses reachable
+        only in a narrow range of q7). With free_yaw a rotation of the target about the tool axis
+        is a shift of q7: the sweep covers the full turn, and q7 is then set to q0's."""
         T7 = self.closed_form.split(self.closed_form.frame7(T))
         lo7, hi7 = float(self.q_min[6]), float(self.q_max[6])
         weights = 1.0 / (self.q_max - self.q_min)
@@ -193,19 +234,26 @@ class Robot:
             found.sort(key=lambda sol: float(np.sum(((sol - q0) * weights) ** 2)))
             return found
 
-        passes = q7_passes(float(q0[6]), lo7, hi7, free_yaw, self.dls.settings)
+        # start where joint 7 alone would turn the tool to the target's yaw (for a free yaw the
+        # target already has the tool's yaw)
+        pin.framesForwardKinematics(self.model, self.data, q0)
+        R0 = self.data.oMf[self.tip_frame].rotation
+        start = float(q0[6]) + yaw_about_z(R0, T[:3, :3])
+        if not free_yaw:
+            start = min(max(start, lo7), hi7)
+        passes = [q7_pass(start, offsets, lo7, hi7, free_yaw)
+                  for offsets in self._q7_offsets[free_yaw]]
         # the first few values of q7 with solutions, nearest first; then one q7 at a time
-        first, rest, fruitful = [], [], 0
+        first, fruitful = [], 0
         for q7 in passes[0]:
-            if fruitful >= self.dls.settings.restart_q7_pool:
-                rest.append(q7)
-                continue
             found = solutions([q7])
             fruitful += bool(found)
             first.extend(found)
+            if fruitful >= self.dls.settings.restart_q7_pool:
+                break
         first.sort(key=lambda sol: float(np.sum(((sol - q0) * weights) ** 2)))
         yield from first
-        for q7s in [rest, *passes[1:]]:
+        for q7s in passes:  # the rest of the coarse grid, then the finer ones
             for q7 in q7s:
                 yield from solutions([q7])
 
@@ -228,13 +276,9 @@ class Robot:
                          links[description.CUP_LINK], links[description.TUBE_LINK])
 
 
-def q7_passes(start: float, lo: float, hi: float, full_turn: bool,
-              settings: IkSettings) -> list[list[float]]:
-    """Values of q7 to try, pass by pass: a coarse grid around `start`, then the midpoints of the
-    grid so far, halving the step down to settings.restart_q7_min_step_rad; each pass ordered by
-    distance from `start`. Within [lo, hi], or over the whole turn (wrapped to [-π, π)) when
-    full_turn."""
-    span = 2.0 * math.pi if full_turn else hi - lo
+def q7_offsets(span: float, settings: IkSettings) -> list[list[float]]:
+    """Offsets of q7 to try, pass by pass: a coarse grid, then the midpoints of the grid so far,
+    halving the step down to settings.restart_q7_min_step_rad; each pass ordered by size."""
     step = settings.restart_q7_step_rad
     grids = [(step, 0.0)]
     while step / 2.0 >= settings.restart_q7_min_step_rad - 1e-12:
@@ -243,16 +287,20 @@ def q7_passes(start: float, lo: float, hi: float, full_turn: bool,
     passes = []
     for step, shift in grids:
         n = int(span / step) + 1
-        values = []
-        for off in sorted(((k + shift) * step for k in range(-n - 1, n + 1)), key=abs):
-            q7 = start + off
-            if full_turn:
-                if abs(off) <= math.pi:
-                    values.append((q7 + math.pi) % (2.0 * math.pi) - math.pi)
-            elif lo <= q7 <= hi:
-                values.append(q7)
-        passes.append(values)
+        passes.append(sorted(((k + shift) * step for k in range(-n - 1, n + 1)), key=abs))
     return passes
+
+
+def q7_pass(start: float, offsets: list[float], lo: float, hi: float, full_turn: bool):
+    """The values start + offset within [lo, hi], or over the whole turn (wrapped to [-π, π))
+    when full_turn."""
+    for off in offsets:
+        q7 = start + off
+        if full_turn:
+            if abs(off) <= math.pi:
+                yield (q7 + math.pi) % (2.0 * math.pi) - math.pi
+        elif lo <= q7 <= hi:
+            yield q7
 
 
 def quaternion_xyzw(R: np.ndarray) -> list[float]:

@@ -155,6 +155,28 @@ def test_what_rests_on_the_held_body_comes_along(scene):
     assert set(rec.lifted) == {board, rider}  # a double pick, from friction alone
 
 
+def test_a_trapped_body_pulls_loose(scene):
+    client, arm, box, settle = scene
+    board = box([0.12, 0.05, 0.005], [0.5, 0.0, 0.015], mass=0.15)
+    # a fixed bar across the board's far end, just clear of it: the board cannot come up
+    bar = box([0.01, 0.12, 0.01], [0.58, 0.0, 0.031], mass=0.0, sealable_=False)
+    settle()
+    rec = arm.pick([0.44, 0.0, top(client, board)], PLACE)
+    assert rec.sealed_body == board
+    assert rec.held_after_lift is None  # the vacuum could not tear it out from under the bar
+    assert ("lift", "dropped") in [(stage, e.kind) for stage, e in rec.events]
+    assert position(client, board)[2] < 0.05 and bar not in rec.lifted
+
+
+def test_the_guarded_descent_ends_after_its_travel_when_nothing_is_there(scene):
+    client, arm, box, settle = scene
+    plan = arm.plan_pick([0.5, 0.0, 0.09], PLACE)  # 8 cm above the empty bin's floor
+    rec = arm.execute(plan)
+    assert not rec.contact and rec.stopped_by == "travel" and not rec.sealed
+    assert rec.stop_offset_m == pytest.approx(arm.settings.max_overshoot, abs=1e-4)
+    assert [st.name for st in rec.stages] == ["approach", "descend", "seal", "lift"]
+
+
 def test_home_keeps_the_arm_out_of_the_camera_view_of_the_bin(world):
     client, cell, arm, _ = world
     arm.reset()
