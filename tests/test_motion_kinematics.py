@@ -213,3 +213,34 @@ def test_ik_rejects_malformed_start(robot):
         robot.ik(top_down(0.5, 0, 0.1), q_init=np.zeros(6))
     with pytest.raises(ValueError, match="NaN"):
         robot.ik(top_down(0.5, 0, 0.1), q_init=np.full(7, np.nan))
+
+
+def test_collision_model_agrees_with_pybullet_distances(robot):
+    # a cylinder and a tilted box, copied from pybullet: the arm's clearance by coal must match
+    # pybullet's closest points (both collide the same convex hulls)
+    client = pb.connect(pb.DIRECT)
+    try:
+        col = pb.createCollisionShape(pb.GEOM_CYLINDER, radius=0.05, height=0.3,
+                                      physicsClientId=client)
+        cyl = pb.createMultiBody(0, col, basePosition=[0.45, 0.1, 0.15], physicsClientId=client)
+        col = pb.createCollisionShape(pb.GEOM_BOX, halfExtents=[0.1, 0.05, 0.02],
+                                      physicsClientId=client)
+        box = pb.createMultiBody(0, col, basePosition=[0.4, -0.2, 0.3],
+                                 baseOrientation=pb.getQuaternionFromEuler([0.3, 0.5, 0.7]),
+                                 physicsClientId=client)
+        checked = Robot(obstacles=obstacles_from_pybullet(client, [cyl, box]))
+        body = checked.load_into(client)
+        worst, compared = 0.0, 0
+        for q in random_configs(robot, 150, seed=6):
+            for j, qj in zip(body.joint_indices, q):
+                pb.resetJointState(body.body_id, j, qj, physicsClientId=client)
+            points = [p for ob in (cyl, box) for p in pb.getClosestPoints(
+                body.body_id, ob, 0.5, physicsClientId=client) if p[3] >= 0]  # not the base
+            if not points:
+                continue
+            compared += 1
+            worst = max(worst, abs(min(p[8] for p in points) - checked.clearance(q)))
+        assert compared > 100
+        assert worst < 2e-3
+    finally:
+        pb.disconnect(client)
