@@ -131,6 +131,12 @@ class PickPlan:
     transfer: JointSegment
     lower_line: Line | None  # above the place → place position
     lower_speed: float
+    entry: LineSegment | None  # timed: down the entry line
+    descent: list[LineSegment]  # timed: fast, then at the guard speed (both stop on contact)
+    lower: LineSegment | None  # timed, entered at lower_speed
+    transfer_from_rest: JointSegment  # for a lift too short to reach exit_speed
+    lower_from_rest: LineSegment | None  # the lower line after transfer_from_rest
+    retreat: LineSegment | None
     planning_time_s: float  # wall-clock
 
 
@@ -265,8 +271,45 @@ class Arm:
             if lower_line is not None else (q_place_above, 0.0), self.loaded_limits)
         exit_speed = 0.0 if stopped_out else exit_speed
         lower_speed = 0.0 if stopped_in else lower_speed
+        # the transfer for a lift too short to reach exit_speed: from rest
+        lower_speed_after_rest = 0.0
+        if lower_line is not None:
+            lower_speed_after_rest = pass_speed(lower_line.s_limits(self.loaded_limits, loaded),
+                                                lower_line.length)
+            end = (lower_line, 0.0, lower_speed_after_rest)
+        else:
+            end = (q_place_above, 0.0)
+        from_rest, _, rest_in = self._joint_segment("transfer", (q_above, 0.0), end,
+                                                    self.loaded_limits)
+        if rest_in:
+            lower_speed_after_rest = 0.0
+        # every timed part that does not depend on where the cup touches
+        entry = None
+        v_in = entry_speed
+        if entry_line is not None:
+            entry = LineSegment.plan("descend", entry_line, entry_line.length, 0.0,
+                                     entry_line.s_limits(self.limits, free), v_from=-entry_speed)
+            v_in = 0.0
+        fast = descent.s_limits(self.limits, free)
+        guard = min(s.guard_speed, fast[0])
+        timed = []
+        if guard_s > 1e-4:
+            timed.append(LineSegment.plan("descend", descent, 0.0, guard_s, fast, v_from=v_in,
+                                          v_to=guard))
+        timed.append(LineSegment.plan("descend", descent, guard_s, descent.length,
+                                      (guard, fast[1], fast[2]), v_from=guard if timed else v_in))
+        lower = lower_from_rest = retreat = None
+        if lower_line is not None:
+            lim = lower_line.s_limits(self.loaded_limits, loaded)
+            lower = LineSegment.plan("lower", lower_line, 0.0, lower_line.length, lim,
+                                     v_from=lower_speed)
+            lower_from_rest = LineSegment.plan("lower", lower_line, 0.0, lower_line.length, lim,
+                                               v_from=lower_speed_after_rest)
+            retreat = LineSegment.plan("retreat", lower_line, lower_line.length, 0.0,
+                                       lower_line.s_limits(self.limits, free))
         return PickPlan(p, a, place, q_start, to_above, entry_line, descent, d_pre, guard_s,
-                        entry_speed, exit_speed, transfer, lower_line, lower_speed, 0.0)
+                        entry_speed, exit_speed, transfer, lower_line, lower_speed, entry, timed,
+                        lower, from_rest, lower_from_rest, retreat, 0.0)
 
     def _joint_segment(self, name: str, start: tuple, end: tuple, limits: JointLimits
                        ) -> tuple[JointSegment, bool, bool]:
@@ -298,8 +341,8 @@ class Arm:
         raise error
 
     def _vertical_lift(self, plan: PickPlan, q_stop: np.ndarray):
-        """([(line, s_from, s_to, ṡ at the end)], transfer, ṡ into the lower line): straight up
-        from q_stop to the transfer height, running on into a transfer; Nones if there is none."""
+        """([(line, s_from, s_to, ṡ at the end)], transfer, lower segment): straight up from
+        q_stop to the transfer height, running on into a transfer; Nones if there is none."""
         s = self.settings
         loaded = s.loaded_line.scaled(s.speed)
         z_transfer = max(box.rim_z for box in self.layout.containers) + s.carry_clearance
@@ -313,10 +356,14 @@ class Arm:
             end = (low, 0.0, plan.lower_speed) if low is not None else (plan.transfer.end, 0.0)
             transfer, stopped, stopped_in = self._joint_segment(
                 "transfer", (up, up.length, v_exit), end, self.loaded_limits)
+            lower = None
+            if low is not None:
+                lower = LineSegment.plan("lower", low, 0.0, low.length,
+                                         low.s_limits(self.loaded_limits, loaded),
+                                         v_from=0.0 if stopped_in else plan.lower_speed)
         except PlanningError:
             return None, None, None
-        v_exit = 0.0 if stopped else v_exit
-        return [(up, 0.0, up.length, v_exit)], transfer, 0.0 if stopped_in else plan.lower_speed
+        return [(up, 0.0, up.length, 0.0 if stopped else v_exit)], transfer, lower
 
     def _rim_below(self, p: np.ndarray) -> float:
         """Rim height of the container whose opening holds p's (x, y); the table's top if none."""
@@ -359,28 +406,14 @@ class Arm:
         if np.abs(self.q - plan.q_start).max() > 1e-3:
             raise ValueError("the plan starts elsewhere than the arm is: plan again from here")
         s = self.settings
-        free = s.free_line.scaled(s.speed)
         loaded = s.loaded_line.scaled(s.speed)
         stages: list[StageRecord] = [self._run_stage(plan.to_above_pick)]
         line = plan.descent_line
-        fast = line.s_limits(self.limits, free)
-        guard = min(s.guard_speed, fast[0])
-        if plan.entry_line is not None:  # tilted approach: down to the pre-pick point first
-            entry = plan.entry_line
-            stages.append(self._run_stage(LineSegment.plan(
-                "descend", entry, entry.length, 0.0, entry.s_limits(self.limits, free),
-                v_from=-plan.entry_speed)))
-            v_in = 0.0
-        else:
-            v_in = plan.entry_speed
+        if plan.entry is not None:  # tilted approach: down to the pre-pick point first
+            stages.append(self._run_stage(plan.entry))
         # the descent: vacuum on, fast then at the guard speed, stopping on contact
         self.gripper.activate()
-        segs = []
-        if plan.guard_s > 1e-4:
-            segs.append(LineSegment.plan("descend", line, 0.0, plan.guard_s, fast,
-                                         v_from=v_in, v_to=guard))
-        segs.append(LineSegment.plan("descend", line, plan.guard_s, line.length,
-                                     (guard, fast[1], fast[2]), v_from=guard if segs else v_in))
+        segs = plan.descent
         contact_body, s_stop, stopped_by = None, line.length, "travel"
         descend = StageRecord("descend", 0.0, None, 0.0)
         for seg in segs:
@@ -402,15 +435,15 @@ class Arm:
         # lift: back along the descent line (and up the entry line), running on into the transfer
         heights = self._body_heights()
         lift = StageRecord("lift", 0.0, None, 0.0)
-        transfer, v_low = plan.transfer, plan.lower_speed
+        transfer, lower = plan.transfer, plan.lower
         if plan.entry_line is None:
             lift_segs = [(line, s_stop, 0.0, -plan.exit_speed)]
         else:
             # a tilted approach still lifts straight up: pulled along the approach axis, an
             # object is dragged sideways through its neighbours or into a wall
-            lift_segs, transfer, v_low = self._vertical_lift(plan, line.q(s_stop))
+            lift_segs, transfer, lower = self._vertical_lift(plan, line.q(s_stop))
             if lift_segs is None:  # no straight way up: back along the approach, then up
-                transfer, v_low = plan.transfer, plan.lower_speed
+                transfer, lower = plan.transfer, plan.lower
                 lift_segs = [(line, s_stop, 0.0, 0.0),
                              (plan.entry_line, 0.0, plan.entry_line.length, plan.exit_speed)]
         for seg_line, s_from, s_to, v_to in lift_segs:
@@ -423,7 +456,7 @@ class Arm:
                 # too short a lift to reach the transfer's speed (the cup touched early): stop,
                 # and start the transfer from rest
                 seg = LineSegment.plan("lift", seg_line, s_from, s_to, lim)
-                transfer = None
+                transfer, lower = plan.transfer_from_rest, plan.lower_from_rest
             _merge(lift, self._run_stage(seg))
         lift.held = self.gripper.grasped
         stages.append(lift)
@@ -432,26 +465,17 @@ class Arm:
         held_after_lift = self.gripper.grasped
         released = None
         if held_after_lift is not None:
-            low = plan.lower_line
-            if transfer is None:
-                end = (low, 0.0, v_low) if low is not None else (plan.transfer.end, 0.0)
-                transfer, _, stopped = self._joint_segment("transfer", (self.q_planned, 0.0),
-                                                           end, self.loaded_limits)
-                v_low = 0.0 if stopped else v_low
             stages.append(self._run_stage(transfer))
-            if self.gripper.grasped is not None and low is not None:
-                stages.append(self._run_stage(LineSegment.plan(
-                    "lower", low, 0.0, low.length, low.s_limits(self.loaded_limits, loaded),
-                    v_from=v_low)))
+            if self.gripper.grasped is not None and lower is not None:
+                stages.append(self._run_stage(lower))
             released = self.gripper.grasped
             event = self.gripper.release()
             stage = self._run_stage(HoldSegment("release", self.q_planned, s.release_time))
             if event is not None:
                 stage.events.insert(0, event)
             stages.append(stage)
-            if low is not None and self._at_line_end(low):
-                stages.append(self._run_stage(LineSegment.plan(
-                    "retreat", low, low.length, 0.0, low.s_limits(self.limits, free))))
+            if plan.retreat is not None and self._at_line_end(plan.lower_line):
+                stages.append(self._run_stage(plan.retreat))
         self.gripper.release()
         moving = [st.tracking_max_mm for st in stages]
         return PickRecord(
