@@ -1,0 +1,76 @@
+"""Toy frames in the dataset's format: textured rectangles stacked on one another, with exact
+visible and occluded masks by construction. For tests and smoke runs without the simulator."""
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from perception.data import OCCLUDED, VISIBLE, boxes_of
+
+
+def class_texture(label: int, shape: tuple[int, int]) -> np.ndarray:
+    """A class-specific colour with stripes of a class-specific period and direction."""
+    rng = np.random.default_rng(1000 + label)
+    colour = rng.integers(40, 216, size=3)
+    period = 4 + label % 5
+    yy, xx = np.indices(shape)
+    stripes = ((yy if label % 2 else xx) // period) % 2
+    img = colour[None, None, :] + (stripes[..., None] * 40 - 20)
+    return np.clip(img, 0, 255).astype(np.uint8)
+
+
+def toy_frame(rng: np.random.Generator, labels: list[int], size: tuple[int, int] = (192, 256),
+              side: tuple[int, int] = (64, 112), bar: bool = True) -> dict:
+    """Rectangles of the given classes painted bottom to top (first label lowest). With `bar`, a
+    grey horizontal bar of clutter (not an instance) is painted over everything and every
+    rectangle straddles it, so that every instance, the top one included, is partly occluded.
+    Masks: 1 visible, 2 occluded."""
+    H, W = size
+    img = np.full((H, W, 3), 96, dtype=np.uint8)
+    img[..., 2] = 128
+    bar_h = max(4, H // 6)
+    bar_y = int(rng.integers(H // 4, 3 * H // 4 - bar_h + 1))
+    whole = []
+    for label in labels:
+        h, w = (int(v) for v in rng.integers(side[0], side[1] + 1, size=2))
+        if bar:  # overlap the bar by at least a quarter of it, never hide under it entirely
+            lo = max(0, bar_y + bar_h // 4 - h)
+            hi = min(H - h, bar_y + bar_h - bar_h // 4)
+            y = int(rng.integers(lo, hi + 1))
+        else:
+            y = int(rng.integers(0, H - h + 1))
+        x = int(rng.integers(0, W - w + 1))
+        m = np.zeros((H, W), dtype=bool)
+        m[y:y + h, x:x + w] = True
+        img[m] = class_texture(label, (H, W))[m]
+        whole.append(m)
+    cover = np.zeros((H, W), dtype=bool)
+    if bar:
+        cover[bar_y:bar_y + bar_h] = True
+        img[cover] = (160, 160, 160)
+    masks = np.zeros((len(labels), H, W), dtype=np.uint8)
+    for i in range(len(labels) - 1, -1, -1):  # top first: what lies above hides what is below
+        masks[i][whole[i]] = OCCLUDED
+        masks[i][whole[i] & ~cover] = VISIBLE
+        cover |= whole[i]
+    return {"img": img, "labels": np.array(labels, dtype=np.int32), "bboxes": boxes_of(masks),
+            "masks": masks}
+
+
+def write_toy_dataset(out: Path, n_piles: int, frames_per_pile: int, n_fg: int, seed: int,
+                      objects: tuple[int, int] = (3, 4), **kw) -> None:
+    """A dataset directory of toy frames (class_names.txt and pile_XXXXXX/frame_XXXX.npz)."""
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    names = ["__background__"] + [f"toy_{i:02d}" for i in range(1, n_fg + 1)]
+    (out / "class_names.txt").write_text("\n".join(names) + "\n")
+    rng = np.random.default_rng(seed)
+    for p in range(n_piles):
+        d = out / f"pile_{p:06d}"
+        d.mkdir(exist_ok=True)
+        for f in range(frames_per_pile):
+            n = int(rng.integers(objects[0], objects[1] + 1))
+            labels = [int(v) for v in rng.choice(np.arange(1, n_fg + 1), size=n, replace=False)]
+            frame = toy_frame(rng, labels, **kw)
+            np.savez_compressed(d / f"frame_{f:04d}.npz", pile_id=p, seed=seed, **frame)
