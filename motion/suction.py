@@ -1,7 +1,9 @@
 """A simulated suction cup at the tip of the arm.
 
 The cup seals on a dynamic body when it touches it with the cup's axis within `max_tilt_deg` of
-the surface normal and the body can be sealed on (porous or mesh objects cannot). A seal is a fixed
+the surface normal, its lip lies on the body all round (not over an edge, not on a body smaller
+than the cup or too tightly curved), and the body can be sealed on (porous or mesh objects
+cannot). A seal is a fixed
 pybullet constraint from the cup to the body at the contact point, whose force is limited to the
 vacuum's capacity: a body heavier than that, or one held back by others, slides off the cup. When
 the grasp point has drifted more than `drop_drift_m` from the cup, or the moment about it exceeded
@@ -33,6 +35,13 @@ class SuctionSettings:
     max_moment_nm: float | None = 30.0 * 0.019
     peel_time_s: float = 0.05  # the moment must exceed the limit this long (not one solver spike)
     face_depth_m: float = 0.006  # a contact within this distance of the cup's face is on the face
+    # The lip must lie on the surface all round: points on a circle of lip_radius_fraction × the
+    # cup's radius about the contact, in the surface's tangent plane, must all be within lip_gap_m
+    # of the body (the lip's compliance), or the cup leaks (over an edge, on a body smaller than
+    # the cup, on a tightly curved surface).
+    lip_points: int = 8
+    lip_radius_fraction: float = 0.9
+    lip_gap_m: float = 0.005
     touch_distance_m: float = 2e-4  # a contact point this close (or penetrating) is a touch
 
 
@@ -63,6 +72,9 @@ class SuctionGripper:
         self._body_point = np.zeros(3)  # and in the body's base inertial frame
         self._over_moment_s = 0.0
         self._lost: int | None = None  # a body whose seal broke, until the cup leaves it
+        # a point-like shape to measure the lip's distance to a surface
+        self._probe = pb.createCollisionShape(pb.GEOM_SPHERE, radius=1e-4,
+                                              physicsClientId=client)
 
     # State -----------------------------------------------------------------------------------
     @property
@@ -155,8 +167,33 @@ class SuctionGripper:
             if float(-normal @ axis) < cos_max:
                 continue  # too tilted for the lip to seal
             if best is None or radial < best[0]:
-                best = (radial, body, point)
-        return None if best is None else (best[1], best[2])
+                best = (radial, body, point, normal)
+        if best is None or not self.lip_on(best[1], best[2], best[3]):
+            return None
+        return best[1], best[2]
+
+    def lip_on(self, body: int, point: np.ndarray, normal: np.ndarray) -> bool:
+        """Would the lip lie on `body` all round? Points on a circle about the contact point, in
+        the surface's tangent plane there (a compliant lip follows the tilt, which max_tilt_deg
+        bounds), must each be within lip_gap_m of the body: not over an edge, not beyond a body
+        smaller than the cup, not off a tightly curved surface."""
+        s = self.settings
+        n = normal / np.linalg.norm(normal)
+        ref = np.array([1.0, 0.0, 0.0]) if abs(n[0]) < 0.9 else np.array([0.0, 1.0, 0.0])
+        u = np.cross(n, ref)
+        u /= np.linalg.norm(u)
+        v = np.cross(n, u)
+        rho = s.lip_radius_fraction * s.cup_radius_m
+        for k in range(s.lip_points):
+            angle = 2.0 * math.pi * k / s.lip_points
+            probe = point + rho * (math.cos(angle) * u + math.sin(angle) * v)
+            near = pb.getClosestPoints(bodyA=body, bodyB=-1, distance=s.lip_gap_m,
+                                       collisionShapeB=self._probe,
+                                       collisionShapePositionB=probe.tolist(),
+                                       physicsClientId=self.client)
+            if not near:
+                return False
+        return True
 
     # Internals ---------------------------------------------------------------------------------
     def _dynamic(self, body: int) -> bool:

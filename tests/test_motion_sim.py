@@ -104,6 +104,40 @@ def test_seals_only_on_surfaces_facing_the_cup(scene, tilt_deg, seals):
     assert rec.sealed is seals
 
 
+@pytest.mark.parametrize("half_xy, offset, seals", [
+    ((0.006, 0.006), 0.0, False),  # a top smaller than the cup: the lip hangs in the air
+    ((0.05, 0.05), 0.047, False),  # 3 mm from the edge: half the lip is over it
+    ((0.05, 0.05), 0.025, True)])  # well inside
+def test_the_lip_must_lie_on_the_surface_all_round(scene, half_xy, offset, seals):
+    client, arm, box, settle = scene
+    b = box([*half_xy, 0.015], [0.5, 0.0, 0.025], fixed=True)
+    rec = arm.pick([0.5 + offset, 0.0, 0.04], PLACE)
+    assert rec.contact and rec.contact_body == b
+    assert rec.sealed is seals
+
+
+@pytest.mark.parametrize("radius, seals", [(0.033, True), (0.012, False)])
+def test_a_lying_cylinder_seals_unless_too_thin(scene, radius, seals):
+    client, arm, box, settle = scene
+    col = pb.createCollisionShape(pb.GEOM_CYLINDER, radius=radius, height=0.15,
+                                  physicsClientId=client)
+    orn = pb.getQuaternionFromEuler([math.pi / 2, 0, 0])  # its axis along y
+    body = pb.createMultiBody(0.2, col, basePosition=[0.5, 0.0, 0.01 + radius],
+                              baseOrientation=orn, physicsClientId=client)
+    pb.createConstraint(body, -1, -1, -1, pb.JOINT_FIXED, [0, 0, 0], [0, 0, 0],
+                        [0.5, 0.0, 0.01 + radius], childFrameOrientation=orn,
+                        physicsClientId=client)
+    world_sealable = arm.gripper.can_seal
+    try:
+        arm.gripper.can_seal = lambda b: True
+        rec = arm.pick([0.5, 0.0, 0.01 + 2 * radius], PLACE)
+    finally:
+        arm.gripper.can_seal = world_sealable
+        pb.removeBody(body, physicsClientId=client)
+    assert rec.contact and rec.contact_body == body
+    assert rec.sealed is seals
+
+
 def test_a_body_that_cannot_be_sealed_is_touched_not_held(scene):
     client, arm, box, settle = scene
     b = box([0.05, 0.05, 0.03], [0.5, 0.05, 0.04], sealable_=False)
