@@ -36,7 +36,9 @@ retreat. The transfer and what follows run only while something is held. The rec
 teleports the arm home between episodes; `Arm.q`, `Arm.tip_position()`.
 
 Nothing is scripted: a seal needs the cup's face on a dynamic body with the surface normal within
-20° of the cup's axis; the vacuum's holding force is a force limit on the grasp constraint, so
+20° of the cup's axis and the lip on the surface all round (within 5 mm: not over an edge, not on
+a body smaller than the cup, not on a cylinder of radius under about 3.2 cm); the vacuum's holding
+force is a force limit on the grasp constraint, so
 heavy or trapped objects slide off; a grasp point that drifts 1 cm breaks the seal; a freely
 hanging object whose moment about the cup exceeds the rim's capacity peels off; what rests on the
 held object comes along by friction.
