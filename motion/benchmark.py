@@ -2,7 +2,8 @@
 
     ik_success_rate, ik_mean_ms, ik_p99_ms   random reachable tool poses (forward kinematics of
         uniform random configurations inside the joint limits), each solved from the home
-        configuration; success = within 1 mm and 1° and inside the limits (checked here, by FK)
+        configuration; success = within 1 mm and 1° and inside the limits (checked here, by FK);
+        ik_cpu_mean_ms, ik_cpu_p99_ms: the same in CPU time of the solving thread
     ik_free_yaw_success_rate                 top-down poses over the source bin's floor, 2 cm inside
         its walls, any yaw, with the cell's collision checks on
     ruckig_mean_us, ruckig_p99_us            7-DoF state-to-state trajectories from random states
@@ -44,21 +45,27 @@ def bench_ik(n: int, seed: int) -> dict:
     rng = np.random.default_rng(seed)
     qs = robot.q_min + (robot.q_max - robot.q_min) * rng.random((n, robot.nq))
     targets = [robot.fk(q) for q in qs]
-    times, ok = np.empty(n), 0
+    times, cpu, ok = np.empty(n), np.empty(n), 0
     gc.disable()
     try:
         for i, T in enumerate(targets):
+            c0 = time.thread_time()
             t0 = time.perf_counter()
             q = robot.ik(T)  # from home, never from the sampled configuration
             times[i] = time.perf_counter() - t0
+            cpu[i] = time.thread_time() - c0
             if q is not None and robot.within_limits(q):
                 F = robot.fk(q)
                 ok += (np.linalg.norm(F[:3, 3] - T[:3, 3]) <= 1e-3
                        and rotation_angle_deg(F[:3, :3].T @ T[:3, :3]) <= 1.0)
     finally:
         gc.enable()
+    # CPU time beside wall time: on a shared machine the wall-clock tail is mostly the
+    # scheduler's time slices given to other processes
     return {"ik_success_rate": ok / n, "ik_mean_ms": float(times.mean() * 1e3),
-            "ik_p99_ms": float(np.percentile(times, 99) * 1e3), "ik_poses": n}
+            "ik_p99_ms": float(np.percentile(times, 99) * 1e3),
+            "ik_cpu_mean_ms": float(cpu.mean() * 1e3),
+            "ik_cpu_p99_ms": float(np.percentile(cpu, 99) * 1e3), "ik_poses": n}
 
 
 def bench_free_yaw(n: int, seed: int) -> dict:
