@@ -7,14 +7,14 @@ ids of the world, for the outcome classification only.
 from __future__ import annotations
 
 import numpy as np
+from ruckig import RuckigError
 
 from motion import Arm as PandaArm
 from motion import ArmSettings, PickPlan, PlanningError, SuctionSettings
 from picker.episode import PickResult
 from picker.suction_point import SuctionParams
 
-PLACE_MARGIN_M = 0.07  # place points keep this far from the destination's walls
-PLACE_GRID = (2, 2)  # place points per container (x, y), used in turn so that objects spread
+PLACE_ABOVE_RIM_M = 0.08  # the cup lets go this high above the destination's rim
 
 
 def suction_params(settings: SuctionSettings | None = None) -> SuctionParams:
@@ -36,27 +36,26 @@ class MotionArm:
                             can_seal=lambda body: self._suctionable.get(body, False),
                             settings=settings, suction=suction,
                             static_ids=world.cell.static_ids, step=lambda: world.step(1))
-        self._placed = {box.name: 0 for box in world.layout.containers}
-        # The height motion carries objects at: the highest rim plus its carry clearance.
-        self.transfer_z = (max(box.rim_z for box in world.layout.containers)
-                           + self.arm.settings.carry_clearance)
         self.last_plan_error = ""
+        self.plan_errors = 0  # times the arm's planner raised instead of answering
 
     def place_position(self, destination: str) -> np.ndarray:
-        """The next place point of a container: a grid over its opening, taken in turn."""
+        """Where the cup lets go: over the middle of the container's opening, where a large
+        object hanging off-centre from the cup is least likely to land on a wall, low enough
+        (PLACE_ABOVE_RIM_M above the rim) that it does not bounce out."""
         box = next(b for b in self.world.layout.containers if b.name == destination)
-        lo, hi = box.inner_bounds(PLACE_MARGIN_M)
-        nx, ny = PLACE_GRID
-        k = self._placed[destination] % (nx * ny)
-        fx, fy = (k % nx + 0.5) / nx, (k // nx + 0.5) / ny
-        xy = lo + (hi - lo) * np.array([fx, fy])
-        # The cup lets go at the transfer height: the object drops into the container instead of
-        # being lowered, which saves the lowering and the retreat (about 1.4 s of a 6.6 s cycle).
-        return np.array([xy[0], xy[1], self.transfer_z])
+        return np.array([box.center_xy[0], box.center_xy[1], box.rim_z + PLACE_ABOVE_RIM_M])
 
     def plan(self, suction, destination: str) -> tuple[PickPlan, str] | None:
-        plan = self.arm.plan_pick(suction.position, self.place_position(destination),
-                                  suction.approach)
+        try:
+            plan = self.arm.plan_pick(suction.position, self.place_position(destination),
+                                      suction.approach)
+        except (PlanningError, RuckigError) as err:
+            # The planner is meant to answer None, not raise: count it, and treat the candidate
+            # as unplannable so that the loop tries the next one.
+            self.plan_errors += 1
+            self.last_plan_error = f"{type(err).__name__}: {str(err).strip()}"
+            return None
         self.last_plan_error = self.arm.last_plan_error
         return None if plan is None else (plan, destination)
 
@@ -70,15 +69,15 @@ class MotionArm:
             self.arm.reset()
             return PickResult(sealed=None, held_after_lift=False, motion_s=0.0,
                               detail="execution aborted", error=f"{type(err).__name__}: {err}")
-        self._placed[destination] += 1
         motion_s = rec.motion_time_s
         if rec.released is None:
             # Nothing was carried away: the arm still hangs over the bin, in the camera's view.
             motion_s += self.arm.go_home().duration_s
         inst = self._instance_of.get
         held = rec.held_after_lift
+        events = ", ".join(f"{e.kind}@{stage}" for stage, e in rec.events)
         detail = (f"contact {'yes' if rec.contact else 'no'} ({rec.stopped_by}, "
-                  f"{1e3 * rec.stop_offset_m:+.0f} mm), lifted {len(rec.lifted)}")
+                  f"{1e3 * rec.stop_offset_m:+.0f} mm), lifted {len(rec.lifted)}; {events}")
         return PickResult(sealed=inst(rec.sealed_body) if rec.sealed_body is not None else None,
                           held_after_lift=held is not None and held == rec.sealed_body,
                           motion_s=motion_s, detail=detail)

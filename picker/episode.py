@@ -240,7 +240,8 @@ def run_task(world, segmenter: Segmenter, arm: Arm, spec: TaskSpec,
     record.update(status=status, completed=completed, attempts=n_attempts, successes=successes,
                   target_boxed=target is not None and completed,
                   picks_to_target=picks_to_target,
-                  left_in_source=sum(1 for i in pile_ids if final.get(i) == SOURCE_BIN))
+                  left_in_source=sum(1 for i in pile_ids if final.get(i) == SOURCE_BIN),
+                  plan_errors=getattr(arm, "plan_errors", 0))
     return record
 
 

@@ -384,6 +384,8 @@ def summarize(config: TrialConfig, attempts: list[dict], episodes: list[dict]) -
         "delivered_above_rim": sum(1 for a in attempts if a.get("above_rim")),
         "episodes_completed": completed, "completion_rate": _rate(completed, len(episodes)),
         "errors": sum(1 for e in episodes if e.get("status") == "error"),
+        # candidates dropped because the arm's planner raised instead of answering None
+        "motion_plan_errors": sum(e.get("plan_errors", 0) for e in episodes),
         "episode_status": {s: sum(1 for e in episodes if e.get("status") == s)
                            for s in sorted({e.get("status") for e in episodes})},
         "cycle_s": cycle_s,
