@@ -25,10 +25,12 @@ pybullet's stepSimulation; pass the world's stepper to keep its clock).
 `Arm.plan_pick(...) -> PickPlan | None` is pure planning (IK, collision checks, trajectories; no
 simulation step). `Arm.pick(...)` is plan then execute (None if no plan).
 `Arm.execute(plan) -> PickRecord` runs the stages approach, descend (guarded: stops on the cup's
-first contact, or `max_overshoot` past the point), seal (dwell), lift, transfer, lower, release,
-retreat. The transfer and what follows run only while something is held. The record says:
+first contact, when another part of the arm strikes something, or `max_overshoot` past the
+point), seal (dwell), lift (straight up), transfer, lower, release, retreat. The transfer and what
+follows run only while something is held. The record says:
   motion_time_s, stages (name, duration_s, held, tracking_max_mm, suction events),
-  contact / contact_body / stopped_by ("contact" or "travel") / stop_offset_m,
+  contact / contact_body / stopped_by ("contact", "arm" or "travel") / struck_body /
+  stop_offset_m,
   sealed / sealed_body, held_after_lift, lifted (bodies that rose with the tool: the held one and
   any dragged along), released (what was let go at the place), tracking_max_mm, and
   `record.held` (stage name -> body held at its end).

@@ -78,8 +78,10 @@ class PickRecord:
 
     stages: list[StageRecord]
     contact: bool  # the cup touched something during the descent
-    contact_body: int | None  # what it touched first
-    stopped_by: str  # "contact" or "travel" (the descent ran its full length)
+    contact_body: int | None  # what the cup touched first
+    stopped_by: str  # "contact" (of the cup), "arm" (another part of the arm struck something
+    # before the cup touched anything), or "travel" (the descent ran its full length)
+    struck_body: int | None  # what the arm struck, when stopped_by is "arm"
     stop_offset_m: float  # where the cup stopped along the approach axis, from the suction point
     # (negative: before it, the surface was higher than expected)
     sealed: bool  # a seal formed on some body
@@ -414,24 +416,33 @@ class Arm:
         # the descent: vacuum on, fast then at the guard speed, stopping on contact
         self.gripper.activate()
         segs = plan.descent
-        contact_body, s_stop, stopped_by = None, line.length, "travel"
+        contact_body, struck_body, s_stop, stopped_by = None, None, line.length, "travel"
         descend = StageRecord("descend", 0.0, None, 0.0)
         for seg in segs:
             part, hit = self._run(seg, stop_on_contact=True)
             _merge(descend, part)
             if hit is not None:
-                t_hit, contact_body = hit
+                t_hit, body, by_cup = hit
+                if by_cup:
+                    contact_body = body
+                else:
+                    struck_body = body
                 s_c, v_c, a_c = seg.s_state(t_hit)
                 brake = LineSegment.stop("descend", line, s_c, v_c, a_c,
                                          line.s_limits(self.limits, s.brake_line))
                 _merge(descend, self._run_stage(brake))
-                s_stop, stopped_by = min(brake.s_state(brake.duration)[0], line.length), "contact"
+                s_stop = min(brake.s_state(brake.duration)[0], line.length)
+                stopped_by = "contact" if by_cup else "arm"
                 break
         descend.held = self.gripper.grasped
         stages.append(descend)
         stages.append(self._run_stage(HoldSegment("seal", line.q(s_stop), s.seal_time)))
         sealed_body = next((e.body for st in stages for e in st.events if e.kind == "sealed"),
                            None)
+        if contact_body is None:  # after the arm's stop, the cup may have touched while braking
+            touching = self.gripper.contacts()
+            contact_body = sealed_body if sealed_body is not None else (
+                touching[0][0] if touching else None)
         # lift: back along the descent line (and up the entry line), running on into the transfer
         heights = self._body_heights()
         lift = StageRecord("lift", 0.0, None, 0.0)
@@ -480,7 +491,8 @@ class Arm:
         moving = [st.tracking_max_mm for st in stages]
         return PickRecord(
             stages=stages, contact=contact_body is not None, contact_body=contact_body,
-            stopped_by=stopped_by, stop_offset_m=float(s_stop - plan.contact_s),
+            stopped_by=stopped_by, struck_body=struck_body,
+            stop_offset_m=float(s_stop - plan.contact_s),
             sealed=sealed_body is not None, sealed_body=sealed_body,
             held_after_lift=held_after_lift, lifted=lifted, released=released,
             motion_time_s=float(sum(st.duration_s for st in stages)),
@@ -531,15 +543,29 @@ class Arm:
             err = float(np.linalg.norm(self.tip_position() - planned)) * 1e3
             record.tracking_max_mm = max(record.tracking_max_mm, err)
             if stop_on_contact:
+                # the cup's contact ends the guarded descent; so does any other part of the arm
+                # striking something (a collision reflex, as the real arm's)
                 touching = self.gripper.contacts()
                 if touching:
-                    hit = (t, touching[0][0])
+                    hit = (t, touching[0][0], True)
+                    break
+                struck = self._arm_contact()
+                if struck is not None:
+                    hit = (t, struck, False)
                     break
             t += self.dt
         # the next segment starts where this one ends (or, after a stop, at the stop's state)
         self._offset = self.dt if hit is not None else t - seg.duration
         record.held = self.gripper.grasped
         return record, hit
+
+    def _arm_contact(self) -> int | None:
+        """A body touched by the arm other than by its cup (or its base, on the table)."""
+        for c in pb.getContactPoints(bodyA=self.body.body_id, physicsClientId=self.client):
+            if (c[3] not in (-1, self.body.cup_link) and c[2] != self.body.body_id
+                    and c[8] <= self.gripper.settings.touch_distance_m):
+                return c[2]
+        return None
 
     def _body_heights(self) -> dict[int, float]:
         """Base heights of the dynamic bodies of the client (not the arm)."""

@@ -292,3 +292,15 @@ def test_the_commanded_motion_of_a_pick_stays_within_the_joint_limits(scene, til
     assert np.all(v <= robot.v_max * 1.01)
     assert np.all(a <= robot.a_max * 1.02)
     assert np.all(j <= robot.j_max * 1.05)
+
+
+def test_the_descent_stops_when_the_arm_strikes_something(scene):
+    client, arm, box, settle = scene
+    target = box([0.04, 0.04, 0.01], [0.5, 0.0, 0.02], mass=0.1)
+    # a tall block beside the target: the cup passes it, the wrist above the cup does not
+    post = box([0.03, 0.05, 0.12], [0.5 + 0.065, 0.0, 0.13], mass=1.0, sealable_=False,
+               fixed=True)
+    rec = arm.pick([0.5, 0.0, top(client, target)], PLACE)
+    assert rec is not None, arm.last_plan_error
+    assert rec.stopped_by == "arm" and rec.struck_body == post
+    assert not rec.sealed and rec.stop_offset_m < -0.02  # stopped well before the target
