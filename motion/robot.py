@@ -20,8 +20,9 @@ from motion.ik import DlsSolver, IkSettings, rot_z, yaw_about_z
 PANDA_ACCELERATION_LIMITS = np.array([15.0, 7.5, 10.0, 12.5, 15.0, 20.0, 20.0])  # rad/s²
 PANDA_JERK_LIMITS = np.array([7500.0, 3750.0, 5000.0, 6250.0, 7500.0, 10000.0, 10000.0])  # rad/s³
 
-# Home and observation pose: the tool points down above the table's near edge, well behind the
-# camera's view of the source bin (the camera at (0.5, 0, 0.95) sees x ≥ 0.35 at the arm's height).
+# Home and observation pose: the tool points down with its tip at (0.27, 0, 0.34), the wrist at
+# x ≤ 0.33, z ≈ 0.62, behind the camera's view of the source bin (from (0.5, 0, 0.95) its field
+# reaches back to x = 0.31 at the tip's height and to x = 0.40 at the wrist's).
 HOME_Q = np.array([0.0, -0.95, 0.0, -2.65, 0.0, 1.70, math.pi / 4])
 
 
