@@ -21,34 +21,37 @@ def class_texture(label: int, shape: tuple[int, int]) -> np.ndarray:
 
 
 def toy_frame(rng: np.random.Generator, labels: list[int], size: tuple[int, int] = (192, 256),
-              side: tuple[int, int] = (64, 112), bar: bool = True) -> dict:
-    """Rectangles of the given classes painted bottom to top (first label lowest). With `bar`, a
-    grey horizontal bar of clutter (not an instance) is painted over everything and every
-    rectangle straddles it, so that every instance, the top one included, is partly occluded.
-    Masks: 1 visible, 2 occluded."""
+              side: tuple[int, int] = (64, 112), rim: int = 32) -> dict:
+    """Rectangles of the given classes painted bottom to top (first label lowest), inside a grey
+    rim `rim` px wide (clutter, not an instance, like the wall of a bin) painted over everything.
+    With a rim, every rectangle reaches under it on one random side, so that every instance, the
+    top one included, is partly occluded. Masks: 1 visible, 2 occluded."""
     H, W = size
     img = np.full((H, W, 3), 96, dtype=np.uint8)
     img[..., 2] = 128
-    bar_h = max(4, H // 6)
-    bar_y = int(rng.integers(H // 4, 3 * H // 4 - bar_h + 1))
     whole = []
     for label in labels:
         h, w = (int(v) for v in rng.integers(side[0], side[1] + 1, size=2))
-        if bar:  # overlap the bar by at least a quarter of it, never hide under it entirely
-            lo = max(0, bar_y + bar_h // 4 - h)
-            hi = min(H - h, bar_y + bar_h - bar_h // 4)
-            y = int(rng.integers(lo, hi + 1))
-        else:
-            y = int(rng.integers(0, H - h + 1))
-        x = int(rng.integers(0, W - w + 1))
+        y, x = int(rng.integers(rim, H - rim - h + 1)), int(rng.integers(rim, W - rim - w + 1))
+        if rim:  # slide it under one side of the rim, by 1/4 to all of the rim's width and at
+            # most half its own extent
+            under = lambda extent: int(rng.integers(rim // 4, min(rim, extent // 2) + 1))
+            where = int(rng.integers(4))
+            if where == 0:
+                y = rim - under(h)
+            elif where == 1:
+                y = H - rim - h + under(h)
+            elif where == 2:
+                x = rim - under(w)
+            else:
+                x = W - rim - w + under(w)
         m = np.zeros((H, W), dtype=bool)
         m[y:y + h, x:x + w] = True
         img[m] = class_texture(label, (H, W))[m]
         whole.append(m)
-    cover = np.zeros((H, W), dtype=bool)
-    if bar:
-        cover[bar_y:bar_y + bar_h] = True
-        img[cover] = (160, 160, 160)
+    cover = np.ones((H, W), dtype=bool)
+    cover[rim:H - rim, rim:W - rim] = False
+    img[cover] = (160, 160, 160)
     masks = np.zeros((len(labels), H, W), dtype=np.uint8)
     for i in range(len(labels) - 1, -1, -1):  # top first: what lies above hides what is below
         masks[i][whole[i]] = OCCLUDED

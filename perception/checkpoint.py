@@ -1,0 +1,114 @@
+"""Checkpoints that carry their model config and class names, so they load without flags; and
+loading of torchvision-layout ResNet weights."""
+from __future__ import annotations
+
+import os
+import pickle
+import zipfile
+from pathlib import Path
+
+import torch
+
+from perception.model import ModelConfig, OcclusionSegmentationModel
+
+FORMAT = "occlusion-segmentation-checkpoint"
+VERSION = 1
+
+
+class CheckpointError(ValueError):
+    """A checkpoint file that is missing, truncated or not one of ours; the message is one line
+    that names the file."""
+
+
+def save_checkpoint(path: Path, model: OcclusionSegmentationModel, class_names: list[str],
+                    **extra) -> None:
+    """Write atomically (a temporary file renamed over the target), so that an interrupted save
+    never leaves a half-written checkpoint behind. `extra` (optimizer state, iteration, ...) must
+    be made of tensors, numbers, strings, lists and dicts."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    blob = {"format": FORMAT, "version": VERSION, "model_config": model.config.to_dict(),
+            "class_names": list(class_names), "model": model.state_dict(), **extra}
+    tmp = path.with_name(f".{path.name}.tmp")
+    torch.save(blob, tmp)
+    os.replace(tmp, path)
+
+
+def read_checkpoint(path: Path) -> dict:
+    path = Path(path)
+    if not path.is_file():
+        raise CheckpointError(f"{path}: no such checkpoint file")
+    try:
+        blob = torch.load(path, map_location="cpu", weights_only=True)
+    except (RuntimeError, EOFError, OSError, zipfile.BadZipFile, pickle.UnpicklingError,
+            ValueError) as e:
+        first = str(e).strip().splitlines()[0] if str(e).strip() else type(e).__name__
+        raise CheckpointError(f"{path}: not a readable checkpoint (truncated or corrupt: "
+                              f"{first[:120]})") from e
+    if not isinstance(blob, dict) or blob.get("format") != FORMAT:
+        raise CheckpointError(f"{path}: not an occlusion segmentation checkpoint "
+                              f"(written by perception.train, format {FORMAT!r})")
+    if blob.get("version") != VERSION:
+        raise CheckpointError(f"{path}: checkpoint version {blob.get('version')}, "
+                              f"this code reads version {VERSION}")
+    for key in ("model_config", "class_names", "model"):
+        if key not in blob:
+            raise CheckpointError(f"{path}: checkpoint lacks {key!r}")
+    return blob
+
+
+def load_model(path: Path) -> tuple[OcclusionSegmentationModel, list[str], dict]:
+    """(model in eval mode, class names, the whole checkpoint)."""
+    blob = read_checkpoint(path)
+    try:
+        config = ModelConfig.from_dict(blob["model_config"])
+        model = OcclusionSegmentationModel(config)
+        model.load_state_dict(blob["model"])
+    except (TypeError, ValueError, RuntimeError) as e:
+        first = str(e).strip().splitlines()[0]
+        raise CheckpointError(f"{path}: checkpoint does not fit the model ({first[:160]})") from e
+    if len(blob["class_names"]) != config.n_fg_class + 1:
+        raise CheckpointError(f"{path}: {len(blob['class_names'])} class names for "
+                              f"{config.n_fg_class} classes + background")
+    return model.eval(), list(blob["class_names"]), blob
+
+
+def load_torchvision_resnet(model: OcclusionSegmentationModel, path: Path) -> None:
+    """Initialise the backbone (conv1, bn1, layer1..3) and every res5 (layer4) from a torchvision
+    ResNet state_dict of the same depth and width; fc is ignored. Raises ValueError naming the
+    keys that are missing or do not fit."""
+    path = Path(path)
+    if model.config.norm == "gn":
+        raise ValueError("torchvision weights carry BatchNorm statistics: build the model with "
+                         "norm 'frozen_bn' (or 'bn') to load them, not 'gn'")
+    try:
+        sd = torch.load(path, map_location="cpu", weights_only=True)
+    except (RuntimeError, EOFError, OSError, zipfile.BadZipFile, pickle.UnpicklingError) as e:
+        raise ValueError(f"{path}: not a readable state_dict ({e})") from e
+    if isinstance(sd, dict) and "state_dict" in sd and isinstance(sd["state_dict"], dict):
+        sd = sd["state_dict"]
+    if not isinstance(sd, dict):
+        raise ValueError(f"{path}: not a state_dict")
+    targets = [("", model.backbone, ("conv1.", "bn1.", "layer1.", "layer2.", "layer3."))]
+    targets.append(("layer4.", model.roi_heads.res5, None))
+    if model.semantic_head is not None:
+        targets.append(("layer4.", model.semantic_head.res5, None))
+    for prefix, module, keep in targets:
+        own = module.state_dict()
+        sub = {}
+        for key, value in sd.items():
+            if key.endswith("num_batches_tracked"):
+                continue
+            if keep is not None and key.startswith(keep):
+                sub[key] = value
+            elif keep is None and key.startswith(prefix):
+                # layer4.0.conv1.weight -> 0.conv1.weight (res5 is a Sequential of blocks)
+                sub[key[len(prefix):]] = value
+        missing = sorted(set(own) - set(sub))
+        misfit = sorted(k for k in set(own) & set(sub) if own[k].shape != sub[k].shape)
+        if missing or misfit:
+            what = (f"missing {', '.join(missing[:4])}" if missing else
+                    f"shape mismatch at {', '.join(misfit[:4])}")
+            raise ValueError(f"{path}: does not fit a ResNet-{model.config.depth} of width "
+                             f"{model.config.width} ({what})")
+        module.load_state_dict({k: sub[k] for k in own}, strict=True)

@@ -1,0 +1,150 @@
+"""python -m perception.evaluate --checkpoint CKPT --data DIR [--json] [--save-predictions DIR]
+
+mPQ (with mSQ, mDQ, mAP@0.5 and the semantic visible / occluded mIoU) of a checkpoint on a dataset,
+per pile and averaged over piles, as the original averaged over videos."""
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+from collections import defaultdict
+from pathlib import Path
+
+import numpy as np
+import torch
+from tqdm import tqdm
+
+from perception import metrics
+from perception.checkpoint import CheckpointError, load_model
+from perception.data import OcclusionDataset, boxes_of, read_class_names, semantic_targets
+
+METRIC_KEYS = ("mpq", "msq", "mdq", "map", "msq_vis", "msq_occ", "miou_vis", "miou_occ")
+
+
+def predict_frame(model, img: np.ndarray) -> dict:
+    """The model's prediction of one H x W x 3 uint8 frame, as numpy arrays."""
+    with torch.no_grad():
+        out = model([img])[0]
+    pred = {"labels": out["labels"].numpy().astype(np.int32),
+            "scores": out["scores"].numpy().astype(np.float32),
+            "boxes": out["boxes"].numpy().astype(np.float32),
+            "masks": out["masks"].numpy()}
+    if "sem_visible" in out:
+        pred["sem_visible"] = out["sem_visible"].numpy()
+        pred["sem_occluded"] = out["sem_occluded"].numpy().astype(np.uint8)
+    return pred
+
+
+def save_prediction(path: Path, img: np.ndarray, pred: dict) -> None:
+    """One npz in the dataset's layout (img, labels, bboxes of the whole masks, masks 0/1/2) plus
+    scores, written atomically."""
+    bboxes = pred["boxes"].copy()
+    nonempty = (pred["masks"] > 0).any(axis=(1, 2))
+    if nonempty.any():
+        bboxes[nonempty] = boxes_of(pred["masks"][nonempty])
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f".{path.stem}.tmp.npz")
+    np.savez_compressed(tmp, img=img, labels=pred["labels"], bboxes=bboxes,
+                        masks=pred["masks"], scores=pred["scores"])
+    os.replace(tmp, path)
+
+
+def evaluate_model(model, dataset: OcclusionDataset, progress: bool = False,
+                   save_dir: Path | None = None) -> dict:
+    """Metrics of `model` (eval mode is set here) on every frame of `dataset`: {"piles": {pile:
+    metrics}, "mean": metrics averaged over piles, "n_frames": n}."""
+    was_training = model.training
+    model.eval()
+    by_pile = defaultdict(list)
+    for i, ref in enumerate(dataset.refs):
+        by_pile[ref.pile].append(i)
+    n_fg = model.config.n_fg_class
+    semantic = model.semantic_head is not None and model.predict_semantic
+    results = {}
+    bar = tqdm(total=len(dataset), desc="evaluate", disable=not progress, leave=False)
+    for pile, indices in sorted(by_pile.items()):
+        pq_frames, vis_frames, occ_frames = [], [], []
+        for i in indices:
+            img, target, ref = dataset[i]
+            pred = predict_frame(model, img)
+            gt = {"labels": target["labels"].numpy(), "masks": target["masks"].numpy()}
+            pq_frames.append(({k: pred[k] for k in ("labels", "scores", "masks")}, gt))
+            if semantic:
+                vis, occ = semantic_targets(target["labels"], target["masks"], n_fg)
+                vis_frames.append((pred["sem_visible"], vis.numpy()))
+                occ_frames.append((pred["sem_occluded"], occ.numpy()))
+            if save_dir is not None:
+                save_prediction(Path(save_dir) / ref.pile / ref.path.name, img, pred)
+            bar.update(1)
+        r = metrics.panoptic_quality(pq_frames)
+        r.pop("pq_per_class")
+        r["miou_vis"] = metrics.visible_miou(vis_frames) if semantic else float("nan")
+        r["miou_occ"] = metrics.occluded_miou(occ_frames) if semantic else float("nan")
+        results[pile] = r
+    bar.close()
+    model.train(was_training)
+    return {"piles": results, "mean": metrics.mean_over_sequences(list(results.values())),
+            "n_frames": len(dataset)}
+
+
+def _table(result: dict) -> str:
+    head = f"{'pile':<14}" + "".join(f"{k:>10}" for k in METRIC_KEYS)
+    rows = [head]
+    for name, r in list(result["piles"].items()) + [("mean", result["mean"])]:
+        rows.append(f"{name:<14}" + "".join(f"{100 * r[k]:>10.1f}" for k in METRIC_KEYS))
+    return "\n".join(rows)
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(prog="python -m perception.evaluate",
+                                description=__doc__.split("\n")[2])
+    p.add_argument("--checkpoint", required=True, type=Path)
+    p.add_argument("--data", required=True, type=Path, help="dataset directory")
+    p.add_argument("--piles", nargs="*", help="pile folder names (default: all)")
+    p.add_argument("--json", action="store_true", help="print the figures as one JSON object")
+    p.add_argument("--save-predictions", type=Path, metavar="DIR",
+                   help="write one npz per frame, in the dataset's layout plus scores")
+    p.add_argument("--score-thresh", type=float, default=None,
+                   help="detection score threshold (default: the checkpoint's, 0.05)")
+    p.add_argument("--threads", type=int, default=None, help="torch CPU threads")
+    args = p.parse_args(argv)
+    if args.threads is not None:
+        if args.threads < 1:
+            p.error("--threads must be >= 1")
+        torch.set_num_threads(args.threads)
+    try:
+        model, class_names, _ = load_model(args.checkpoint)
+        data_names = read_class_names(args.data)
+        dataset = OcclusionDataset(args.data, piles=args.piles)
+    except (CheckpointError, FileNotFoundError, ValueError) as e:
+        print(f"perception.evaluate: error: {e}", file=sys.stderr)
+        return 2
+    if data_names != class_names:
+        print(f"perception.evaluate: error: {args.data}/class_names.txt differs from the "
+              f"checkpoint's {len(class_names)} class names", file=sys.stderr)
+        return 2
+    if args.score_thresh is not None:
+        model.set_inference(score_thresh=args.score_thresh)
+    if args.save_predictions is not None:
+        args.save_predictions.mkdir(parents=True, exist_ok=True)
+        (args.save_predictions / "class_names.txt").write_text("\n".join(class_names) + "\n")
+    try:
+        result = evaluate_model(model, dataset, progress=not args.json,
+                                save_dir=args.save_predictions)
+    except ValueError as e:
+        print(f"perception.evaluate: error: {e}", file=sys.stderr)
+        return 2
+    result["checkpoint"] = str(args.checkpoint)
+    result["data"] = str(args.data)
+    if args.json:
+        print(json.dumps(result, allow_nan=True))
+    else:
+        print(_table(result))
+        print(f"{result['n_frames']} frames, {len(result['piles'])} piles; figures in %, "
+              f"mean over piles")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

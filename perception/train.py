@@ -1,0 +1,271 @@
+"""python -m perception.train --data DIR --out RUN [--lambda 0.25] [--instance-only] [--no-aug]
+[--backbone 18] [--iters N] [--seed S] [--resume]
+
+Trains the occlusion segmentation model with SGD (momentum 0.9, weight decay 1e-4), a linear
+warm-up and a step schedule, one image per iteration. Losses go to RUN/log.jsonl, checkpoints to
+RUN/last.pt (periodic, for --resume) and RUN/best.pt (best validation mPQ on held-out piles)."""
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+import time
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+import numpy as np
+import torch
+from tqdm import tqdm
+
+from perception.augment import augment
+from perception.checkpoint import (CheckpointError, load_torchvision_resnet, read_checkpoint,
+                                   save_checkpoint)
+from perception.data import OcclusionDataset, list_frames, read_class_names, split_piles
+from perception.evaluate import evaluate_model
+from perception.model import ModelConfig, OcclusionSegmentationModel
+
+
+@dataclass(frozen=True)
+class TrainConfig:
+    data: str
+    out: str
+    val_data: str | None = None  # a separate validation dataset; else piles held out of `data`
+    val_fraction: float = 0.25
+    iters: int = 20000
+    lr: float = 0.02
+    momentum: float = 0.9
+    weight_decay: float = 1e-4
+    warmup_iters: int = 200
+    lr_steps: tuple[float, ...] = (0.667, 0.889)  # fractions of iters (the paper: 80, ~107 / 120)
+    lr_gamma: float = 0.1
+    augment: bool = True
+    eval_every: int = 1000
+    checkpoint_every: int = 500
+    log_every: int = 20
+    val_max_frames: int | None = None  # validate on at most this many frames (evenly spread)
+    pretrained: str | None = None  # torchvision-layout ResNet state_dict
+    seed: int = 0
+    model: dict = field(default_factory=dict)  # ModelConfig fields
+
+    def lr_at(self, it: int) -> float:
+        warm = min(1.0, (it + 1) / self.warmup_iters) if self.warmup_iters > 0 else 1.0
+        n_steps = sum(it >= int(round(f * self.iters)) for f in self.lr_steps)
+        return self.lr * warm * self.lr_gamma ** n_steps
+
+
+def _frame_order(n: int, seed: int, it: int) -> int:
+    """Index of the frame of iteration `it`: a fresh permutation per epoch, from the seed."""
+    epoch, k = divmod(it, n)
+    return int(np.random.default_rng([seed, epoch]).permutation(n)[k])
+
+
+def _append_log(path: Path, record: dict) -> None:
+    with open(path, "a") as f:
+        f.write(json.dumps(_finite(record)) + "\n")
+
+
+def _finite(x):
+    """NaN -> None, recursively, so that the log is strict JSON."""
+    if isinstance(x, float):
+        return None if math.isnan(x) else x
+    if isinstance(x, dict):
+        return {k: _finite(v) for k, v in x.items()}
+    if isinstance(x, (list, tuple)):
+        return [_finite(v) for v in x]
+    return x
+
+
+def _datasets(cfg: TrainConfig):
+    piles = sorted({r.pile for r in list_frames(cfg.data)})
+    aug = augment if cfg.augment else None
+    if cfg.val_data is not None:
+        train_piles, val_root, val_piles = piles, cfg.val_data, None
+    else:
+        train_piles, val_piles = split_piles(piles, cfg.val_fraction, cfg.seed)
+        val_root = cfg.data
+    train_set = OcclusionDataset(cfg.data, piles=train_piles, augment=aug, train=True,
+                                 seed=cfg.seed)
+    val_set = None
+    if cfg.val_data is not None or val_piles:
+        val_set = OcclusionDataset(val_root, piles=val_piles)
+        if cfg.val_max_frames is not None and len(val_set) > cfg.val_max_frames:
+            keep = np.linspace(0, len(val_set) - 1, cfg.val_max_frames).round().astype(int)
+            val_set.refs = [val_set.refs[i] for i in sorted(set(keep.tolist()))]
+    return train_set, val_set, train_piles, val_piles
+
+
+def train(cfg: TrainConfig, resume: bool = False, progress: bool = True) -> dict:
+    """Run (or resume) training; returns {"best_mpq", "best_iter", "iters"}. Every random choice
+    derives from cfg.seed and the iteration number, so a resumed run continues the same sequence."""
+    out = Path(cfg.out)
+    class_names = read_class_names(cfg.data)
+    model_cfg = ModelConfig(**{"n_fg_class": len(class_names) - 1, **cfg.model})
+    if model_cfg.n_fg_class != len(class_names) - 1:
+        raise ValueError(f"model has {model_cfg.n_fg_class} classes, {cfg.data} has "
+                         f"{len(class_names) - 1}")
+    if cfg.val_data is not None and read_class_names(cfg.val_data) != class_names:
+        raise ValueError(f"{cfg.val_data}/class_names.txt differs from {cfg.data}'s")
+    torch.manual_seed(cfg.seed)
+    model = OcclusionSegmentationModel(model_cfg)
+    if cfg.pretrained:
+        load_torchvision_resnet(model, Path(cfg.pretrained))
+        model.backbone.freeze_stem()
+    params = [p for p in model.parameters() if p.requires_grad]
+    opt = torch.optim.SGD(params, lr=cfg.lr, momentum=cfg.momentum, weight_decay=cfg.weight_decay)
+    train_set, val_set, train_piles, val_piles = _datasets(cfg)
+    start, best_mpq, best_iter = 0, -1.0, -1
+    last = out / "last.pt"
+    if resume:
+        blob = read_checkpoint(last)
+        if blob["model_config"] != model_cfg.to_dict():
+            raise CheckpointError(f"{last}: its model config differs from this run's flags")
+        model.load_state_dict(blob["model"])
+        opt.load_state_dict(blob["optimizer"])
+        start, best_mpq, best_iter = blob["iter"], blob["best_mpq"], blob["best_iter"]
+    elif last.exists():
+        raise FileExistsError(f"{out} already holds a run (last.pt): pass --resume to continue "
+                              f"it, or choose another --out")
+    out.mkdir(parents=True, exist_ok=True)
+    log = out / "log.jsonl"
+    run_info = {"train_config": _finite(asdict(cfg)), "train_piles": train_piles,
+                "val_piles": val_piles}
+    if not resume:
+        (out / "config.json").write_text(json.dumps(
+            {**run_info, "model_config": model_cfg.to_dict()}, indent=1) + "\n")
+
+    def checkpoint(path: Path, it: int) -> None:
+        save_checkpoint(path, model, class_names, optimizer=opt.state_dict(), iter=it,
+                        best_mpq=best_mpq, best_iter=best_iter, seed=cfg.seed,
+                        train_config=_finite(asdict(cfg)))
+
+    model.train()
+    sums, n_sum, t_log = {}, 0, time.time()
+    bar = tqdm(range(start, cfg.iters), initial=start, total=cfg.iters, desc="train",
+               disable=not progress)
+    for it in bar:
+        # the epoch tells the augmentation which draw to make for this frame
+        train_set.epoch = it // len(train_set)
+        img, target, _ = train_set[_frame_order(len(train_set), cfg.seed, it)]
+        torch.manual_seed(cfg.seed * 1_000_003 + it)  # ROI / anchor sampling of this iteration
+        lr = cfg.lr_at(it)
+        for g in opt.param_groups:
+            g["lr"] = lr
+        if len(target["labels"]):  # a frame the augmentation left empty teaches nothing
+            losses = model([img], [target])
+            loss = model.total_loss(losses)
+            if not torch.isfinite(loss):
+                raise FloatingPointError(
+                    f"iteration {it}: loss is {loss.item()} "
+                    f"({ {k: round(v.item(), 4) for k, v in losses.items()} }); lower --lr")
+            opt.zero_grad(set_to_none=True)
+            loss.backward()
+            opt.step()
+            for k, v in losses.items():
+                sums[k] = sums.get(k, 0.0) + float(v.detach())
+            sums["loss"] = sums.get("loss", 0.0) + float(loss.detach())
+            n_sum += 1
+        done = it + 1
+        if n_sum and (done % cfg.log_every == 0 or done == cfg.iters):
+            rec = {"iter": done, "lr": lr, **{k: v / n_sum for k, v in sums.items()},
+                   "sec_per_iter": (time.time() - t_log) / n_sum}
+            _append_log(log, rec)
+            bar.set_postfix(loss=f"{rec['loss']:.3f}")
+            sums, n_sum, t_log = {}, 0, time.time()
+        if val_set is not None and (done % cfg.eval_every == 0 or done == cfg.iters):
+            result = evaluate_model(model, val_set)
+            mpq = result["mean"]["mpq"]
+            _append_log(log, {"iter": done, "val": result["mean"]})
+            if not math.isnan(mpq) and mpq > best_mpq:
+                best_mpq, best_iter = mpq, done
+                checkpoint(out / "best.pt", done)
+        if done % cfg.checkpoint_every == 0 or done == cfg.iters:
+            checkpoint(last, done)
+    bar.close()
+    if val_set is None:  # nothing to select on: the last model is the one to keep
+        checkpoint(out / "best.pt", cfg.iters)
+    return {"best_mpq": best_mpq, "best_iter": best_iter, "iters": cfg.iters}
+
+
+def _model_overrides(items: list[str]) -> dict:
+    """--set key=value for any ModelConfig field; values are parsed as JSON when they can be."""
+    known = ModelConfig.__dataclass_fields__
+    out = {}
+    for item in items:
+        key, sep, value = item.partition("=")
+        if not sep or key not in known:
+            raise ValueError(f"--set {item!r}: expected key=value with key one of "
+                             f"{', '.join(known)}")
+        try:
+            v = json.loads(value)
+        except json.JSONDecodeError:
+            v = value
+        out[key] = tuple(v) if isinstance(v, list) else v
+    return out
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(prog="python -m perception.train",
+                                description="Train the occlusion segmentation model.")
+    p.add_argument("--data", required=True, type=Path, help="dataset directory")
+    p.add_argument("--out", required=True, type=Path, help="run directory")
+    p.add_argument("--val-data", type=Path, help="validation dataset (default: held-out piles)")
+    p.add_argument("--val-fraction", type=float, default=0.25, help="piles held out (0.25)")
+    p.add_argument("--lambda", dest="lam", type=float, default=0.25,
+                   help="weight of the semantic losses (0.25)")
+    p.add_argument("--instance-only", action="store_true",
+                   help="lambda = 0: no semantic branch at all")
+    p.add_argument("--no-aug", action="store_true", help="no augmentation")
+    p.add_argument("--backbone", type=int, default=18, choices=(18, 34, 50), help="ResNet depth")
+    p.add_argument("--width", type=int, default=ModelConfig.width,
+                   help=f"ResNet width (torchvision: 64; default {ModelConfig.width})")
+    p.add_argument("--norm", default="gn", choices=("gn", "bn", "frozen_bn"))
+    p.add_argument("--pretrained", type=Path, help="torchvision-layout ResNet state_dict "
+                   "(needs --norm frozen_bn and --width 64)")
+    p.add_argument("--iters", type=int, default=TrainConfig.iters)
+    p.add_argument("--lr", type=float, default=TrainConfig.lr)
+    p.add_argument("--warmup", type=int, default=TrainConfig.warmup_iters)
+    p.add_argument("--eval-every", type=int, default=TrainConfig.eval_every)
+    p.add_argument("--checkpoint-every", type=int, default=TrainConfig.checkpoint_every)
+    p.add_argument("--val-max-frames", type=int, help="validate on at most N frames")
+    p.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
+                   help="any model config field, e.g. --set min_size=240 --set roi_batch=64")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--threads", type=int, help="torch CPU threads")
+    p.add_argument("--resume", action="store_true", help="continue RUN/last.pt")
+    args = p.parse_args(argv)
+    for name in ("iters", "eval_every", "checkpoint_every"):
+        if getattr(args, name) < 1:
+            p.error(f"--{name.replace('_', '-')} must be >= 1")
+    if args.lam < 0:
+        p.error("--lambda must be >= 0")
+    if args.threads is not None:
+        if args.threads < 1:
+            p.error("--threads must be >= 1")
+        torch.set_num_threads(args.threads)
+    try:
+        overrides = _model_overrides(args.overrides)
+        model = {"depth": args.backbone, "width": args.width, "norm": args.norm,
+                 "sem_lambda": 0.0 if args.instance_only else args.lam, **overrides}
+        try:
+            ModelConfig(**{"n_fg_class": 1, **model})  # validates the fields early
+        except TypeError as e:
+            raise ValueError(f"bad model setting: {e}") from e
+        cfg = TrainConfig(data=str(args.data), out=str(args.out),
+                          val_data=str(args.val_data) if args.val_data else None,
+                          val_fraction=args.val_fraction, iters=args.iters, lr=args.lr,
+                          warmup_iters=args.warmup, augment=not args.no_aug,
+                          eval_every=args.eval_every, checkpoint_every=args.checkpoint_every,
+                          val_max_frames=args.val_max_frames,
+                          pretrained=str(args.pretrained) if args.pretrained else None,
+                          seed=args.seed, model=model)
+        result = train(cfg, resume=args.resume)
+    except (CheckpointError, FileNotFoundError, FileExistsError, ValueError) as e:
+        print(f"perception.train: error: {e}", file=sys.stderr)
+        return 2
+    print(json.dumps(_finite(result)))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
