@@ -20,7 +20,9 @@ PLACE_ABOVE_RIM_M = 0.08  # the cup lets go this high above the destination's ri
 def suction_params(settings: SuctionSettings | None = None) -> SuctionParams:
     """The suction-point search sized for the arm's cup."""
     s = settings or SuctionSettings()
-    return SuctionParams(cup_radius_m=s.cup_radius_m, seal_max_tilt_deg=s.max_tilt_deg)
+    return SuctionParams(cup_radius_m=s.cup_radius_m, seal_max_tilt_deg=s.max_tilt_deg,
+                         lip_radius_m=s.lip_radius_fraction * s.cup_radius_m,
+                         lip_gap_m=s.lip_gap_m)
 
 
 class MotionArm:
@@ -28,8 +30,10 @@ class MotionArm:
     cannot be sealed on."""
 
     def __init__(self, world, settings: ArmSettings | None = None,
-                 suction: SuctionSettings | None = None):
+                 suction: SuctionSettings | None = None,
+                 place_above_rim_m: float = PLACE_ABOVE_RIM_M):
         self.world = world
+        self.place_above_rim_m = place_above_rim_m
         self._instance_of = {o.body_id: o.instance_id for o in world.objects}
         self._suctionable = {o.body_id: o.spec.suctionable for o in world.objects}
         self.arm = PandaArm(world.client, world.layout,
@@ -44,7 +48,7 @@ class MotionArm:
         object hanging off-centre from the cup is least likely to land on a wall, low enough
         (PLACE_ABOVE_RIM_M above the rim) that it does not bounce out."""
         box = next(b for b in self.world.layout.containers if b.name == destination)
-        return np.array([box.center_xy[0], box.center_xy[1], box.rim_z + PLACE_ABOVE_RIM_M])
+        return np.array([box.center_xy[0], box.center_xy[1], box.rim_z + self.place_above_rim_m])
 
     def plan(self, suction, destination: str) -> tuple[PickPlan, str] | None:
         try:

@@ -19,13 +19,13 @@ from perception.types import Instance, Segmenter
 from picker.filters import filter_instances
 from picker.occlusion import OcclusionGraph
 from picker.outcomes import (SOURCE_BIN, AttemptFacts, Outcome, Verdict, above_rim, classify,
-                             containers, match_instance, truth_obstacles)
+                             container_of, containers, match_instance, truth_obstacles)
 from picker.report import pack_frame
 from picker.strategies import CARDBOARD_BOX, DESTINATION_BIN, Decision, decide
 from picker.suction_point import BinGeometry, SuctionParams, SuctionPoint, find_suction_point
 from picker.trials import TrialConfig, UsageError, pile_pool, target_spec
 
-MAX_CANDIDATES = 6  # candidates of one decision tried for a suction point and a motion plan
+MAX_PLANS = 6  # motion plans asked for in one decision before the attempt is unreachable
 MAX_FAILURES_IN_A_ROW = 5  # an episode that fails this often in a row is stuck
 ATTEMPTS_PER_OBJECT = 3  # an episode ends after this many attempts per object of its pile
 FRAMES_OF_FIRST_EPISODES = 3  # decision frames kept: first attempt of these episodes, failures
@@ -60,6 +60,10 @@ class TaskSpec:
     max_attempts: int = 30
     max_failures_in_a_row: int = MAX_FAILURES_IN_A_ROW
     keep_frames: bool = False  # keep the first decision frame (failures are always kept)
+    # Exchange a destination's tote once objects heap above its rim: its objects leave the cell
+    # (as on a conveyor), counted as delivered. The cell's destination bin holds fewer objects
+    # than a pile has; without this, later objects would spill over its walls.
+    swap_full_totes: bool = True
     suction: SuctionParams = field(default_factory=SuctionParams)
 
 
@@ -68,37 +72,32 @@ class _Choice:
     index: int | None = None  # instance picked (None: nothing planned)
     suction: SuctionPoint | None = None
     plan: Any = None
-    tried: int = 0
+    tried: int = 0  # motion plans asked for
+    considered: int = 0  # candidates worth a plan
     motion_plan_s: float = 0.0  # wall time spent in the arm's planner
 
 
 def choose(decision: Decision, suction_of: Callable[[int], SuctionPoint | None], arm: Arm,
-           max_candidates: int = MAX_CANDIDATES) -> _Choice:
-    """The first candidate with a suction point and a motion plan. Candidates whose suction
-    point cannot seal (quality 0: the cup would meet the surface too obliquely) are tried only
-    after all the others."""
+           max_plans: int = MAX_PLANS) -> _Choice:
+    """The first candidate, in the decision's order, whose suction point can seal and that the
+    arm can plan (at most `max_plans` plans). A candidate whose suction point the planner expects
+    not to seal (quality 0: too oblique, something in the cup's way, the lip over an edge) is
+    never tried. `considered` of the result is 0 when no candidate was worth a plan: the loop
+    then gives up rather than make an attempt it expects to fail."""
     choice = _Choice(index=decision.candidates[0] if decision.candidates else None)
-
-    def plan(i: int, sp: SuctionPoint) -> bool:
+    for i in decision.candidates:
+        if choice.tried >= max_plans:
+            break
+        sp = suction_of(i)
+        if sp is None or sp.quality <= 0.0:
+            continue
+        choice.considered += 1
         choice.tried += 1
         t0 = time.perf_counter()
-        p = arm.plan(sp, decision.destination)
+        plan = arm.plan(sp, decision.destination)
         choice.motion_plan_s += time.perf_counter() - t0
-        if p is not None:
-            choice.index, choice.suction, choice.plan = i, sp, p
-        return p is not None
-
-    deferred = []
-    for i in decision.candidates[:max_candidates]:
-        sp = suction_of(i)
-        if sp is None:
-            choice.tried += 1
-        elif sp.quality <= 0.0:
-            deferred.append((i, sp))
-        elif plan(i, sp):
-            return choice
-    for i, sp in deferred:
-        if plan(i, sp):
+        if plan is not None:
+            choice.index, choice.suction, choice.plan = i, sp, plan
             return choice
     return choice
 
@@ -119,6 +118,12 @@ def run_task(world, segmenter: Segmenter, arm: Arm, spec: TaskSpec,
                     "target_instance": target_id}
     successes, failures_in_a_row, picks_to_target, n_attempts = 0, 0, None, 0
     failed: dict[int, int] = {}  # label -> failed attempts on it in this episode
+    delivered: dict[int, str] = {}  # objects taken away with a full tote -> their container
+    swaps = 0
+
+    def where() -> dict[int, str | None]:
+        return {**delivered, **containers(world)}
+
     status = "max_attempts"
     for attempt in range(spec.max_attempts):
         obs = world.observe()
@@ -156,8 +161,12 @@ def run_task(world, segmenter: Segmenter, arm: Arm, spec: TaskSpec,
                                 decision.target)
         choice = choose(decision, suction_of, arm)
         t2 = time.perf_counter()
+        if choice.considered == 0:
+            # Nothing seen can be sealed on: no attempt is worth making.
+            status = "nothing_pickable"
+            break
 
-        before = containers(world)
+        before = where()
         chosen = instances[choice.index] if choice.index is not None else None
         intended = match_instance(chosen.visible, obs.truth) if chosen is not None else None
         if choice.plan is None:
@@ -168,7 +177,7 @@ def run_task(world, segmenter: Segmenter, arm: Arm, spec: TaskSpec,
             result = arm.execute(choice.plan)
             world.settle()
             facts = AttemptFacts(destination=decision.destination, before=before,
-                                 after=containers(world), intended=intended,
+                                 after=where(), intended=intended,
                                  sealed=result.sealed, held_after_lift=result.held_after_lift,
                                  target=target_id)
         verdict = classify(facts)
@@ -217,6 +226,8 @@ def run_task(world, segmenter: Segmenter, arm: Arm, spec: TaskSpec,
                                       f"attempt {attempt}: {rec['object']} -> {rec['outcome']}")
         emit(rec)
         n_attempts += 1
+        if spec.swap_full_totes:
+            swaps += _swap_full_totes(world, delivered)
 
         after = facts.after
         if target_id is not None:
@@ -230,7 +241,7 @@ def run_task(world, segmenter: Segmenter, arm: Arm, spec: TaskSpec,
         if failures_in_a_row >= spec.max_failures_in_a_row:
             status = "stuck"
             break
-    final = containers(world)
+    final = where()
     if target is None:
         completed = all(final.get(i) == DESTINATION_BIN for i in pile_ids)
     else:
@@ -241,8 +252,25 @@ def run_task(world, segmenter: Segmenter, arm: Arm, spec: TaskSpec,
                   target_boxed=target is not None and completed,
                   picks_to_target=picks_to_target,
                   left_in_source=sum(1 for i in pile_ids if final.get(i) == SOURCE_BIN),
-                  plan_errors=getattr(arm, "plan_errors", 0))
+                  plan_errors=getattr(arm, "plan_errors", 0), tote_swaps=swaps)
     return record
+
+
+def _swap_full_totes(world, delivered: dict[int, str]) -> int:
+    """Takes away the contents of every destination on which objects heap above the rim (they
+    are recorded in `delivered`); returns how many totes were exchanged."""
+    swapped = 0
+    for box in world.layout.containers:
+        if box.name == SOURCE_BIN:
+            continue
+        inside = [o.instance_id for o in world.objects
+                  if container_of(world, o.instance_id) == box.name]
+        if any(above_rim(world, i) for i in inside):
+            for i in inside:
+                delivered[i] = box.name
+                world.remove(i)
+            swapped += 1
+    return swapped
 
 
 # -- one episode of a trial run ---------------------------------------------------------------

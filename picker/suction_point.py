@@ -27,7 +27,10 @@ WALL_MARGIN_M = 0.005  # gap kept between the cup's lip and a bin wall
 POINT_SPACING_M = 0.008  # the visible pixels are subsampled on a grid about this far apart...
 MAX_POINTS = 600  # ...and to at most about this many points
 MASK_ERODE_PX = 2  # mask pixels dropped at the border, where depth mixes two surfaces
-MAX_POSITIONS = 16  # places on the object tried when something stands in the cup's way
+MAX_POSITIONS = 16  # places on the object tried when the cup cannot seal at the first
+LIP_RADIUS_M = 0.9 * CUP_RADIUS_M  # radius of the lip's circle that must lie on the surface
+LIP_GAP_M = 0.005  # the lip's compliance: how far from the surface it may still seal
+LIP_PROBES = 16  # points of that circle checked
 OBSTACLE_MARGIN_M = 0.005  # gap kept around the cup's lip
 OBSTACLE_TOLERANCE_M = 0.008  # a surface this much above the suction point is in the way
 OBSTACLE_HEIGHT_M = 0.08  # how far up the tool's path is checked
@@ -63,11 +66,13 @@ class SuctionPoint:
     normal: np.ndarray  # (3,) unit, out of the surface (towards the camera)
     approach: np.ndarray  # (3,) unit, the direction the cup travels onto the surface
     pixel: tuple[int, int]  # (row, col) of the position in the image
-    quality: float  # in [0, 1]: tilt, flatness and how much of the cup's disc the object fills
+    quality: float  # in [0, 1]: tilt, flatness, how much of the cup's disc the object fills; 0
+    # when the cup cannot seal (too oblique, something in its way, the lip off the surface)
     flatness_rms_m: float  # RMS distance of the surface under the cup from its plane
     cup_fill: float  # fraction of the cup's disc with surface points under it
     n_points: int  # depth pixels of the kept cluster
     obstructed: bool = False  # something stands in the cup's way (then quality is 0)
+    lip_on: bool = True  # the lip's circle lies on the seen surface all round (else quality 0)
 
     @property
     def tilt_deg(self) -> float:
@@ -96,6 +101,9 @@ class SuctionParams:
     max_points: int = MAX_POINTS
     mask_erode_px: int = MASK_ERODE_PX
     max_positions: int = MAX_POSITIONS
+    lip_radius_m: float = LIP_RADIUS_M
+    lip_gap_m: float = LIP_GAP_M
+    lip_probes: int = LIP_PROBES
     obstacle_margin_m: float = OBSTACLE_MARGIN_M
     obstacle_tolerance_m: float = OBSTACLE_TOLERANCE_M
     obstacle_height_m: float = OBSTACLE_HEIGHT_M
@@ -216,10 +224,11 @@ def find_suction_point(depth: np.ndarray, K: np.ndarray, cam_pose: np.ndarray,
     j = int(np.argmin(np.linalg.norm(near - centroid, axis=1)))
     first = _evaluate(depth, K, cam_pose, d, Kc, member, near[j], tuple(near_px[j]), (r0, c0),
                       bin_geometry, params, n_cluster_px)
-    if not first.obstructed:
+    if first.quality > 0.0:
         return first
-    # Something stands in the cup's way there: the next places are the cluster's grid points,
-    # nearest to the centroid first, among those a coarse height map finds clear.
+    # The cup cannot seal there (something in its way, the lip over an edge, too oblique): the
+    # next places are the cluster's grid points, nearest to the centroid first, among those a
+    # coarse height map finds clear.
     grid_pts, grid_px = points[keep], np.stack([rows[keep], cols[keep]], axis=1)
     if bin_geometry is not None:
         ok = bin_geometry.clearance_xy(grid_pts[:, :2]) >= clear
@@ -229,9 +238,9 @@ def find_suction_point(depth: np.ndarray, K: np.ndarray, cam_pose: np.ndarray,
     for g in order[:params.max_positions - 1]:
         sp = _evaluate(depth, K, cam_pose, d, Kc, member, grid_pts[g], tuple(grid_px[g]),
                        (r0, c0), bin_geometry, params, n_cluster_px)
-        if not sp.obstructed:
+        if sp.quality > 0.0:
             return sp
-    return first  # in the way everywhere tried: quality 0, a last resort
+    return first  # no place tried can seal: quality 0, a last resort
 
 
 def _evaluate(depth, K, cam_pose, d, Kc, member, position, pixel, offset, bin_geometry,
@@ -253,6 +262,7 @@ def _evaluate(depth, K, cam_pose, d, Kc, member, position, pixel, offset, bin_ge
         approach = down
     full_px = (pr + int(offset[0]), pc + int(offset[1]))
     obstructed = _obstructed(depth, K, cam_pose, position, approach, full_px, params)
+    lip_on = _lip_on(d, Kc, cam_pose, member, position, normal, params)
 
     # Quality: the cup seals best on a flat, level surface that fills its whole lip, and not at
     # all when it meets the surface more obliquely than its lip allows, or when something stands
@@ -262,11 +272,37 @@ def _evaluate(depth, K, cam_pose, d, Kc, member, position, pixel, offset, bin_ge
     expected = np.pi * params.cup_radius_m**2 * max(normal[2], 0.2) / pixel_m**2
     fill = float(min(1.0, len(local) / expected))
     misalign = np.degrees(np.arccos(np.clip(-approach @ normal, -1.0, 1.0)))
-    seals = misalign <= params.seal_max_tilt_deg and not obstructed
+    seals = misalign <= params.seal_max_tilt_deg and not obstructed and lip_on
     quality = float(seals * max(normal[2], 0.0) * np.exp(-rms / FLATNESS_SCALE_M) * fill)
     return SuctionPoint(position=np.asarray(position, float), normal=normal, approach=approach,
                         pixel=full_px, quality=quality, flatness_rms_m=rms, cup_fill=fill,
-                        n_points=n_cluster_px, obstructed=obstructed)
+                        n_points=n_cluster_px, obstructed=obstructed, lip_on=lip_on)
+
+
+def _lip_on(depth: np.ndarray, K: np.ndarray, cam_pose: np.ndarray, member: np.ndarray,
+            position: np.ndarray, normal: np.ndarray, params: SuctionParams) -> bool:
+    """Whether a circle of the lip's radius about `position`, in the plane fitted there, lies
+    on the object's seen surface all round: each probe point projects into the object's pixels
+    (`member`, of the image `depth` with intrinsics K) and the depth seen there is within the
+    lip's compliance of the probe's. A lip over an edge or off a small or tightly curved
+    surface leaks, and the cup does not seal."""
+    n = np.asarray(normal, float)
+    ref = np.array([1.0, 0.0, 0.0]) if abs(n[0]) < 0.9 else np.array([0.0, 1.0, 0.0])
+    u = np.cross(n, ref)
+    u /= np.linalg.norm(u)
+    v = np.cross(n, u)
+    angles = 2.0 * np.pi * np.arange(params.lip_probes) / params.lip_probes
+    rho = params.lip_radius_m
+    probes = position + rho * (np.outer(np.cos(angles), u) + np.outer(np.sin(angles), v))
+    cam = (probes - cam_pose[:3, 3]) @ cam_pose[:3, :3]  # world -> camera: Rᵀ (p - t)
+    cols = np.round(K[0, 0] * cam[:, 0] / cam[:, 2] + K[0, 2]).astype(int)
+    rows = np.round(K[1, 1] * cam[:, 1] / cam[:, 2] + K[1, 2]).astype(int)
+    h, w = member.shape
+    if np.any((rows < 0) | (rows >= h) | (cols < 0) | (cols >= w)):
+        return False
+    if not member[rows, cols].all():
+        return False
+    return bool(np.all(np.abs(depth[rows, cols] - cam[:, 2]) <= params.lip_gap_m))
 
 
 def _clear_from_above(depth: np.ndarray, K: np.ndarray, cam_pose: np.ndarray, points: np.ndarray,

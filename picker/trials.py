@@ -382,6 +382,7 @@ def summarize(config: TrialConfig, attempts: list[dict], episodes: list[dict]) -
         "double_pick_rate": _rate(outcomes.count(Outcome.DOUBLE_PICK.value), n_att),
         # successes whose object came to rest on the heap above the destination's rim
         "delivered_above_rim": sum(1 for a in attempts if a.get("above_rim")),
+        "tote_swaps": sum(e.get("tote_swaps", 0) for e in episodes),
         "episodes_completed": completed, "completion_rate": _rate(completed, len(episodes)),
         "errors": sum(1 for e in episodes if e.get("status") == "error"),
         # candidates dropped because the arm's planner raised instead of answering None

@@ -16,8 +16,8 @@ class TeleportArm:
     """Plans everything; executing a plan puts the body under the suction point into the middle
     of the destination, as a perfect arm would."""
 
-    def __init__(self, world, reachable=True):
-        self.world, self.reachable, self.picked = world, reachable, []
+    def __init__(self, world, reachable=True, place_z=0.06):
+        self.world, self.reachable, self.picked, self.place_z = world, reachable, [], place_z
 
     def plan(self, suction, destination):
         return (suction, destination) if self.reachable else None
@@ -32,8 +32,8 @@ class TeleportArm:
         if obj is None:
             return PickResult(None, False, 1.0, "no body under the cup")
         box = next(c for c in w.layout.containers if c.name == destination)
-        pb.resetBasePositionAndOrientation(obj.body_id, (*box.center_xy, 0.06), (0, 0, 0, 1),
-                                           physicsClientId=w.client)
+        pb.resetBasePositionAndOrientation(obj.body_id, (*box.center_xy, self.place_z),
+                                           (0, 0, 0, 1), physicsClientId=w.client)
         self.picked.append(obj.spec.name)
         return PickResult(obj.instance_id, True, 4.0)
 
@@ -95,3 +95,25 @@ def test_an_arm_that_reaches_nothing_is_stuck(world):
     assert [r["outcome"] for r in records] == ["unreachable"] * 2
     assert ep["status"] == "stuck" and ep["left_in_source"] == 3
     assert "frame" in records[0]  # failures keep their decision frame
+
+
+def test_a_destination_heaped_above_its_rim_has_its_tote_exchanged(world):
+    # The stand-in arm leaves every object resting high on the destination's heap (kept there
+    # by making it static for the test: it must not fall before the check).
+    rim = world.layout.destination_bin.rim_z
+    arm = TeleportArm(world, place_z=rim + 0.05)
+    real_execute = arm.execute
+
+    def execute_and_freeze(plan):
+        result = real_execute(plan)
+        body = world.object(result.sealed).body_id
+        pb.changeDynamics(body, -1, mass=0.0, physicsClientId=world.client)
+        return result
+
+    arm.execute = execute_and_freeze
+    records = []
+    ep = run_task(world, OracleSegmenter(), arm, TaskSpec(max_attempts=10), records.append)
+    assert [r["outcome"] for r in records] == ["success"] * 3
+    assert all(r["above_rim"] for r in records)
+    assert ep["tote_swaps"] == 3 and ep["completed"] and ep["status"] == "completed"
+    assert world.objects == []  # every object left the cell with its tote

@@ -215,3 +215,18 @@ def test_a_slot_too_narrow_for_the_cup_gives_quality_zero():
     depth[~slot] = 0.95 - 0.10  # walls 5 cm high on both sides of a 2.4 cm slot
     sp = find_suction_point(depth, K, POSE, slot)
     assert sp.obstructed and sp.quality == 0.0
+
+
+@pytest.mark.parametrize("half_width, seals", [(0.0125, False), (0.025, True)])
+def test_the_lip_must_lie_on_the_surface_all_round(half_width, seals):
+    # A flat strip 2.5 cm or 5 cm wide, 3 cm above a floor: the lip's circle (1.71 cm radius)
+    # fits across the wide one only.
+    depth, hits = plane_depth(np.array([0.5, 0.0, 0.03]), np.array([0.0, 0.0, 1.0]))
+    strip = (np.abs(hits[..., 0] - 0.5) < 0.06) & (np.abs(hits[..., 1]) < half_width)
+    depth = depth.copy()
+    depth[~strip] = 0.95 - 0.0  # the floor, 3 cm below the strip
+    params = SuctionParams(cup_radius_m=0.019, lip_radius_m=0.9 * 0.019)
+    sp = find_suction_point(depth, K, POSE, strip, params=params)
+    assert sp.lip_on == seals
+    assert (sp.quality > 0) == seals
+    assert not sp.obstructed  # nothing higher around: the floor lies below
