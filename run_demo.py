@@ -1,7 +1,7 @@
 """The picking demo and its trial statistics.
 
   python run_demo.py random [--seed S] [--objects N] [--perception oracle|learned]
-                            [--strategy occlusion|naive] [--gui] [--out DIR]
+                            [--checkpoint PATH] [--strategy occlusion|naive] [--gui] [--out DIR]
   python run_demo.py target --object green_book [same options]
   python run_demo.py stats --task random|target [--object NAME] --episodes K [--seed S]
                            [--workers W] [--strategy occlusion,naive] [--out DIR] [--resume] [--json]
@@ -44,6 +44,8 @@ def build_parser() -> argparse.ArgumentParser:
         p.add_argument("--objects", type=int, default=DEFAULT_N_OBJECTS,
                        help=f"objects per pile (default {DEFAULT_N_OBJECTS})")
         p.add_argument("--perception", default="oracle", help="oracle | learned (default oracle)")
+        p.add_argument("--checkpoint", default=None,
+                       help="the trained model of --perception learned (perception.train's output)")
         p.add_argument("--strategy", default="occlusion",
                        help="occlusion | naive" + (", or both: occlusion,naive" if many_strategies
                                                    else "") + " (default occlusion)")
@@ -67,14 +69,12 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
-def _check_perception(name: str) -> None:
-    if name == "learned":
-        import importlib.util
-        if importlib.util.find_spec("perception.segmenter") is None:
-            raise UsageError("--perception learned needs perception.segmenter.LearnedSegmenter, "
-                             "which is not there; use --perception oracle")
+def _check_perception(config: TrialConfig) -> None:
+    if config.perception == "learned":
+        if not Path(config.checkpoint).is_file():
+            raise UsageError(f"{config.checkpoint}: no such checkpoint file")
         from picker.episode import make_segmenter
-        make_segmenter(name)  # raises UsageError when no trained model is available
+        make_segmenter(config.perception, config.checkpoint)  # a bad checkpoint: UsageError
 
 
 def _print_attempt(rec: dict) -> None:
@@ -106,8 +106,9 @@ def _print_summary(s: dict) -> None:
 def demo(args) -> int:
     config = TrialConfig(task=args.command, episodes=1, seed=args.seed, n_objects=args.objects,
                          strategy=args.strategy, perception=args.perception,
-                         target=args.object if args.command == "target" else None)
-    _check_perception(args.perception)
+                         target=args.object if args.command == "target" else None,
+                         checkpoint=args.checkpoint)
+    _check_perception(config)
     from picker.episode import run_episode
     target = config.target
     if args.out:
@@ -146,13 +147,14 @@ def stats(args) -> int:
         raise UsageError("--strategy takes one name or distinct names joined by commas")
     configs = {s: TrialConfig(task=task, episodes=args.episodes, seed=args.seed,
                               n_objects=args.objects, strategy=s, perception=args.perception,
-                              target=args.object) for s in strategies}
+                              target=args.object, checkpoint=args.checkpoint)
+               for s in strategies}
     if args.workers < 1:
         raise UsageError(f"--workers must be at least 1, got {args.workers}")
     out = args.out or Path("runs") / f"stats-{task}"
     for strategy, config in configs.items():
         check_run_dir(config, out / strategy if len(configs) > 1 else out, args.resume)
-    _check_perception(args.perception)
+    _check_perception(next(iter(configs.values())))
     from picker.episode import run_episode
     from picker.report import write_report
     runs, summaries = {}, {}

@@ -8,6 +8,7 @@ of the target task.
 """
 from __future__ import annotations
 
+import functools
 import time
 from dataclasses import dataclass, field
 from typing import Any, Callable, Protocol, Sequence
@@ -275,7 +276,10 @@ def _swap_full_totes(world, delivered: dict[int, str]) -> int:
 
 # -- one episode of a trial run ---------------------------------------------------------------
 
-def make_segmenter(name: str) -> Segmenter:
+@functools.lru_cache(maxsize=2)
+def make_segmenter(name: str, checkpoint: str | None = None) -> Segmenter:
+    """The segmenter of a perception name; one per process and checkpoint (a model loads once
+    for all the episodes a worker runs). UsageError, in one line, when it cannot be made."""
     if name == "oracle":
         return OracleSegmenter()
     if name == "learned":
@@ -284,10 +288,12 @@ def make_segmenter(name: str) -> Segmenter:
         except ImportError as err:
             raise UsageError(f"--perception learned needs perception.segmenter.LearnedSegmenter, "
                              f"which cannot be loaded ({err}); use --perception oracle") from None
-        return LearnedSegmenter()
+        from perception.checkpoint import CheckpointError
+        try:
+            return LearnedSegmenter(checkpoint)
+        except CheckpointError as err:
+            raise UsageError(str(err)) from None
     raise UsageError(f"unknown perception {name!r}; valid: oracle, learned")
-
-
 
 
 def run_episode(config: TrialConfig, index: int, seed: int, emit: Callable[[dict], None],
@@ -297,7 +303,7 @@ def run_episode(config: TrialConfig, index: int, seed: int, emit: Callable[[dict
 
     rng = np.random.default_rng(seed)
     target = target_spec(config.target) if config.target else None
-    segmenter = make_segmenter(config.perception)
+    segmenter = make_segmenter(config.perception, config.checkpoint)
     with World(gui=gui) as world:
         pile = world.spawn_pile(rng, config.n_objects, object_ids=pile_pool(target),
                                 must_include=target.id if target else None)

@@ -78,6 +78,7 @@ class TrialConfig:
     strategy: str = "occlusion"
     perception: str = "oracle"
     target: str | None = None  # catalog name of the target (target task)
+    checkpoint: str | None = None  # the trained model of the learned perception
 
     def __post_init__(self):
         if self.task not in TASKS:
@@ -86,6 +87,8 @@ class TrialConfig:
             raise UsageError(f"unknown strategy {self.strategy!r}; valid: {', '.join(STRATEGIES)}")
         if self.perception not in PERCEPTIONS:
             raise UsageError(f"unknown perception {self.perception!r}; valid: {', '.join(PERCEPTIONS)}")
+        if (self.perception == "learned") != (self.checkpoint is not None):
+            raise UsageError("--perception learned needs --checkpoint PATH, and only it takes one")
         if self.episodes < 1:
             raise UsageError(f"--episodes must be at least 1, got {self.episodes}")
         if (self.task == "target") != (self.target is not None):

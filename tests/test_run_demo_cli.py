@@ -19,6 +19,10 @@ import run_demo  # noqa: E402
     (["random", "--strategy", "greedy"], "unknown strategy 'greedy'; valid: occlusion, naive"),
     (["random", "--perception", "magic"], "unknown perception 'magic'; valid: oracle, learned"),
     (["random", "--seed", "x"], "invalid int value: 'x'"),
+    (["random", "--perception", "learned"], "--perception learned needs --checkpoint PATH"),
+    (["random", "--checkpoint", "m.pt"], "--perception learned needs --checkpoint PATH"),
+    (["random", "--perception", "learned", "--checkpoint", "/nonexistent/m.pt"],
+     "/nonexistent/m.pt: no such checkpoint file"),
     (["stats", "--task", "sort", "--episodes", "2"], "unknown task 'sort'; valid: random, target"),
     (["stats", "--task", "target", "--episodes", "2"], "the target task needs --object NAME"),
     (["stats", "--task", "random", "--object", "green_book", "--episodes", "2"], "--task target"),
@@ -57,3 +61,11 @@ def test_the_process_exits_2_before_the_simulator_loads():
     assert proc.returncode == 2
     assert proc.stderr.count("\n") == 1 and "valid names" in proc.stderr
     assert proc.stdout == ""
+
+
+def test_a_corrupt_checkpoint_is_refused_in_one_line(tmp_path, capsys):
+    bad = tmp_path / "model.pt"
+    bad.write_bytes(b"not a checkpoint")
+    assert run_demo.main(["random", "--perception", "learned", "--checkpoint", str(bad)]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and str(bad) in err
