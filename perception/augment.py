@@ -30,10 +30,10 @@ class AugmentConfig:
 
 def affine_matrix(size: tuple[int, int], scale: float, rotate_deg: float, shear_deg: float,
                   translate: tuple[float, float]) -> np.ndarray:
-    """2 x 3 matrix (x, y pixel coordinates) that scales, shears and rotates about the image
-    centre, then translates by (tx, ty) px."""
+    """2 x 3 matrix in OpenCV's pixel coordinates (x, y; pixel centres at integers) that scales,
+    shears and rotates about the image centre, then translates by (tx, ty) px."""
     h, w = size
-    c = np.array([[1, 0, w / 2.0], [0, 1, h / 2.0], [0, 0, 1]])
+    c = np.array([[1, 0, (w - 1) / 2.0], [0, 1, (h - 1) / 2.0], [0, 0, 1]])
     a = np.deg2rad(rotate_deg)
     rot = np.array([[np.cos(a), -np.sin(a), 0], [np.sin(a), np.cos(a), 0], [0, 0, 1]])
     shear = np.array([[1, np.tan(np.deg2rad(shear_deg)), 0], [0, 1, 0], [0, 0, 1]])

@@ -3,8 +3,6 @@ loading of torchvision-layout ResNet weights."""
 from __future__ import annotations
 
 import os
-import pickle
-import zipfile
 from pathlib import Path
 
 import torch
@@ -40,8 +38,8 @@ def read_checkpoint(path: Path) -> dict:
         raise CheckpointError(f"{path}: no such checkpoint file")
     try:
         blob = torch.load(path, map_location="cpu", weights_only=True)
-    except (RuntimeError, EOFError, OSError, zipfile.BadZipFile, pickle.UnpicklingError,
-            ValueError) as e:
+    except Exception as e:  # noqa: BLE001 - a damaged file fails in many ways inside torch.load
+
         first = str(e).strip().splitlines()[0] if str(e).strip() else type(e).__name__
         raise CheckpointError(f"{path}: not a readable checkpoint (truncated or corrupt: "
                               f"{first[:120]})") from e
@@ -83,7 +81,7 @@ def load_torchvision_resnet(model: OcclusionSegmentationModel, path: Path) -> No
                          "norm 'frozen_bn' (or 'bn') to load them, not 'gn'")
     try:
         sd = torch.load(path, map_location="cpu", weights_only=True)
-    except (RuntimeError, EOFError, OSError, zipfile.BadZipFile, pickle.UnpicklingError) as e:
+    except Exception as e:  # noqa: BLE001 - as in read_checkpoint
         raise ValueError(f"{path}: not a readable state_dict ({e})") from e
     if isinstance(sd, dict) and "state_dict" in sd and isinstance(sd["state_dict"], dict):
         sd = sd["state_dict"]

@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import os
 import sys
 from collections import defaultdict
@@ -20,6 +21,17 @@ from perception.checkpoint import CheckpointError, load_model
 from perception.data import OcclusionDataset, boxes_of, read_class_names, semantic_targets
 
 METRIC_KEYS = ("mpq", "msq", "mdq", "map", "msq_vis", "msq_occ", "miou_vis", "miou_occ")
+
+
+def json_safe(x):
+    """NaN -> None, recursively, so that what is written is strict JSON."""
+    if isinstance(x, float):
+        return None if math.isnan(x) else x
+    if isinstance(x, dict):
+        return {k: json_safe(v) for k, v in x.items()}
+    if isinstance(x, (list, tuple)):
+        return [json_safe(v) for v in x]
+    return x
 
 
 def predict_frame(model, img: np.ndarray) -> dict:
@@ -92,7 +104,8 @@ def _table(result: dict) -> str:
     head = f"{'pile':<14}" + "".join(f"{k:>10}" for k in METRIC_KEYS)
     rows = [head]
     for name, r in list(result["piles"].items()) + [("mean", result["mean"])]:
-        rows.append(f"{name:<14}" + "".join(f"{100 * r[k]:>10.1f}" for k in METRIC_KEYS))
+        rows.append(f"{name:<14}" + "".join(
+            f"{'-':>10}" if math.isnan(r[k]) else f"{100 * r[k]:>10.1f}" for k in METRIC_KEYS))
     return "\n".join(rows)
 
 
@@ -138,7 +151,7 @@ def main(argv=None) -> int:
     result["checkpoint"] = str(args.checkpoint)
     result["data"] = str(args.data)
     if args.json:
-        print(json.dumps(result, allow_nan=True))
+        print(json.dumps(json_safe(result)))
     else:
         print(_table(result))
         print(f"{result['n_frames']} frames, {len(result['piles'])} piles; figures in %, "

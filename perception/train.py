@@ -9,6 +9,7 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import os
 import sys
 import time
 from dataclasses import asdict, dataclass, field
@@ -22,7 +23,7 @@ from perception.augment import augment
 from perception.checkpoint import (CheckpointError, load_torchvision_resnet, read_checkpoint,
                                    save_checkpoint)
 from perception.data import OcclusionDataset, list_frames, read_class_names, split_piles
-from perception.evaluate import evaluate_model
+from perception.evaluate import evaluate_model, json_safe
 from perception.model import ModelConfig, OcclusionSegmentationModel
 
 
@@ -62,18 +63,7 @@ def _frame_order(n: int, seed: int, it: int) -> int:
 
 def _append_log(path: Path, record: dict) -> None:
     with open(path, "a") as f:
-        f.write(json.dumps(_finite(record)) + "\n")
-
-
-def _finite(x):
-    """NaN -> None, recursively, so that the log is strict JSON."""
-    if isinstance(x, float):
-        return None if math.isnan(x) else x
-    if isinstance(x, dict):
-        return {k: _finite(v) for k, v in x.items()}
-    if isinstance(x, (list, tuple)):
-        return [_finite(v) for v in x]
-    return x
+        f.write(json.dumps(json_safe(record)) + "\n")
 
 
 def _datasets(cfg: TrainConfig):
@@ -128,7 +118,13 @@ def train(cfg: TrainConfig, resume: bool = False, progress: bool = True) -> dict
                               f"it, or choose another --out")
     out.mkdir(parents=True, exist_ok=True)
     log = out / "log.jsonl"
-    run_info = {"train_config": _finite(asdict(cfg)), "train_piles": train_piles,
+    if resume and log.exists():  # drop what was logged after the checkpoint: it is redone
+        kept = [line for line in log.read_text().splitlines()
+                if line.strip() and json.loads(line).get("iter", 0) <= start]
+        tmp = log.with_name(".log.jsonl.tmp")
+        tmp.write_text("".join(line + "\n" for line in kept))
+        os.replace(tmp, log)
+    run_info = {"train_config": json_safe(asdict(cfg)), "train_piles": train_piles,
                 "val_piles": val_piles}
     if not resume:
         (out / "config.json").write_text(json.dumps(
@@ -137,7 +133,7 @@ def train(cfg: TrainConfig, resume: bool = False, progress: bool = True) -> dict
     def checkpoint(path: Path, it: int) -> None:
         save_checkpoint(path, model, class_names, optimizer=opt.state_dict(), iter=it,
                         best_mpq=best_mpq, best_iter=best_iter, seed=cfg.seed,
-                        train_config=_finite(asdict(cfg)))
+                        train_config=json_safe(asdict(cfg)))
 
     model.train()
     sums, n_sum, t_log = {}, 0, time.time()
@@ -263,7 +259,7 @@ def main(argv=None) -> int:
     except (CheckpointError, FileNotFoundError, FileExistsError, ValueError) as e:
         print(f"perception.train: error: {e}", file=sys.stderr)
         return 2
-    print(json.dumps(_finite(result)))
+    print(json.dumps(json_safe(result)))
     return 0
 
 

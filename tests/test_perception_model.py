@@ -1,0 +1,313 @@
+"""The model's two modes, checkpoints, torchvision weights, the segmenter and the command lines."""
+import json
+
+import numpy as np
+import pytest
+import torch
+
+from perception.checkpoint import (CheckpointError, load_model, load_torchvision_resnet,
+                                   save_checkpoint)
+from perception.data import OcclusionDataset, read_class_names
+from perception.evaluate import main as evaluate_main
+from perception.metrics import panoptic_quality
+from perception.model import ModelConfig, OcclusionSegmentationModel
+from perception.model.occlsegm import INSTANCE_LOSSES, SEMANTIC_LOSSES
+from perception.segmenter import LearnedSegmenter, mask_nms
+from perception.synthetic import toy_frame, write_toy_dataset
+from perception.train import TrainConfig, main as train_main, train
+from scenes.camera import Observation
+
+SMALL = dict(n_fg_class=5, width=8, min_size=192, max_size=256, anchor_scales=(4.0, 8.0),
+             rpn_batch=32, roi_batch=16, rpn_pre_nms_train=200, rpn_post_nms_train=50)
+
+
+def _frame_and_target(seed=0):
+    from perception.data import clean_instances, to_target
+    f = clean_instances(toy_frame(np.random.default_rng(seed), [1, 3, 4]), drop_invisible=True)
+    return f, to_target(f)
+
+
+@pytest.mark.parametrize("sem_lambda", [0.25, 0.0])
+def test_training_mode_returns_the_named_losses(sem_lambda):
+    torch.manual_seed(0)
+    model = OcclusionSegmentationModel(ModelConfig(**SMALL, sem_lambda=sem_lambda)).train()
+    f, t = _frame_and_target()
+    losses = model([f["img"]], [t])
+    want = set(INSTANCE_LOSSES) | (set(SEMANTIC_LOSSES) if sem_lambda else set())
+    assert set(losses) == want
+    assert all(torch.isfinite(v) and v.ndim == 0 for v in losses.values())
+    total = model.total_loss(losses)
+    with torch.no_grad():
+        want_total = sum(losses[k] for k in INSTANCE_LOSSES) + sem_lambda * sum(
+        losses[k] for k in SEMANTIC_LOSSES if k in losses)
+    assert total.item() == pytest.approx(want_total.item())
+    total.backward()
+    assert model.backbone.conv1.weight.grad.abs().sum() > 0
+    # instance-only builds no semantic branch at all
+    assert (model.semantic_head is None) == (sem_lambda == 0)
+    assert any(n.startswith("semantic_head") for n, _ in model.named_parameters()) == \
+        (sem_lambda > 0)
+
+
+def test_eval_mode_returns_detections_at_the_input_size():
+    torch.manual_seed(0)
+    model = OcclusionSegmentationModel(ModelConfig(**{**SMALL, "min_size": 96, "max_size": 128}))
+    model.eval().set_inference(score_thresh=0.0, max_detections=7)
+    f, _ = _frame_and_target()
+    out = model([f["img"], f["img"][:160, :200]])
+    for o, shape in zip(out, [(192, 256), (160, 200)]):
+        n = len(o["boxes"])
+        assert 0 < n <= 7
+        assert o["masks"].shape == (n, *shape) and o["masks"].dtype == torch.uint8
+        assert set(torch.unique(o["masks"]).tolist()) <= {0, 1, 2}
+        assert o["labels"].min() >= 1 and o["labels"].max() <= 5
+        assert torch.all(o["scores"][:-1] >= o["scores"][1:])
+        assert o["sem_visible"].shape == shape and o["sem_occluded"].shape == (5, *shape)
+        for box, mask in zip(o["boxes"], o["masks"]):  # a mask never leaves its box
+            ys, xs = torch.nonzero(mask, as_tuple=True)
+            if len(ys):
+                assert ys.min() >= box[0].floor() and ys.max() < box[2].ceil()
+                assert xs.min() >= box[1].floor() and xs.max() < box[3].ceil()
+
+
+def test_checkpoint_round_trip(tmp_path):
+    torch.manual_seed(1)
+    model = OcclusionSegmentationModel(ModelConfig(**SMALL)).eval()
+    model.set_inference(score_thresh=0.0)
+    names = ["__background__"] + [f"c{i}" for i in range(1, 6)]
+    save_checkpoint(tmp_path / "m.pt", model, names, iter=7)
+    loaded, loaded_names, blob = load_model(tmp_path / "m.pt")
+    assert loaded_names == names and blob["iter"] == 7 and loaded.config == model.config
+    for (k, a), (_, b) in zip(model.state_dict().items(), loaded.state_dict().items()):
+        assert torch.equal(a, b), k
+    loaded.set_inference(score_thresh=0.0)
+    f, _ = _frame_and_target()
+    with torch.no_grad():
+        a, b = model([f["img"]])[0], loaded([f["img"]])[0]
+    assert torch.equal(a["boxes"], b["boxes"]) and torch.equal(a["masks"], b["masks"])
+    assert not list(tmp_path.glob(".*tmp"))  # the atomic write left nothing behind
+
+
+def test_bad_checkpoints_give_one_line_errors_naming_the_file(tmp_path):
+    model = OcclusionSegmentationModel(ModelConfig(**SMALL))
+    save_checkpoint(tmp_path / "good.pt", model, ["__background__"] + list("abcde"))
+    data = (tmp_path / "good.pt").read_bytes()
+    (tmp_path / "truncated.pt").write_bytes(data[: len(data) // 2])
+    torch.save({"state_dict": {}}, tmp_path / "foreign.pt")
+    (tmp_path / "text.pt").write_text("hello")
+    for name, what in [("missing.pt", "no such checkpoint"), ("truncated.pt", "not a readable"),
+                       ("foreign.pt", "not an occlusion segmentation checkpoint"),
+                       ("text.pt", "not a readable")]:
+        with pytest.raises(CheckpointError) as e:
+            load_model(tmp_path / name)
+        msg = str(e.value)
+        assert name in msg and what in msg and "\n" not in msg
+        with pytest.raises(CheckpointError, match=name):
+            LearnedSegmenter(tmp_path / name)
+
+
+def _torchvision_resnet18_state_dict(seed=0):
+    """The parameter names and shapes of torchvision's resnet18, written out from its layout."""
+    g = torch.Generator().manual_seed(seed)
+    sd = {}
+
+    def bn(prefix, n):
+        sd[prefix + ".weight"] = torch.rand(n, generator=g) + 0.5
+        sd[prefix + ".bias"] = torch.randn(n, generator=g)
+        sd[prefix + ".running_mean"] = torch.randn(n, generator=g)
+        sd[prefix + ".running_var"] = torch.rand(n, generator=g) + 0.5
+        sd[prefix + ".num_batches_tracked"] = torch.tensor(100)
+
+    sd["conv1.weight"] = torch.randn(64, 3, 7, 7, generator=g)
+    bn("bn1", 64)
+    inplanes = 64
+    for layer, planes in zip(range(1, 5), (64, 128, 256, 512)):
+        for block in range(2):
+            p = f"layer{layer}.{block}"
+            cin = inplanes if block == 0 else planes
+            sd[p + ".conv1.weight"] = torch.randn(planes, cin, 3, 3, generator=g)
+            bn(p + ".bn1", planes)
+            sd[p + ".conv2.weight"] = torch.randn(planes, planes, 3, 3, generator=g)
+            bn(p + ".bn2", planes)
+            if block == 0 and layer > 1:
+                sd[p + ".downsample.0.weight"] = torch.randn(planes, cin, 1, 1, generator=g)
+                bn(p + ".downsample.1", planes)
+        inplanes = planes
+    sd["fc.weight"] = torch.randn(1000, 512, generator=g)
+    sd["fc.bias"] = torch.randn(1000, generator=g)
+    return sd
+
+
+def test_torchvision_resnet_weights_load(tmp_path):
+    sd = _torchvision_resnet18_state_dict()
+    torch.save(sd, tmp_path / "resnet18.pth")
+    model = OcclusionSegmentationModel(ModelConfig(n_fg_class=3, width=64, norm="frozen_bn"))
+    load_torchvision_resnet(model, tmp_path / "resnet18.pth")
+    assert torch.equal(model.backbone.conv1.weight, sd["conv1.weight"])
+    assert torch.equal(model.backbone.layer3[1].bn2.running_var, sd["layer3.1.bn2.running_var"])
+    for res5 in (model.roi_heads.res5, model.semantic_head.res5):
+        assert torch.equal(res5[0].downsample[0].weight, sd["layer4.0.downsample.0.weight"])
+        assert torch.equal(res5[1].conv2.weight, sd["layer4.1.conv2.weight"])
+    narrow = OcclusionSegmentationModel(ModelConfig(n_fg_class=3, width=32, norm="frozen_bn"))
+    with pytest.raises(ValueError, match="shape mismatch"):
+        load_torchvision_resnet(narrow, tmp_path / "resnet18.pth")
+    with pytest.raises(ValueError, match="frozen_bn"):
+        load_torchvision_resnet(OcclusionSegmentationModel(ModelConfig(n_fg_class=3, width=64)),
+                                tmp_path / "resnet18.pth")
+
+
+def test_mask_nms_by_hand():
+    a = np.zeros((1, 10), bool)
+    a[0, :6] = True
+    b = np.zeros((1, 10), bool)
+    b[0, 2:8] = True  # IoU with a: 4 / 8 = 0.5 > 0.3: the lower score goes
+    c = np.zeros((1, 10), bool)
+    c[0, 5:10] = True  # IoU with a: 1 / 10
+    # b (0.9) is kept; a overlaps b by 0.5 -> dropped; c overlaps b by 3 / 8 -> dropped
+    assert mask_nms([a, b, c], [0.6, 0.9, 0.7], 0.3) == [1]
+    assert mask_nms([a, c], [0.6, 0.7], 0.3) == [1, 0]
+
+
+class _NoTruth(Observation):
+    """An observation whose ground truth must not be touched."""
+
+    @property
+    def truth(self):
+        raise AssertionError("the segmenter read the ground truth")
+
+    @truth.setter
+    def truth(self, value):
+        pass
+
+
+def test_learned_segmenter_filters_like_the_robot(tmp_path):
+    names = ["__background__"] + [f"c{i}" for i in range(1, 6)]
+    save_checkpoint(tmp_path / "m.pt", OcclusionSegmentationModel(ModelConfig(**SMALL)), names)
+    seg = LearnedSegmenter(tmp_path / "m.pt")
+    assert seg.model.roi_heads.score_thresh == 0.5 and seg.model.roi_heads.nms_thresh == 0.3
+    H, W = 20, 30
+    masks = torch.zeros((4, H, W), dtype=torch.uint8)
+    masks[0, 2:10, 2:10] = 1  # fully visible
+    masks[0, 10:12, 2:10] = 2
+    masks[1, 3:10, 3:10] = 1  # the same object again, lower score: mask NMS drops it
+    masks[2, 12:20, 12:30] = 2  # 1 visible pixel of 145: visible ratio <= 0.1, dropped
+    masks[2, 12, 12] = 1
+    masks[3, 0:4, 20:30] = 1  # elsewhere
+    masks[3, 4:8, 20:30] = 2
+    fake = {"boxes": torch.zeros(4, 4), "labels": torch.tensor([1, 1, 2, 3]),
+            "scores": torch.tensor([0.95, 0.9, 0.8, 0.6]), "masks": masks}
+    seg.model = lambda images: [fake]
+    obs = _NoTruth(rgb=np.zeros((H, W, 3), np.uint8), depth=np.zeros((H, W), np.float32),
+                   K=np.eye(3), cam_pose=np.eye(4))
+    out = seg.segment(obs)
+    assert [i.label for i in out] == [1, 3] and [i.name for i in out] == ["c1", "c3"]
+    assert out[0].bbox == (2.0, 2.0, 12.0, 10.0) and out[1].bbox == (0.0, 20.0, 8.0, 30.0)
+    assert out[0].visible.dtype == bool and out[0].occluded.sum() == 16
+    assert out[1].occluded_ratio == pytest.approx(0.5)
+
+
+def test_learned_segmenter_runs_the_model_on_a_full_frame(tmp_path):
+    names = ["__background__"] + [f"c{i}" for i in range(1, 6)]
+    torch.manual_seed(0)
+    save_checkpoint(tmp_path / "m.pt", OcclusionSegmentationModel(ModelConfig(**SMALL)), names)
+    seg = LearnedSegmenter(tmp_path / "m.pt", score_thresh=0.0)
+    rgb = toy_frame(np.random.default_rng(0), [1, 2], size=(480, 640), side=(100, 200))["img"]
+    obs = _NoTruth(rgb=rgb, depth=np.zeros((480, 640), np.float32), K=np.eye(3),
+                   cam_pose=np.eye(4))
+    for inst in seg.segment(obs):
+        assert inst.visible.shape == (480, 640) and 1 <= inst.label <= 5
+        assert inst.visible.sum() / (inst.visible.sum() + inst.occluded.sum()) > 0.1
+
+
+@pytest.fixture(scope="module")
+def toy_data(tmp_path_factory):
+    root = tmp_path_factory.mktemp("toy")
+    write_toy_dataset(root, n_piles=2, frames_per_pile=2, n_fg=5, seed=2)
+    return root
+
+
+def _tiny_train_config(data, out, iters, **kw):
+    return TrainConfig(data=str(data), out=str(out), iters=iters, lr=0.01, warmup_iters=2,
+                       eval_every=1000, checkpoint_every=3, log_every=1, seed=4,
+                       val_fraction=0.5, model={k: v for k, v in SMALL.items()
+                                                if k != "n_fg_class"}, **kw)
+
+
+def test_resumed_training_continues_the_same_run(toy_data, tmp_path, monkeypatch):
+    import perception.train as train_module
+    n = torch.get_num_threads()
+    torch.set_num_threads(1)  # one thread: bitwise reproducible sums
+    try:
+        train(_tiny_train_config(toy_data, tmp_path / "whole", 6), progress=False)
+        frame_order = train_module._frame_order
+
+        def interrupted(n_frames, seed, it):  # the run dies during its 5th iteration
+            if it == 4:
+                raise KeyboardInterrupt
+            return frame_order(n_frames, seed, it)
+
+        monkeypatch.setattr(train_module, "_frame_order", interrupted)
+        with pytest.raises(KeyboardInterrupt):
+            train(_tiny_train_config(toy_data, tmp_path / "cut", 6), progress=False)
+        monkeypatch.setattr(train_module, "_frame_order", frame_order)
+        train(_tiny_train_config(toy_data, tmp_path / "cut", 6), resume=True, progress=False)
+    finally:
+        torch.set_num_threads(n)
+    a, _, blob_a = load_model(tmp_path / "whole" / "last.pt")
+    b, _, blob_b = load_model(tmp_path / "cut" / "last.pt")
+    assert blob_a["iter"] == blob_b["iter"] == 6
+    for (k, x), (_, y) in zip(a.state_dict().items(), b.state_dict().items()):
+        torch.testing.assert_close(x, y, rtol=1e-5, atol=1e-6, msg=k)
+    logs = [json.loads(line) for line in (tmp_path / "cut" / "log.jsonl").read_text().splitlines()]
+    assert [r["iter"] for r in logs if "loss" in r] == [1, 2, 3, 4, 5, 6]
+    assert [r["iter"] for r in logs if "val" in r] == [6]
+    config = json.loads((tmp_path / "cut" / "config.json").read_text())
+    assert config["train_config"]["seed"] == 4 and len(config["val_piles"]) == 1
+
+
+def test_train_command_line_errors(toy_data, tmp_path, capsys):
+    assert train_main(["--data", str(toy_data), "--out", str(tmp_path / "r"),
+                       "--set", "no_such_field=3"]) == 2
+    assert "no_such_field" in capsys.readouterr().err
+    assert train_main(["--data", str(tmp_path / "nowhere"), "--out", str(tmp_path / "r")]) == 2
+    assert "nowhere" in capsys.readouterr().err
+    with pytest.raises(SystemExit) as e:
+        train_main(["--data", str(toy_data), "--out", str(tmp_path / "r"), "--iters", "0"])
+    assert e.value.code == 2
+    train(_tiny_train_config(toy_data, tmp_path / "r2", 1), progress=False)
+    assert train_main(["--data", str(toy_data), "--out", str(tmp_path / "r2"), "--iters", "1"]) \
+        == 2
+    assert "--resume" in capsys.readouterr().err
+
+
+def test_evaluate_command_line(toy_data, tmp_path, capsys):
+    names = read_class_names(toy_data)
+    torch.manual_seed(0)
+    model = OcclusionSegmentationModel(ModelConfig(**SMALL))
+    save_checkpoint(tmp_path / "m.pt", model, names)
+    pred_dir = tmp_path / "pred"
+    assert evaluate_main(["--checkpoint", str(tmp_path / "m.pt"), "--data", str(toy_data),
+                          "--json", "--score-thresh", "0", "--save-predictions",
+                          str(pred_dir)]) == 0
+    result = json.loads(capsys.readouterr().out)
+    assert set(result["piles"]) == {"pile_000000", "pile_000001"} and result["n_frames"] == 4
+    for k in ("mpq", "msq", "mdq", "map", "miou_vis", "miou_occ"):
+        assert k in result["mean"]
+    ds = OcclusionDataset(toy_data)
+    for ref in ds.refs:
+        with np.load(pred_dir / ref.pile / ref.path.name) as z:
+            assert {"img", "labels", "bboxes", "masks", "scores"} <= set(z.files)
+            assert z["masks"].shape[1:] == (192, 256) and len(z["scores"]) == len(z["labels"])
+    assert read_class_names(pred_dir) == names
+    # the saved predictions, scored with the metric directly, give the reported figures
+    for pile, reported in result["piles"].items():
+        frames = []
+        for ref in [r for r in ds.refs if r.pile == pile]:
+            with np.load(pred_dir / ref.pile / ref.path.name) as p, np.load(ref.path) as g:
+                frames.append(({"labels": p["labels"], "scores": p["scores"],
+                                "masks": p["masks"]}, {"labels": g["labels"], "masks": g["masks"]}))
+        assert panoptic_quality(frames)["mpq"] == pytest.approx(reported["mpq"], nan_ok=True)
+    assert evaluate_main(["--checkpoint", str(tmp_path / "missing.pt"), "--data",
+                          str(toy_data)]) == 2
+    err = capsys.readouterr().err
+    assert "missing.pt" in err and len(err.strip().splitlines()) == 1
