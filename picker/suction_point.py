@@ -31,6 +31,9 @@ MAX_POSITIONS = 16  # places on the object tried when the cup cannot seal at the
 LIP_RADIUS_M = 0.9 * CUP_RADIUS_M  # radius of the lip's circle that must lie on the surface
 LIP_GAP_M = 0.005  # the lip's compliance: how far from the surface it may still seal
 LIP_PROBES = 16  # points of that circle checked
+LIP_FIT_SLACK = 0.85  # a place is tried when it lies this fraction of the lip's radius inside
+MAX_DEPTH_STEP_M = 0.002  # depth change between neighbouring pixels beyond which a surface
+# turns edge-on (about 67° from facing the camera, at this camera's pixel size)
 OBSTACLE_MARGIN_M = 0.005  # gap kept around the cup's lip
 OBSTACLE_TOLERANCE_M = 0.008  # a surface this much above the suction point is in the way
 OBSTACLE_HEIGHT_M = 0.08  # how far up the tool's path is checked
@@ -222,17 +225,34 @@ def find_suction_point(depth: np.ndarray, K: np.ndarray, cam_pose: np.ndarray,
         ok = bin_geometry.clearance_xy(near[:, :2]) >= clear
         near, near_px = near[ok], near_px[ok]
     j = int(np.argmin(np.linalg.norm(near - centroid, axis=1)))
-    first = _evaluate(depth, K, cam_pose, d, Kc, member, near[j], tuple(near_px[j]), (r0, c0),
-                      bin_geometry, params, n_cluster_px)
-    if first.quality > 0.0:
-        return first
+    # How far each pixel lies from the edges of the object's seen surface (the mask's border,
+    # and steps in depth such as a box's side faces seen edge-on): the lip's circle can only fit
+    # where that is about its radius. Cheap, and only used to order the places tried.
+    step = np.zeros(d.shape, np.float32)
+    step[:-1] = np.abs(np.diff(d, axis=0))
+    step[:, :-1] = np.maximum(step[:, :-1], np.abs(np.diff(d, axis=1)))
+    smooth = member & (step < MAX_DEPTH_STEP_M)
+    inside_px = cv2.distanceTransform(smooth.astype(np.uint8), cv2.DIST_L2, 3)
+
+    def lip_may_fit(r: int, c: int) -> bool:
+        need_px = LIP_FIT_SLACK * params.lip_radius_m * Kc[0, 0] / float(d[r, c])
+        return bool(inside_px[r, c] >= need_px)
+
+    first = None
+    if lip_may_fit(*near_px[j]):
+        first = _evaluate(depth, K, cam_pose, d, Kc, member, near[j], tuple(near_px[j]),
+                          (r0, c0), bin_geometry, params, n_cluster_px)
+        if first.quality > 0.0:
+            return first
     # The cup cannot seal there (something in its way, the lip over an edge, too oblique): the
-    # next places are the cluster's grid points, nearest to the centroid first, among those a
-    # coarse height map finds clear.
+    # next places are the cluster's grid points, nearest to the centroid first, among those
+    # where the lip may fit and a coarse height map finds nothing in the way.
     grid_pts, grid_px = points[keep], np.stack([rows[keep], cols[keep]], axis=1)
     if bin_geometry is not None:
         ok = bin_geometry.clearance_xy(grid_pts[:, :2]) >= clear
         grid_pts, grid_px = grid_pts[ok], grid_px[ok]
+    fits = np.array([lip_may_fit(r, c) for r, c in grid_px], bool)
+    grid_pts, grid_px = grid_pts[fits], grid_px[fits]
     clear_grid = _clear_from_above(depth, K, cam_pose, grid_pts, grid_px + [r0, c0], params)
     order = [g for g in np.argsort(np.linalg.norm(grid_pts - centroid, axis=1)) if clear_grid[g]]
     for g in order[:params.max_positions - 1]:
@@ -240,7 +260,11 @@ def find_suction_point(depth: np.ndarray, K: np.ndarray, cam_pose: np.ndarray,
                        (r0, c0), bin_geometry, params, n_cluster_px)
         if sp.quality > 0.0:
             return sp
-    return first  # no place tried can seal: quality 0, a last resort
+        first = first or sp
+    if first is None:  # the lip fits nowhere: judge the nearest point, for its record
+        first = _evaluate(depth, K, cam_pose, d, Kc, member, near[j], tuple(near_px[j]),
+                          (r0, c0), bin_geometry, params, n_cluster_px)
+    return first  # no place tried can seal: quality 0
 
 
 def _evaluate(depth, K, cam_pose, d, Kc, member, position, pixel, offset, bin_geometry,
@@ -298,11 +322,23 @@ def _lip_on(depth: np.ndarray, K: np.ndarray, cam_pose: np.ndarray, member: np.n
     cols = np.round(K[0, 0] * cam[:, 0] / cam[:, 2] + K[0, 2]).astype(int)
     rows = np.round(K[1, 1] * cam[:, 1] / cam[:, 2] + K[1, 2]).astype(int)
     h, w = member.shape
-    if np.any((rows < 0) | (rows >= h) | (cols < 0) | (cols >= w)):
+    if np.any((rows < 1) | (rows >= h - 1) | (cols < 1) | (cols >= w - 1)):
         return False
     if not member[rows, cols].all():
         return False
-    return bool(np.all(np.abs(depth[rows, cols] - cam[:, 2]) <= params.lip_gap_m))
+    # The probe's distance to the surface seen along its ray: its offset from the observed point
+    # there, along the surface's normal at that point (from the neighbouring pixels).
+    def seen(dr: int, dc: int) -> np.ndarray:
+        r, c = rows + dr, cols + dc
+        z = depth[r, c].astype(np.float64)
+        xyz = np.stack([(c - K[0, 2]) * z / K[0, 0], (r - K[1, 2]) * z / K[1, 1], z], axis=1)
+        return xyz @ cam_pose[:3, :3].T + cam_pose[:3, 3]
+
+    here = seen(0, 0)
+    n_seen = np.cross(seen(0, 1) - seen(0, -1), seen(1, 0) - seen(-1, 0))
+    n_seen /= np.maximum(np.linalg.norm(n_seen, axis=1, keepdims=True), 1e-12)
+    gap = np.abs(np.sum((probes - here) * n_seen, axis=1))
+    return bool(np.all(gap <= params.lip_gap_m))
 
 
 def _clear_from_above(depth: np.ndarray, K: np.ndarray, cam_pose: np.ndarray, points: np.ndarray,
