@@ -132,9 +132,11 @@ def run_task(world, segmenter: Segmenter, arm: Arm, spec: TaskSpec,
             record["min_obstacles"] = len(truth_obstacles(obs.truth, target_id))
             t = next((t for t in obs.truth if t.instance_id == target_id), None)
             record["target_start_occluded_ratio"] = None if t is None else t.occluded_ratio
-        t0 = time.perf_counter()
+        # Wall time, and the process's CPU time beside it: on a shared machine the wall clock
+        # also counts the other programs' turns on the cores.
+        t0, c0 = time.perf_counter(), time.process_time()
         detected = segmenter.segment(obs)
-        t1 = time.perf_counter()
+        t1, c1 = time.perf_counter(), time.process_time()
         keep = filter_instances(detected, obs.depth, obs.K, obs.cam_pose, bin_geo, keep_label=target)
         instances = [detected[i] for i in keep]
         if not instances:
@@ -161,7 +163,7 @@ def run_task(world, segmenter: Segmenter, arm: Arm, spec: TaskSpec,
             decision = Decision(tuple(ranked), decision.destination, decision.reason,
                                 decision.target)
         choice = choose(decision, suction_of, arm)
-        t2 = time.perf_counter()
+        t2, c2 = time.perf_counter(), time.process_time()
         if choice.considered == 0:
             # Nothing seen can be sealed on: no attempt is worth making.
             status = "nothing_pickable"
@@ -217,7 +219,10 @@ def run_task(world, segmenter: Segmenter, arm: Arm, spec: TaskSpec,
             "decide_ms": round(1e3 * (t2 - t1 - choice.motion_plan_s), 3),
             "motion_s": round(result.motion_s, 4) if result is not None else 0.0,
             "compute_s": round(t2 - t0, 5),
-            "motion_detail": result.detail if result is not None else "",
+            "plan_cpu_ms": round(1e3 * (c2 - c1), 3),
+            "compute_cpu_s": round(c2 - c0, 5),
+            "motion_detail": (result.detail if result is not None
+                              else getattr(arm, "last_plan_error", "")),
             "placed_at": (_vec(world.object_pose(intended)[:3, 3])
                           if intended is not None and result is not None else None),
             "above_rim": bool(ok and above_rim(world, intended)),
@@ -239,6 +244,10 @@ def run_task(world, segmenter: Segmenter, arm: Arm, spec: TaskSpec,
             if after.get(target_id) != SOURCE_BIN:
                 status = "target_lost"
                 break
+        if verdict.outcome is Outcome.UNREACHABLE:
+            # Nothing moved, so the next look would see the same and plan the same: give up.
+            status = "unreachable"
+            break
         if failures_in_a_row >= spec.max_failures_in_a_row:
             status = "stuck"
             break

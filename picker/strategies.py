@@ -48,15 +48,22 @@ def _by_score_then_quality(indices: Sequence[int], instances: Sequence[Instance]
 
 def random_picking(instances: Sequence[Instance], graph: OcclusionGraph,
                    quality: Quality | None = None) -> Decision:
-    """Occlusion-aware clearing of the bin: the fully visible objects first (by score, then
-    suction quality); the others after them, least occluded first, as fallbacks."""
+    """Occlusion-aware clearing of the bin: only fully visible objects are candidates while
+    there are any; those nothing at all lies on come first, then those a little is on, each by
+    score, then suction quality. When no object is fully visible, all are candidates, the least
+    occluded first. An object with something on it is never a fallback for a fully visible one
+    that cannot be picked: lifting it would drag the other along (a double pick)."""
     quality = quality or _no_quality
     free = graph.fully_visible()
-    rest = sorted(set(range(len(instances))) - set(free),
-                  key=lambda i: (graph.occluded_ratio(i), -instances[i].score, i))
-    ranked = _by_score_then_quality(free, instances, quality) + rest
-    reason = "fully_visible" if free else "least_occluded"
-    return Decision(tuple(ranked), DESTINATION_BIN, reason)
+    if free:
+        clear = [i for i in free if not graph.occluders(i)]
+        touched = [i for i in free if graph.occluders(i)]
+        ranked = (_by_score_then_quality(clear, instances, quality)
+                  + _by_score_then_quality(touched, instances, quality))
+        return Decision(tuple(ranked), DESTINATION_BIN, "fully_visible")
+    ranked = sorted(range(len(instances)),
+                    key=lambda i: (graph.occluded_ratio(i), -instances[i].score, i))
+    return Decision(tuple(ranked), DESTINATION_BIN, "least_occluded")
 
 
 def naive_picking(instances: Sequence[Instance], graph: OcclusionGraph | None = None,

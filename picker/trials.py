@@ -374,6 +374,8 @@ def summarize(config: TrialConfig, attempts: list[dict], episodes: list[dict]) -
     outcomes = [a["outcome"] for a in attempts]
     successes = outcomes.count(Outcome.SUCCESS.value)
     cycle_s = sum(a.get("motion_s", 0.0) + a.get("compute_s", 0.0) for a in attempts)
+    cpu_cycle_s = sum(a.get("motion_s", 0.0) + a.get("compute_cpu_s", a.get("compute_s", 0.0))
+                      for a in attempts)
     plan_ms = [a.get("plan_ms") for a in attempts]
     completed = sum(1 for e in episodes if e.get("completed"))
     summary = {
@@ -393,6 +395,10 @@ def summarize(config: TrialConfig, attempts: list[dict], episodes: list[dict]) -
         "episode_status": {s: sum(1 for e in episodes if e.get("status") == s)
                            for s in sorted({e.get("status") for e in episodes})},
         "cycle_s": cycle_s,
+        # the same with the compute time counted as this process's CPU time, which on a shared
+        # machine leaves out the other programs' turns on the cores
+        "picks_per_hour_cpu": (3600.0 * successes / cpu_cycle_s if cpu_cycle_s > 0 else None),
+        "mean_plan_cpu_ms": _mean(a.get("plan_cpu_ms") for a in attempts),
         "mean_cycle_s": cycle_s / n_att if n_att else None,
         "picks_per_hour": 3600.0 * successes / cycle_s if cycle_s > 0 else None,
         "mean_plan_ms": _mean(plan_ms),

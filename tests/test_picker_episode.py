@@ -88,13 +88,27 @@ def test_absent_target_ends_as_target_not_found(world):
     assert len(arm.picked) == 3  # random picking emptied the bin looking for it
 
 
-def test_an_arm_that_reaches_nothing_is_stuck(world):
+def test_an_arm_that_reaches_nothing_gives_up_at_once(world):
+    # Nothing moves after an unreachable attempt: looking again would plan the same.
     records = []
     ep = run_task(world, OracleSegmenter(), TeleportArm(world, reachable=False),
-                  TaskSpec(max_attempts=10, max_failures_in_a_row=2), records.append)
-    assert [r["outcome"] for r in records] == ["unreachable"] * 2
-    assert ep["status"] == "stuck" and ep["left_in_source"] == 3
+                  TaskSpec(max_attempts=10), records.append)
+    assert [r["outcome"] for r in records] == ["unreachable"]
+    assert records[0]["candidates_tried"] == 2  # every candidate worth a plan was tried
+    assert ep["status"] == "unreachable" and ep["left_in_source"] == 3
     assert "frame" in records[0]  # failures keep their decision frame
+
+
+def test_an_arm_that_never_seals_is_stuck_after_failures_in_a_row(world):
+    arm = TeleportArm(world)
+    arm.execute = lambda plan: PickResult(None, False, 2.0, "no seal")
+    records = []
+    ep = run_task(world, OracleSegmenter(), arm,
+                  TaskSpec(max_attempts=10, max_failures_in_a_row=3), records.append)
+    assert [r["outcome"] for r in records] == ["grasp_failed"] * 3
+    assert ep["status"] == "stuck"
+    # The failure memory turns the loop to the other candidate rather than repeat itself.
+    assert records[0]["object"] != records[1]["object"]
 
 
 def test_a_destination_heaped_above_its_rim_has_its_tote_exchanged(world):

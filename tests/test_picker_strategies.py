@@ -21,12 +21,23 @@ def test_random_picks_the_fully_visible_object_naive_the_largest():
     inst = paint((20, 20), [(0, 0, 20, 20), (6, 6, 14, 14)])  # 64 of 400 px hidden
     g = OcclusionGraph(inst)
     d = random_picking(inst, g)
-    assert d.candidates == (1, 0) and d.destination == DESTINATION_BIN
+    # Only the fully visible one: the big one is no fallback, lifting it would drag the other.
+    assert d.candidates == (1,) and d.destination == DESTINATION_BIN
     assert d.reason == "fully_visible"
     # The naive baseline pulls the big one out from under the small one.
     assert naive_picking(inst).candidates == (0, 1)
     assert decide("naive", inst, g).candidates == (0, 1)
-    assert decide("occlusion", inst, g).candidates == (1, 0)
+    assert decide("occlusion", inst, g).candidates == (1,)
+
+
+def test_fully_visible_objects_nothing_lies_on_come_first():
+    # A (0) with a sliver of B (1) on it (5% of A hidden: still fully visible), B, and C (2)
+    # apart with nothing on it; C has the worse suction quality yet comes before A.
+    inst = paint((20, 40), [(0, 0, 20, 20), (0, 19, 20, 24), (0, 28, 20, 38)])
+    g = OcclusionGraph(inst)
+    assert g.fully_visible() == [0, 1, 2] and g.occluders(0) == [1]
+    q = {0: 0.9, 1: 0.5, 2: 0.3}
+    assert random_picking(inst, g, q.get).candidates == (1, 2, 0)
 
 
 def test_score_then_suction_quality_break_ties():
