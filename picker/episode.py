@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import functools
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Any, Callable, Protocol, Sequence
 
 import numpy as np
@@ -23,7 +23,8 @@ from picker.outcomes import (SOURCE_BIN, AttemptFacts, Outcome, Verdict, above_r
                              container_of, containers, match_instance, truth_obstacles)
 from picker.report import pack_frame
 from picker.strategies import CARDBOARD_BOX, DESTINATION_BIN, Decision, decide
-from picker.suction_point import BinGeometry, SuctionParams, SuctionPoint, find_suction_point
+from picker.suction_point import (BinGeometry, SuctionParams, SuctionPoint, approach_variants,
+                                  find_suction_point)
 from picker.trials import TrialConfig, UsageError, pile_pool, target_spec
 
 MAX_PLANS = 6  # motion plans asked for in one decision before the attempt is unreachable
@@ -76,30 +77,45 @@ class _Choice:
     tried: int = 0  # motion plans asked for
     considered: int = 0  # candidates worth a plan
     motion_plan_s: float = 0.0  # wall time spent in the arm's planner
+    decision: Decision | None = None  # the decision acted on (a fallback, maybe)
 
 
 def choose(decision: Decision, suction_of: Callable[[int], SuctionPoint | None], arm: Arm,
-           max_plans: int = MAX_PLANS) -> _Choice:
+           max_plans: int = MAX_PLANS,
+           variants: Callable[[SuctionPoint], list[np.ndarray]] = lambda sp: [sp.approach]
+           ) -> _Choice:
     """The first candidate, in the decision's order, whose suction point can seal and that the
-    arm can plan (at most `max_plans` plans). A candidate whose suction point the planner expects
-    not to seal (quality 0: too oblique, something in the cup's way, the lip over an edge) is
-    never tried. `considered` of the result is 0 when no candidate was worth a plan: the loop
-    then gives up rather than make an attempt it expects to fail."""
+    arm can plan along one of its `variants` of approach (at most `max_plans` plans). A candidate
+    whose suction point the planner expects not to seal (quality 0: too oblique, something in
+    the cup's way, the lip over an edge) is never tried. `considered` of the result is 0 when no
+    candidate was worth a plan: the loop then gives up rather than make an attempt it expects to
+    fail. When nothing here can be planned, the decision's fallback is tried."""
     choice = _Choice(index=decision.candidates[0] if decision.candidates else None)
     for i in decision.candidates:
-        if choice.tried >= max_plans:
-            break
         sp = suction_of(i)
         if sp is None or sp.quality <= 0.0:
             continue
         choice.considered += 1
-        choice.tried += 1
-        t0 = time.perf_counter()
-        plan = arm.plan(sp, decision.destination)
-        choice.motion_plan_s += time.perf_counter() - t0
-        if plan is not None:
-            choice.index, choice.suction, choice.plan = i, sp, plan
-            return choice
+        for approach in variants(sp):
+            if choice.tried >= max_plans:
+                break
+            option = sp if approach is sp.approach else replace(sp, approach=approach)
+            choice.tried += 1
+            t0 = time.perf_counter()
+            plan = arm.plan(option, decision.destination)
+            choice.motion_plan_s += time.perf_counter() - t0
+            if plan is not None:
+                choice.index, choice.suction, choice.plan = i, option, plan
+                choice.decision = decision
+                return choice
+    if decision.fallback is not None:
+        other = choose(decision.fallback, suction_of, arm, max_plans, variants)
+        other.tried += choice.tried
+        other.considered += choice.considered
+        other.motion_plan_s += choice.motion_plan_s
+        if other.plan is not None or choice.considered == 0:
+            return other
+    choice.decision = decision
     return choice
 
 
@@ -160,9 +176,10 @@ def run_task(world, segmenter: Segmenter, arm: Arm, spec: TaskSpec,
             # An object that failed before goes after the others of the same decision, so that
             # the loop tries something else instead of repeating itself.
             ranked = sorted(decision.candidates, key=lambda i: failed.get(instances[i].label, 0))
-            decision = Decision(tuple(ranked), decision.destination, decision.reason,
-                                decision.target)
-        choice = choose(decision, suction_of, arm)
+            decision = replace(decision, candidates=tuple(ranked))
+        choice = choose(decision, suction_of, arm,
+                        variants=lambda sp: approach_variants(sp, spec.suction.seal_max_tilt_deg))
+        decision = choice.decision or decision
         t2, c2 = time.perf_counter(), time.process_time()
         if choice.considered == 0:
             # Nothing seen can be sealed on: no attempt is worth making.

@@ -30,6 +30,7 @@ class Decision:
     destination: str  # DESTINATION_BIN or CARDBOARD_BOX
     reason: str  # why these candidates: see the strategies below
     target: int | None = None  # index of the target instance when it was detected
+    fallback: "Decision | None" = None  # what to do when no candidate here can be picked
 
     @property
     def empty(self) -> bool:
@@ -76,18 +77,26 @@ def naive_picking(instances: Sequence[Instance], graph: OcclusionGraph | None = 
 
 def target_picking(instances: Sequence[Instance], graph: OcclusionGraph, target_label: int,
                    quality: Quality | None = None) -> Decision:
-    """Dig out the target: pick it into the cardboard box when fully visible; otherwise remove
-    the first objects of its removal sequence (whatever is free of obstacles itself) into the
-    destination bin. An undetected target means random picking until it shows."""
+    """Dig out the target: pick it into the cardboard box when fully visible (after what little
+    lies on it, if that can be picked); otherwise remove the first objects of its removal
+    sequence (whatever is free of obstacles itself) into the destination bin. An undetected
+    target means random picking until it shows."""
     quality = quality or _no_quality
     found = [i for i, inst in enumerate(instances) if inst.label == target_label]
     if not found:
         d = random_picking(instances, graph, quality)
         return Decision(d.candidates, DESTINATION_BIN, "target_not_detected")
     target = max(found, key=lambda i: (instances[i].score, -i))
-    if graph.occluded_ratio(target) <= graph.fully_visible_max_occluded:
-        return Decision((target,), CARDBOARD_BOX, "target", target)
     obstacles = set(graph.obstacles(target))
+    pick_target = Decision((target,), CARDBOARD_BOX, "target", target)
+    if graph.occluded_ratio(target) <= graph.fully_visible_max_occluded:
+        if not obstacles:
+            return pick_target
+        # Fully visible, yet something lies on a little of it and would come along: that goes
+        # first when it can be picked, the target itself otherwise.
+        free = [v for v in obstacles if not set(graph.occluders(v)) & obstacles]
+        return Decision(tuple(_by_score_then_quality(free, instances, quality)), DESTINATION_BIN,
+                        "clear_target", target, fallback=pick_target)
     if not obstacles:
         # Hidden, but by nothing that was detected (a missed object, or the bin's wall):
         # the target itself is the only thing to try.
@@ -97,7 +106,12 @@ def target_picking(instances: Sequence[Instance], graph: OcclusionGraph, target_
     free = [v for v in obstacles if not set(graph.occluders(v)) & obstacles]
     head = seq[0]
     others = _by_score_then_quality([v for v in free if v != head], instances, quality)
-    return Decision(tuple([head] + others), DESTINATION_BIN, "obstacle", target)
+    # Should none of those be pickable, a fully visible obstacle with a little on it may go.
+    touched = [v for v in obstacles if v not in free
+               and graph.occluded_ratio(v) <= graph.fully_visible_max_occluded]
+    fallback = (Decision(tuple(_by_score_then_quality(touched, instances, quality)),
+                         DESTINATION_BIN, "obstacle_touched", target) if touched else None)
+    return Decision(tuple([head] + others), DESTINATION_BIN, "obstacle", target, fallback)
 
 
 def naive_target_picking(instances: Sequence[Instance], target_label: int) -> Decision:

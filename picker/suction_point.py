@@ -419,6 +419,23 @@ def approach_direction(normal: np.ndarray, max_tilt_deg: float, steep: str = "co
     return -(np.cos(a) * np.array([0.0, 0.0, 1.0]) + np.sin(a) * horizontal)
 
 
+def approach_variants(sp: SuctionPoint, seal_max_tilt_deg: float = SEAL_MAX_TILT_DEG,
+                      margin_deg: float = 5.0) -> list[np.ndarray]:
+    """Approaches to try at a suction point, the chosen one first: then the least tilted one
+    that still meets the surface within the lip's limit (less `margin_deg`), in the vertical
+    plane of the normal; a tilted approach the arm cannot plan may be planned less tilted."""
+    out = [np.asarray(sp.approach, float)]
+    tilt = np.radians(sp.tilt_deg)
+    least = max(0.0, tilt - np.radians(seal_max_tilt_deg - margin_deg))
+    horizontal = np.array([sp.normal[0], sp.normal[1], 0.0])
+    norm = np.linalg.norm(horizontal)
+    h = horizontal / norm if norm > 1e-9 else np.zeros(3)
+    alt = -(np.cos(least) * np.array([0.0, 0.0, 1.0]) + np.sin(least) * h)
+    if np.degrees(np.arccos(np.clip(alt @ out[0], -1.0, 1.0))) > 3.0:
+        out.append(alt)
+    return out
+
+
 def crop_intrinsics(K: np.ndarray, r0: int, c0: int) -> np.ndarray:
     """Intrinsics of the image cropped at row r0, column c0 (the principal point moves)."""
     Kc = np.array(K, dtype=float)

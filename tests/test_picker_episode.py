@@ -5,7 +5,9 @@ import pybullet as pb
 import pytest
 
 from perception.oracle import OracleSegmenter
-from picker.episode import PickResult, TaskSpec, run_task
+from picker.episode import PickResult, TaskSpec, choose, run_task
+from picker.strategies import Decision
+from picker.suction_point import SuctionPoint, approach_variants
 from scenes.catalog import resolve
 from scenes.world import World
 
@@ -131,3 +133,38 @@ def test_a_destination_heaped_above_its_rim_has_its_tote_exchanged(world):
     assert all(r["above_rim"] for r in records)
     assert ep["tote_swaps"] == 3 and ep["completed"] and ep["status"] == "completed"
     assert world.objects == []  # every object left the cell with its tote
+
+
+def _sp(tilt_deg, quality=0.9):
+    n = np.array([0.0, np.sin(np.radians(tilt_deg)), np.cos(np.radians(tilt_deg))])
+    return SuctionPoint(np.zeros(3), n, -n, (0, 0), quality, 0.0, 1.0, 100)
+
+
+class ScriptedArm:
+    """Plans only what `accept(suction, destination)` allows; records what it was asked."""
+
+    def __init__(self, accept):
+        self.accept, self.asked = accept, []
+
+    def plan(self, suction, destination):
+        self.asked.append((suction, destination))
+        return "plan" if self.accept(suction, destination) else None
+
+
+def test_choose_skips_what_cannot_seal_tries_less_tilted_approaches_then_the_fallback():
+    points = {0: _sp(25.0, quality=0.0), 1: _sp(25.0), 2: _sp(0.0)}
+    # Candidate 0 cannot seal (never planned); 1 plans only when nearly straight down.
+    arm = ScriptedArm(lambda sp, dest: sp.approach[2] < -0.98)  # within about 11° of vertical
+    fallback = Decision((2,), "cardboard_box", "target", 2)
+    d = Decision((0, 1), "destination_bin", "clear_target", 2, fallback=fallback)
+    c = choose(d, points.get, arm, variants=approach_variants)
+    assert c.index == 1 and c.decision is d and c.tried == 2
+    assert c.suction.approach[2] == pytest.approx(-np.cos(np.radians(10.0)))  # 25° − 15°
+    assert [sp is points[0] for sp, _ in arm.asked] == [False, False]
+    # When no obstacle can be planned, the target itself is picked.
+    arm = ScriptedArm(lambda sp, dest: dest == "cardboard_box")
+    c = choose(d, points.get, arm, variants=approach_variants)
+    assert c.index == 2 and c.decision is fallback and c.plan == "plan"
+    # Nothing worth a plan anywhere: considered stays 0, the loop gives up.
+    c = choose(Decision((0,), "destination_bin", "x"), points.get, arm)
+    assert c.considered == 0 and c.plan is None

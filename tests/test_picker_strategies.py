@@ -133,3 +133,25 @@ def test_unknown_strategy_is_refused():
 def test_empty_frame_gives_no_candidates():
     assert random_picking([], OcclusionGraph([])).empty
     assert target_picking([], OcclusionGraph([]), 8).empty
+
+
+def test_what_lies_on_a_little_of_a_fully_visible_target_goes_first():
+    # T (0) 10×20 with S (1) over a 1×20 strip of it: 10% hidden, fully visible by the rule,
+    # yet S would come along.
+    inst = paint((12, 20), [(0, 0, 10, 20), (9, 0, 12, 20)])
+    g = OcclusionGraph(inst)
+    assert g.fully_visible() == [0, 1] and g.obstacles(0) == [1]
+    d = target_picking(inst, g, target_label=1)
+    assert d.candidates == (1,) and d.destination == DESTINATION_BIN and d.reason == "clear_target"
+    assert d.fallback.candidates == (0,) and d.fallback.destination == CARDBOARD_BOX
+
+
+def test_a_fully_visible_obstacle_with_a_little_on_it_is_the_fallback():
+    # T (0) under B (1); C (2) lies on 5% of B. C goes first; B is the fallback.
+    inst = paint((20, 30), [(5, 0, 15, 20), (0, 5, 20, 20), (0, 19, 20, 28)])
+    g = OcclusionGraph(inst)
+    assert g.obstacles(0) == [1, 2] and g.occluders(1) == [2]
+    assert g.occluded_ratio(1) <= 0.1
+    d = target_picking(inst, g, target_label=1)
+    assert d.candidates == (2,) and d.reason == "obstacle"
+    assert d.fallback.candidates == (1,) and d.fallback.destination == DESTINATION_BIN

@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from picker.suction_point import (BinGeometry, SuctionParams, approach_direction,
-                                  find_suction_point, largest_cluster)
+                                  approach_variants, find_suction_point, largest_cluster)
 from scenes.camera import Camera
 
 CAM = Camera()
@@ -230,3 +230,16 @@ def test_the_lip_must_lie_on_the_surface_all_round(half_width, seals):
     assert sp.lip_on == seals
     assert (sp.quality > 0) == seals
     assert not sp.obstructed  # nothing higher around: the floor lies below
+
+
+def test_approach_variants_add_the_least_tilted_sealing_approach():
+    from picker.suction_point import SuctionPoint
+    n = np.array([0.0, np.sin(np.radians(40)), np.cos(np.radians(40))])
+    sp = SuctionPoint(np.zeros(3), n, approach_direction(n, 30.0), (0, 0), 1.0, 0.0, 1.0, 100)
+    first, second = approach_variants(sp, seal_max_tilt_deg=20.0, margin_deg=5.0)
+    np.testing.assert_allclose(first, sp.approach)
+    assert angle_deg(-second, [0, 0, 1]) == pytest.approx(25.0)  # 40° − (20° − 5°)
+    assert angle_deg(-second, n) == pytest.approx(15.0)
+    level = SuctionPoint(np.zeros(3), np.array([0, 0, 1.0]), np.array([0, 0, -1.0]), (0, 0),
+                         1.0, 0.0, 1.0, 100)
+    assert len(approach_variants(level)) == 1  # straight down already
