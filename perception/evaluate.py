@@ -120,6 +120,8 @@ def main(argv=None) -> int:
                    help="write one npz per frame, in the dataset's layout plus scores")
     p.add_argument("--score-thresh", type=float, default=None,
                    help="detection score threshold (default: the checkpoint's, 0.05)")
+    p.add_argument("--proposals", type=int, default=None,
+                   help="RPN proposals per frame (default: the checkpoint's, 64)")
     p.add_argument("--threads", type=int, default=None, help="torch CPU threads")
     args = p.parse_args(argv)
     if args.threads is not None:
@@ -137,8 +139,9 @@ def main(argv=None) -> int:
         print(f"perception.evaluate: error: {args.data}/class_names.txt differs from the "
               f"checkpoint's {len(class_names)} class names", file=sys.stderr)
         return 2
-    if args.score_thresh is not None:
-        model.set_inference(score_thresh=args.score_thresh)
+    if args.proposals is not None and args.proposals < 1:
+        p.error("--proposals must be >= 1")
+    model.set_inference(score_thresh=args.score_thresh, proposals=args.proposals)
     if args.save_predictions is not None:
         args.save_predictions.mkdir(parents=True, exist_ok=True)
         (args.save_predictions / "class_names.txt").write_text("\n".join(class_names) + "\n")

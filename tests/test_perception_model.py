@@ -164,8 +164,9 @@ def test_mask_nms_by_hand():
     c = np.zeros((1, 10), bool)
     c[0, 5:10] = True  # IoU with a: 1 / 10
     # b (0.9) is kept; a overlaps b by 0.5 -> dropped; c overlaps b by 3 / 8 -> dropped
-    assert mask_nms([a, b, c], [0.6, 0.9, 0.7], 0.3) == [1]
-    assert mask_nms([a, c], [0.6, 0.7], 0.3) == [1, 0]
+    assert mask_nms(np.stack([a, b, c]), [0.6, 0.9, 0.7], 0.3) == [1]
+    assert mask_nms(np.stack([a, c]), [0.6, 0.7], 0.3) == [1, 0]
+    assert mask_nms(np.zeros((0, 1, 10), bool), [], 0.3) == []
 
 
 class _NoTruth(Observation):
@@ -194,7 +195,8 @@ def test_learned_segmenter_filters_like_the_robot(tmp_path):
     masks[2, 12, 12] = 1
     masks[3, 0:4, 20:30] = 1  # elsewhere
     masks[3, 4:8, 20:30] = 2
-    fake = {"boxes": torch.zeros(4, 4), "labels": torch.tensor([1, 1, 2, 3]),
+    boxes = torch.tensor([[2.0, 2, 12, 10], [3, 3, 10, 10], [12, 12, 20, 30], [0, 20, 8, 30]])
+    fake = {"boxes": boxes, "labels": torch.tensor([1, 1, 2, 3]),
             "scores": torch.tensor([0.95, 0.9, 0.8, 0.6]), "masks": masks}
     seg.model = lambda images: [fake]
     obs = _NoTruth(rgb=np.zeros((H, W, 3), np.uint8), depth=np.zeros((H, W), np.float32),

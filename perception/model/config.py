@@ -9,11 +9,11 @@ class ModelConfig:
     n_fg_class: int = 40  # foreground classes; labels are 1..n_fg_class, 0 is background
     # backbone: ResNet-C4 (conv1 .. res4 shared, stride 16); res5 of each head has this depth
     depth: int = 18  # 18, 34 or 50
-    width: int = 32  # channels of conv1 / res2 input; torchvision's ResNets have 64
+    width: int = 24  # channels of conv1 / res2 input; torchvision's ResNets have 64
     norm: str = "gn"  # "gn" (from scratch), "bn" or "frozen_bn" (ImageNet-initialised)
     # transform: shorter side resized to min_size, longer side at most max_size (px)
-    min_size: int = 480
-    max_size: int = 640
+    min_size: int = 360  # the paper: 600 / 1000; the camera's 480 x 640 becomes 360 x 480
+    max_size: int = 480
     # RPN
     rpn_hidden: int = 256  # the paper: 512, with a 1024-channel res4
     anchor_base: int = 16  # px
@@ -22,7 +22,7 @@ class ModelConfig:
     rpn_pre_nms_train: int = 1000  # the paper: 12000 (chainercv's default)
     rpn_post_nms_train: int = 300  # the paper: 2000
     rpn_pre_nms_test: int = 600  # the paper: 6000
-    rpn_post_nms_test: int = 100  # the paper: 1000
+    rpn_post_nms_test: int = 64  # the paper: 1000; the box head runs on each
     rpn_nms_thresh: float = 0.7
     rpn_min_size: float = 8.0  # px of the resized image; smaller proposals are dropped
     rpn_batch: int = 256  # anchors sampled per image

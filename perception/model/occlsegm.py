@@ -56,8 +56,11 @@ class OcclusionSegmentationModel(nn.Module):
         return total
 
     def set_inference(self, score_thresh: float | None = None, nms_thresh: float | None = None,
-                      max_detections: int | None = None) -> None:
-        """Override the evaluation thresholds (the robot uses a higher score threshold)."""
+                      max_detections: int | None = None, proposals: int | None = None) -> None:
+        """Override the evaluation settings (the robot uses a higher score threshold; a mAP
+        evaluation may want more proposals than the fast default)."""
+        if proposals is not None:
+            self.rpn.post_nms_test = proposals
         h = self.roi_heads
         h.score_thresh = h.score_thresh if score_thresh is None else score_thresh
         h.nms_thresh = h.nms_thresh if nms_thresh is None else nms_thresh

@@ -105,11 +105,12 @@ class RegionProposalNetwork(nn.Module):
         self.register_buffer("base_anchors", anchor_base(
             config.anchor_base, config.anchor_scales, config.anchor_ratios), persistent=False)
         self.head = RPNHead(in_channels, config.rpn_hidden, len(self.base_anchors))
+        self.post_nms_test = config.rpn_post_nms_test  # may be changed for inference
 
     def proposals(self, anchors, logits, deltas, image_size) -> torch.Tensor:
         c = self.config
         pre, post = ((c.rpn_pre_nms_train, c.rpn_post_nms_train) if self.training
-                     else (c.rpn_pre_nms_test, c.rpn_post_nms_test))
+                     else (max(c.rpn_pre_nms_test, self.post_nms_test), self.post_nms_test))
         boxes = ops.clip_boxes(ops.decode_boxes(anchors, deltas), image_size)
         hs, ws = boxes[:, 2] - boxes[:, 0], boxes[:, 3] - boxes[:, 1]
         keep = torch.nonzero((hs >= c.rpn_min_size) & (ws >= c.rpn_min_size)).flatten()

@@ -52,8 +52,7 @@ class Transform(nn.Module):
             size, scale = resized_size(h, w, self.min_size, self.max_size)
             x = (img.float() / 255.0 - self.mean) / self.std
             if size != (h, w):
-                x = F.interpolate(x[None], size=size, mode="bilinear", align_corners=False,
-                                  antialias=scale < 1)[0]
+                x = F.interpolate(x[None], size=size, mode="bilinear", align_corners=False)[0]
             out_images.append(x)
             sizes.append(size)
             sy, sx = size[0] / h, size[1] / w
