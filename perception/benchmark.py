@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import platform
 import statistics
 import sys
@@ -59,7 +60,8 @@ def bench_segment(segmenter: LearnedSegmenter, frames: list[dict], repeats: int)
             t = time.perf_counter()
             counts.append(len(segmenter.segment(_Frame(f["img"]))))
             times.append(1e3 * (time.perf_counter() - t))
-    return {"segment_ms_mean": statistics.fmean(times), "segment_ms_median": statistics.median(times),
+    return {"segment_ms_mean": statistics.fmean(times),
+            "segment_ms_median": statistics.median(times),
             "segment_ms_max": max(times), "instances_mean": statistics.fmean(counts),
             "n_calls": len(times)}
 
@@ -125,6 +127,7 @@ def main(argv=None) -> int:
     except (CheckpointError, FileNotFoundError, ValueError) as e:
         print(f"perception.benchmark: error: {e}", file=sys.stderr)
         return 2
+    result["load_average_1min"] = os.getloadavg()[0]  # other work on the machine slows it
     result["latency_floor_ms"] = LATENCY_FLOOR_MS
     result["latency_ok"] = result["segment_ms_mean"] < LATENCY_FLOOR_MS
     if args.json:
@@ -132,7 +135,8 @@ def main(argv=None) -> int:
     else:
         c = result["model_config"]
         print(f"model: ResNet-{c['depth']} C4, width {c['width']}, input {c['min_size']}x"
-              f"{c['max_size']}, {args.threads} threads")
+              f"{c['max_size']}, {args.threads} threads, load average "
+              f"{result['load_average_1min']:.1f}")
         print(f"segment: {result['segment_ms_mean']:.1f} ms mean, "
               f"{result['segment_ms_median']:.1f} median, {result['segment_ms_max']:.1f} max per "
               f"{result['frame_size'][1]}x{result['frame_size'][0]} frame "

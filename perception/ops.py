@@ -9,14 +9,14 @@ import math
 
 import numpy as np
 import torch
-import torch.nn.functional as F
 
 # exp() of a predicted log-scale delta is clamped here, as in Faster R-CNN: log(1000 / 16).
 _MAX_LOG_SCALE = math.log(1000.0 / 16)
 
 
 def smooth_l1(x: torch.Tensor, beta: float) -> torch.Tensor:
-    """Huber loss per element: quadratic below `beta`, linear above (Fast R-CNN's sigma = 1/sqrt(beta))."""
+    """Huber loss per element: quadratic below `beta`, linear above (Fast R-CNN's sigma is
+    1 / sqrt(beta))."""
     ax = x.abs()
     return torch.where(ax < beta, 0.5 * ax ** 2 / beta, ax - 0.5 * beta)
 
@@ -42,7 +42,8 @@ def clip_boxes(boxes: torch.Tensor, size: tuple[int, int]) -> torch.Tensor:
 
 def encode_boxes(src: torch.Tensor, dst: torch.Tensor,
                  std: tuple[float, float, float, float] = (1.0, 1.0, 1.0, 1.0)) -> torch.Tensor:
-    """Deltas (dy, dx, dh, dw) that move `src` onto `dst`, divided by `std` (Faster R-CNN coding)."""
+    """Deltas (dy, dx, dh, dw) that move `src` onto `dst`, divided by `std` (Faster R-CNN's
+    coding: centre shifts in units of the source size, log size ratios)."""
     sh, sw = src[:, 2] - src[:, 0], src[:, 3] - src[:, 1]
     sy, sx = src[:, 0] + 0.5 * sh, src[:, 1] + 0.5 * sw
     dh, dw = dst[:, 2] - dst[:, 0], dst[:, 3] - dst[:, 1]
@@ -71,7 +72,8 @@ def decode_boxes(src: torch.Tensor, deltas: torch.Tensor,
 def nms(boxes: torch.Tensor, scores: torch.Tensor, iou_thresh: float,
         max_keep: int | None = None) -> torch.Tensor:
     """Greedy non-maximum suppression: indices of the kept boxes, by decreasing score. A box is
-    dropped when its IoU with a kept, higher-scoring box is > `iou_thresh`. Stops after `max_keep`."""
+    dropped when its IoU with a kept, higher-scoring box is > `iou_thresh`. Stops after
+    `max_keep`."""
     if boxes.numel() == 0:
         return torch.zeros(0, dtype=torch.long, device=boxes.device)
     order = torch.argsort(scores.detach(), descending=True, stable=True)

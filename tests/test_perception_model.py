@@ -313,3 +313,16 @@ def test_evaluate_command_line(toy_data, tmp_path, capsys):
                           str(toy_data)]) == 2
     err = capsys.readouterr().err
     assert "missing.pt" in err and len(err.strip().splitlines()) == 1
+
+
+@pytest.mark.parametrize("depth", [34, 50])
+def test_deeper_backbones_train_and_detect(depth):
+    torch.manual_seed(0)
+    model = OcclusionSegmentationModel(ModelConfig(**{**SMALL, "depth": depth}))
+    c5 = 8 * 8 * (4 if depth == 50 else 1)  # res5 channels: width * 8 * expansion
+    assert model.roi_heads.cls_score.in_features == c5
+    assert len(model.backbone.layer3) == 6 and len(model.roi_heads.res5) == 3
+    f, t = _frame_and_target()
+    model.total_loss(model([f["img"]], [t])).backward()
+    model.eval().set_inference(score_thresh=0.0, max_detections=3)
+    assert len(model([f["img"]])[0]["boxes"]) == 3

@@ -163,7 +163,8 @@ def test_anchors_by_hand():
     grid = grid_anchors(base, (2, 3), 16)
     assert grid.shape == (2 * 3 * 3, 4)
     # row-major over cells, anchors within a cell: cell (1, 2) is shifted by (16, 32)
-    torch.testing.assert_close(grid[(1 * 3 + 2) * 3 + 1], base[1] + torch.tensor([16.0, 32, 16, 32]))
+    shift = torch.tensor([16.0, 32, 16, 32])
+    torch.testing.assert_close(grid[(1 * 3 + 2) * 3 + 1], base[1] + shift)
     centres = (grid[:, :2] + grid[:, 2:]) / 2
     assert set(map(tuple, centres.tolist())) == {(8 + 16 * i, 8 + 16 * j) for i in range(2)
                                                  for j in range(3)}

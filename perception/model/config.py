@@ -56,7 +56,8 @@ class ModelConfig:
         if self.sem_lambda < 0:
             raise ValueError(f"sem_lambda must be >= 0, got {self.sem_lambda}")
         if self.sem_loss_stride not in (1, 2, 4, 8, 16):
-            raise ValueError(f"sem_loss_stride must be 1, 2, 4, 8 or 16, got {self.sem_loss_stride}")
+            raise ValueError(f"sem_loss_stride must be 1, 2, 4, 8 or 16, "
+                             f"got {self.sem_loss_stride}")
         if self.n_fg_class < 1:
             raise ValueError(f"n_fg_class must be >= 1, got {self.n_fg_class}")
 

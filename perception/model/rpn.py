@@ -14,7 +14,7 @@ RPN_SMOOTH_L1_BETA = 1.0 / 9  # sigma = 3
 
 
 def anchor_base(base: int, scales, ratios) -> torch.Tensor:
-    """A x 4 anchors (y1, x1, y2, x2) centred on the first stride cell's centre (base / 2, base / 2):
+    """A x 4 anchors (y1, x1, y2, x2) centred on the first stride cell's centre (base/2, base/2):
     height base * scale * sqrt(ratio), width base * scale / sqrt(ratio), ratio = height / width;
     ordered ratio-major."""
     c = base / 2.0
@@ -26,7 +26,8 @@ def anchor_base(base: int, scales, ratios) -> torch.Tensor:
     return torch.tensor(out, dtype=torch.float32)
 
 
-def grid_anchors(base_anchors: torch.Tensor, feat_size: tuple[int, int], stride: int) -> torch.Tensor:
+def grid_anchors(base_anchors: torch.Tensor, feat_size: tuple[int, int],
+                 stride: int) -> torch.Tensor:
     """(H * W * A) x 4 anchors of a feature map, ordered (row, column, anchor)."""
     fh, fw = feat_size
     sy = torch.arange(fh, dtype=torch.float32) * stride

@@ -73,10 +73,12 @@ class Transform(nn.Module):
         return batch, sizes, scales, (out_targets if targets is not None else None)
 
 
-def paste_masks(mask_probs: torch.Tensor, boxes: torch.Tensor, size: tuple[int, int]) -> torch.Tensor:
-    """Per-ROI 3-class mask probabilities (D x 3 x M x M) -> D x H x W uint8 label maps (0 background,
-    1 visible, 2 occluded): each pixel centre inside its box samples the probabilities bilinearly
-    (the M x M grid spans the box exactly) and takes the argmax; pixels outside stay 0."""
+def paste_masks(mask_probs: torch.Tensor, boxes: torch.Tensor,
+                size: tuple[int, int]) -> torch.Tensor:
+    """Per-ROI 3-class mask probabilities (D x 3 x M x M) -> D x H x W uint8 label maps (0
+    background, 1 visible, 2 occluded): each pixel centre inside its box samples the
+    probabilities bilinearly (the M x M grid spans the box exactly) and takes the argmax; pixels
+    outside stay 0."""
     H, W = size
     out = torch.zeros((len(boxes), H, W), dtype=torch.uint8)
     for i, (y1, x1, y2, x2) in enumerate(boxes.tolist()):
