@@ -29,6 +29,7 @@ from picker.trials import TrialConfig, UsageError, pile_pool, target_spec
 
 MAX_PLANS = 6  # motion plans asked for in one decision before the attempt is unreachable
 MAX_FAILURES_IN_A_ROW = 5  # an episode that fails this often in a row is stuck
+MAX_TRIES_PER_OBJECT = 2  # failed attempts on one object after which it is left alone
 ATTEMPTS_PER_OBJECT = 3  # an episode ends after this many attempts per object of its pile
 FRAMES_OF_FIRST_EPISODES = 3  # decision frames kept: first attempt of these episodes, failures
 
@@ -119,6 +120,15 @@ def choose(decision: Decision, suction_of: Callable[[int], SuctionPoint | None],
     return choice
 
 
+def _demote(decision: Decision, failures: Callable[[int], int]) -> Decision:
+    """The decision (and its fallbacks) with candidates that failed before put last, and those
+    that failed MAX_TRIES_PER_OBJECT times left out."""
+    ranked = sorted((i for i in decision.candidates if failures(i) < MAX_TRIES_PER_OBJECT),
+                    key=failures)
+    fallback = None if decision.fallback is None else _demote(decision.fallback, failures)
+    return replace(decision, candidates=tuple(ranked), fallback=fallback)
+
+
 def _vec(v) -> list[float] | None:
     return None if v is None else [round(float(x), 5) for x in v]
 
@@ -174,9 +184,9 @@ def run_task(world, segmenter: Segmenter, arm: Arm, spec: TaskSpec,
         decision = decide(spec.strategy, instances, graph, target, quality)
         if failed:
             # An object that failed before goes after the others of the same decision, so that
-            # the loop tries something else instead of repeating itself.
-            ranked = sorted(decision.candidates, key=lambda i: failed.get(instances[i].label, 0))
-            decision = replace(decision, candidates=tuple(ranked))
+            # the loop tries something else instead of repeating itself; one that failed
+            # MAX_TRIES_PER_OBJECT times is not tried again.
+            decision = _demote(decision, lambda i: failed.get(instances[i].label, 0))
         choice = choose(decision, suction_of, arm,
                         variants=lambda sp: approach_variants(sp, spec.suction.seal_max_tilt_deg))
         decision = choice.decision or decision

@@ -168,3 +168,14 @@ def test_choose_skips_what_cannot_seal_tries_less_tilted_approaches_then_the_fal
     # Nothing worth a plan anywhere: considered stays 0, the loop gives up.
     c = choose(Decision((0,), "destination_bin", "x"), points.get, arm)
     assert c.considered == 0 and c.plan is None
+
+
+def test_an_object_that_failed_twice_is_left_alone(world):
+    arm = TeleportArm(world)
+    arm.execute = lambda plan: PickResult(None, False, 2.0, "no seal")
+    records = []
+    ep = run_task(world, OracleSegmenter(), arm, TaskSpec(max_attempts=20), records.append)
+    tried = [r["object"] for r in records]
+    assert sorted(tried) == ["crayons", "crayons", "expo_eraser", "expo_eraser"]
+    # The book stays under the crayons: never a candidate while they lie on it.
+    assert ep["status"] == "nothing_pickable" and ep["left_in_source"] == 3
