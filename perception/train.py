@@ -138,7 +138,7 @@ def train(cfg: TrainConfig, resume: bool = False, progress: bool = True) -> dict
     model.train()
     sums, n_sum, t_log = {}, 0, time.time()
     bar = tqdm(range(start, cfg.iters), initial=start, total=cfg.iters, desc="train",
-               disable=not progress)
+               disable=not progress, mininterval=2.0)
     for it in bar:
         # the epoch tells the augmentation which draw to make for this frame
         train_set.epoch = it // len(train_set)
@@ -259,6 +259,9 @@ def main(argv=None) -> int:
     except (CheckpointError, FileNotFoundError, FileExistsError, ValueError) as e:
         print(f"perception.train: error: {e}", file=sys.stderr)
         return 2
+    except FloatingPointError as e:  # diverged: RUN/last.pt still holds the last good state
+        print(f"perception.train: error: {e}", file=sys.stderr)
+        return 1
     print(json.dumps(json_safe(result)))
     return 0
 
