@@ -24,8 +24,7 @@ from typing import Iterable
 
 import numpy as np
 
-VISIBLE, OCCLUDED = 1, 2
-IGNORE = -1
+from perception.data import OCCLUDED, VISIBLE
 
 
 def mask_iou(a: np.ndarray, b: np.ndarray) -> np.ndarray:
@@ -133,7 +132,7 @@ def panoptic_quality(frames: Iterable[tuple[dict, dict]], iou_thresh: float = 0.
 
 
 def visible_miou(frames: Iterable[tuple[np.ndarray, np.ndarray]]) -> float:
-    """Mean IoU of visible label maps (0 background, IGNORE skipped) over the classes present in
+    """Mean IoU of visible label maps (0 background, negative labels skipped) over the classes present in
     the prediction or the truth of the sequence, from one confusion matrix over all its frames
     (chainercv's eval_semantic_segmentation)."""
     conf = np.zeros((0, 0), dtype=np.int64)
@@ -152,7 +151,7 @@ def visible_miou(frames: Iterable[tuple[np.ndarray, np.ndarray]]) -> float:
 
 
 def occluded_miou(frames: Iterable[tuple[np.ndarray, np.ndarray]]) -> float:
-    """Mean IoU of the occluded channels (n_fg x H x W, 1 occluded, 0 not, IGNORE skipped): per
+    """Mean IoU of the occluded channels (n_fg x H x W, 1 occluded, 0 not, negative skipped): per
     class and frame, the IoU of the negative and of the positive region (NaN where the truth has
     none of it); per class the nanmean over frames, then over the two regions; then the nanmean
     over classes (eval_occlusion_segmentation of the original)."""
