@@ -119,7 +119,8 @@ def demo(args) -> int:
               f"{args.strategy} strategy, {args.perception} perception"
               + (f", target {target}" if target else ""), flush=True)
         episodes = []
-        summary = run_trials(config, out, functools.partial(run_episode, gui=args.gui),
+        summary = run_trials(config, out, functools.partial(run_episode, gui=args.gui,
+                                                       redraw_missing_target=False),
                              on_attempt=_print_attempt, on_episode=episodes.append)
         ep = episodes[0]
         if ep["status"] == "target_not_in_scene":

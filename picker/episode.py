@@ -332,19 +332,29 @@ def make_segmenter(name: str, checkpoint: str | None = None) -> Segmenter:
     raise UsageError(f"unknown perception {name!r}; valid: oracle, learned")
 
 
+PILE_DRAWS = 3  # piles drawn for a target task before the target is reported missing
+
+
 def run_episode(config: TrialConfig, index: int, seed: int, emit: Callable[[dict], None],
-                gui: bool = False) -> dict:
-    """One episode of a trial run: a fresh world, a pile from `seed`, the task loop."""
+                gui: bool = False, redraw_missing_target: bool = True) -> dict:
+    """One episode of a trial run: a fresh world, a pile from `seed`, the task loop. A target
+    that fell out of the bin while the pile was dropped makes the pile be drawn again from the
+    same generator (so the seed still fixes the episode), up to PILE_DRAWS piles; without
+    `redraw_missing_target` (the demo, whose user chose the scene) it is reported at once."""
     from scenes.world import World  # the simulator loads only where an episode runs
 
     rng = np.random.default_rng(seed)
     target = target_spec(config.target) if config.target else None
     segmenter = make_segmenter(config.perception, config.checkpoint)
     with World(gui=gui) as world:
-        pile = world.spawn_pile(rng, config.n_objects, object_ids=pile_pool(target),
-                                must_include=target.id if target else None)
+        draws = PILE_DRAWS if target is not None and redraw_missing_target else 1
+        for draw in range(draws):
+            pile = world.spawn_pile(rng, config.n_objects, object_ids=pile_pool(target),
+                                    must_include=target.id if target else None)
+            if target is None or any(o.spec.id == target.id for o in pile):
+                break
         record = {"objects": [o.spec.name for o in pile], "n_objects": len(pile),
-                  "target": target.name if target else None}
+                  "target": target.name if target else None, "pile_draws": draw + 1}
         if target is not None and all(o.spec.id != target.id for o in pile):
             return {**record, "status": "target_not_in_scene", "completed": False,
                     "target_boxed": False, "attempts": 0,

@@ -67,3 +67,24 @@ def test_a_target_that_fell_out_of_the_pile_is_reported(tmp_path, capsys, monkey
     err = capsys.readouterr().err
     assert code == 2
     assert "composition_book is not in the scene" in err and err.count("\n") == 1
+
+
+def test_trials_draw_the_pile_again_when_the_target_fell_out(tmp_path, capsys, monkeypatch):
+    from scenes.world import World
+    spawn, calls = World.spawn_pile, []
+
+    def lose_the_target_once(self, seed, n_objects=None, object_ids=None, must_include=None):
+        pile = spawn(self, seed, n_objects, object_ids, must_include)
+        calls.append(1)
+        if len(calls) == 1:
+            for obj in pile:
+                if obj.spec.id == must_include:
+                    self.remove(obj.instance_id)
+        return list(self.objects)
+
+    monkeypatch.setattr(World, "spawn_pile", lose_the_target_once)
+    assert run_demo.main(["stats", "--task", "target", "--object", "green_book", "--objects", "2",
+                          "--episodes", "1", "--out", str(tmp_path)]) == 0
+    episode = json.loads((tmp_path / "episodes.jsonl").read_text())
+    assert episode["pile_draws"] == 2 and "composition_book" in episode["objects"]
+    assert episode["status"] != "target_not_in_scene"
