@@ -2,7 +2,7 @@
 from __future__ import annotations
 
 from perception.types import Instance, mask_bbox
-from scenes.camera import Observation
+from scenes.observation import Observation
 
 
 class OracleSegmenter:

@@ -6,7 +6,7 @@ from typing import Protocol
 
 import numpy as np
 
-from scenes.camera import Observation
+from scenes.observation import Observation
 from scenes.masks import mask_bbox  # noqa: F401  (re-exported: part of the interface)
 
 

@@ -9,7 +9,7 @@ import numpy as np
 
 from perception.types import Instance
 from picker.suction_point import BinGeometry, crop_intrinsics
-from scenes.camera import backproject
+from scenes.observation import backproject
 
 MIN_VISIBLE_RATIO = 0.1  # keep instances with visible / (visible + occluded) above this
 MASK_NMS_IOU = 0.3  # of two instances whose visible masks overlap more, the lower score goes

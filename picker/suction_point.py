@@ -16,7 +16,7 @@ import cv2
 import numpy as np
 import open3d as o3d
 
-from scenes.camera import backproject
+from scenes.observation import backproject
 
 CLUSTER_TOLERANCE_M = 0.02  # Euclidean clustering distance of the original
 CLUSTER_MIN_POINTS = 10  # smallest cluster of the original, in depth pixels

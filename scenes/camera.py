@@ -6,45 +6,14 @@ Depth is the z coordinate in the camera frame (m), not the length of the ray.
 """
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 import pybullet as pb
 
+
 # The OpenGL camera looks along -z with y up; OpenCV's looks along +z with y down.
 _GL_FROM_CV = np.diag([1.0, -1.0, -1.0, 1.0])
-
-
-@dataclass(frozen=True)
-class ObjectTruth:
-    """What the simulator knows of one object of the pile in one frame."""
-
-    instance_id: int  # index of the object in its pile, stable over the pile's frames
-    label: int  # catalog id, 1..40
-    name: str
-    visible: np.ndarray  # H×W bool
-    occluded: np.ndarray  # H×W bool: the whole (amodal) mask minus the visible one
-
-    @property
-    def whole(self) -> np.ndarray:
-        return self.visible | self.occluded
-
-    @property
-    def occluded_ratio(self) -> float:
-        n = int(self.visible.sum() + self.occluded.sum())
-        return float(self.occluded.sum()) / n if n else 0.0
-
-
-@dataclass
-class Observation:
-    """One frame of the camera, with the simulator's ground truth kept beside it. Only the oracle
-    segmenter and the outcome classification may read `truth`."""
-
-    rgb: np.ndarray  # H×W×3 uint8
-    depth: np.ndarray  # H×W float32, m
-    K: np.ndarray  # 3×3
-    cam_pose: np.ndarray  # 4×4 world from camera
-    truth: list[ObjectTruth] = field(default_factory=list)
 
 
 def intrinsics(width: int, height: int, fov_y_deg: float) -> np.ndarray:
@@ -125,14 +94,3 @@ class Camera:
     def segmentation(self, client: int) -> np.ndarray:
         """Only the segmentation image (body ids), for the per-object amodal renders."""
         return self.render(client)[2]
-
-
-def backproject(depth: np.ndarray, K: np.ndarray, cam_pose: np.ndarray,
-                mask: np.ndarray | None = None) -> np.ndarray:
-    """World points (N×3) of the pixels of `mask` (all pixels when None)."""
-    v, u = np.nonzero(mask) if mask is not None else np.indices(depth.shape).reshape(2, -1)
-    z = depth[v, u].astype(np.float64)
-    x = (u - K[0, 2]) * z / K[0, 0]
-    y = (v - K[1, 2]) * z / K[1, 1]
-    pts = np.stack([x, y, z, np.ones_like(z)], axis=1)
-    return (pts @ cam_pose.T)[:, :3]

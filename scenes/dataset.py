@@ -7,7 +7,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from scenes.camera import ObjectTruth, Observation
+from scenes.observation import ObjectTruth, Observation
 from scenes.masks import mask_bbox
 from scenes.world import World
 

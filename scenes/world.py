@@ -12,7 +12,8 @@ import pybullet as pb
 
 from scenes.assets import AssetDir
 from scenes.bodies import create_object_body
-from scenes.camera import Camera, ObjectTruth, Observation
+from scenes.camera import Camera
+from scenes.observation import ObjectTruth, Observation
 from scenes.catalog import DEFAULT_PILE_SIZE, OBJECTS, ObjectSpec, by_id
 from scenes.cell import Cell, CellLayout
 from scenes.truth import AmodalRenderer, split_masks

@@ -3,7 +3,8 @@ import numpy as np
 import pybullet as pb
 import pytest
 
-from scenes.camera import Camera, backproject, depth_from_zbuffer, intrinsics
+from scenes.camera import Camera, depth_from_zbuffer, intrinsics
+from scenes.observation import backproject
 from scenes.cell import Cell
 
 

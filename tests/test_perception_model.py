@@ -15,7 +15,7 @@ from perception.model.occlsegm import INSTANCE_LOSSES, SEMANTIC_LOSSES
 from perception.segmenter import LearnedSegmenter, mask_nms
 from perception.synthetic import toy_frame, write_toy_dataset
 from perception.train import TrainConfig, main as train_main, train
-from scenes.camera import Observation
+from scenes.observation import Observation
 
 SMALL = dict(n_fg_class=5, width=8, min_size=192, max_size=256, anchor_scales=(4.0, 8.0),
              rpn_batch=32, roi_batch=16, rpn_pre_nms_train=200, rpn_post_nms_train=50)
