@@ -11,12 +11,12 @@ from __future__ import annotations
 import functools
 import time
 from dataclasses import dataclass, field, replace
-from typing import Any, Callable, Protocol, Sequence
+from typing import Any, Callable, Protocol
 
 import numpy as np
 
 from perception.oracle import OracleSegmenter
-from perception.types import Instance, Segmenter
+from perception.types import Segmenter
 from picker.filters import filter_instances
 from picker.occlusion import OcclusionGraph
 from picker.outcomes import (SOURCE_BIN, AttemptFacts, Outcome, Verdict, above_rim, classify,
