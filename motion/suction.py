@@ -168,13 +168,19 @@ class SuctionGripper:
                 continue  # too tilted for the lip to seal
             if best is None or radial < best[0]:
                 best = (radial, body, point, normal)
-        if best is None or not self.lip_on(best[1], best[2], best[3]):
+        if best is None:
             return None
-        return best[1], best[2]
+        _, body, point, normal = best
+        # The lip is a circle about the cup's axis, wherever on the face the first contact is:
+        # centre it where the axis meets the surface's tangent plane.
+        t = float((point - tip) @ normal) / float(axis @ normal)
+        if not self.lip_on(body, tip + t * axis, normal):
+            return None
+        return body, point
 
     def lip_on(self, body: int, point: np.ndarray, normal: np.ndarray) -> bool:
-        """Would the lip lie on `body` all round? Points on a circle about the contact point, in
-        the surface's tangent plane there (a compliant lip follows the tilt, which max_tilt_deg
+        """Would the lip lie on `body` all round? Points on a circle about `point` (where the cup's
+        axis meets the surface), in the surface's tangent plane there (a compliant lip follows the tilt, which max_tilt_deg
         bounds), must each be within lip_gap_m of the body: not over an edge, not beyond a body
         smaller than the cup, not off a tightly curved surface."""
         s = self.settings
