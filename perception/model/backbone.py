@@ -41,6 +41,13 @@ def norm_layer(kind: str, n: int) -> nn.Module:
     return FrozenBatchNorm2d(n)
 
 
+def _shortcut(c_in: int, c_out: int, stride: int, norm: str) -> nn.Module | None:
+    """The projection of a residual block's input, where its shape changes (None: identity)."""
+    if stride == 1 and c_in == c_out:
+        return None
+    return nn.Sequential(nn.Conv2d(c_in, c_out, 1, stride, bias=False), norm_layer(norm, c_out))
+
+
 class BasicBlock(nn.Module):
     expansion = 1
 
@@ -52,10 +59,7 @@ class BasicBlock(nn.Module):
         self.conv2 = nn.Conv2d(planes, planes, 3, 1, dilation, dilation, bias=False)
         self.bn2 = norm_layer(norm, planes)
         self.relu = nn.ReLU(inplace=True)
-        self.downsample = None
-        if stride != 1 or c_in != c_out:
-            self.downsample = nn.Sequential(nn.Conv2d(c_in, c_out, 1, stride, bias=False),
-                                            norm_layer(norm, c_out))
+        self.downsample = _shortcut(c_in, c_out, stride, norm)
 
     def last_norm(self) -> nn.Module:
         return self.bn2
@@ -81,10 +85,7 @@ class Bottleneck(nn.Module):
         self.conv3 = nn.Conv2d(planes, c_out, 1, bias=False)
         self.bn3 = norm_layer(norm, c_out)
         self.relu = nn.ReLU(inplace=True)
-        self.downsample = None
-        if stride != 1 or c_in != c_out:
-            self.downsample = nn.Sequential(nn.Conv2d(c_in, c_out, 1, stride, bias=False),
-                                            norm_layer(norm, c_out))
+        self.downsample = _shortcut(c_in, c_out, stride, norm)
 
     def last_norm(self) -> nn.Module:
         return self.bn3
