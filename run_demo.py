@@ -45,7 +45,8 @@ def build_parser() -> argparse.ArgumentParser:
                        help=f"objects per pile (default {DEFAULT_N_OBJECTS})")
         p.add_argument("--perception", default="oracle", help="oracle | learned (default oracle)")
         p.add_argument("--checkpoint", default=None,
-                       help="the trained model of --perception learned (perception.train's output)")
+                       help="another trained model for --perception learned (perception.train's "
+                            "RUN/best.pt; default: the model shipped in the package)")
         p.add_argument("--strategy", default="occlusion",
                        help="occlusion | naive" + (", or both: occlusion,naive" if many_strategies
                                                    else "") + " (default occlusion)")

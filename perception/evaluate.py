@@ -1,4 +1,4 @@
-"""python -m perception.evaluate --checkpoint CKPT --data DIR [--json] [--save-predictions DIR]
+"""python -m perception.evaluate --data DIR [--checkpoint CKPT] [--json] [--save-predictions DIR]
 
 mPQ (with mSQ, mDQ, mAP@0.5 and the semantic visible / occluded mIoU) of a checkpoint on a dataset,
 per pile and averaged over piles, as the original averaged over videos."""
@@ -19,6 +19,7 @@ from tqdm import tqdm
 from perception import metrics
 from perception.checkpoint import CheckpointError, load_model
 from perception.data import OcclusionDataset, boxes_of, read_class_names, semantic_targets
+from perception.shipped import SHIPPED_CHECKPOINT
 
 METRIC_KEYS = ("mpq", "msq", "mdq", "map", "msq_vis", "msq_occ", "miou_vis", "miou_occ")
 
@@ -112,7 +113,8 @@ def _table(result: dict) -> str:
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(prog="python -m perception.evaluate",
                                 description=__doc__.split("\n")[2])
-    p.add_argument("--checkpoint", required=True, type=Path)
+    p.add_argument("--checkpoint", type=Path, default=SHIPPED_CHECKPOINT,
+                   help="a trained model (default: the one shipped in the package)")
     p.add_argument("--data", required=True, type=Path, help="dataset directory")
     p.add_argument("--piles", nargs="*", help="pile folder names (default: all)")
     p.add_argument("--json", action="store_true", help="print the figures as one JSON object")

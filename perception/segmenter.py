@@ -8,7 +8,8 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from perception.checkpoint import CheckpointError, load_model
+from perception.checkpoint import load_model
+from perception.shipped import SHIPPED_CHECKPOINT
 from perception.types import Instance, mask_bbox
 
 ROBOT_SCORE_THRESH = 0.5
@@ -64,18 +65,17 @@ class LearnedSegmenter:
     processes on a small machine, one thread each avoids oversubscription, which slows every
     call many times over.
 
-    A missing, truncated or foreign checkpoint raises perception.checkpoint.CheckpointError with
+    Without a checkpoint, the model shipped in the package is used. A missing, truncated or
+    foreign checkpoint raises perception.checkpoint.CheckpointError with
     a one-line message naming the file."""
 
-    def __init__(self, checkpoint: Path | str, score_thresh: float = ROBOT_SCORE_THRESH,
+    def __init__(self, checkpoint: Path | str | None = None, score_thresh: float = ROBOT_SCORE_THRESH,
                  nms_thresh: float = ROBOT_NMS_THRESH, mask_nms_thresh: float = MASK_NMS_THRESH,
                  min_visible_ratio: float = MIN_VISIBLE_RATIO, threads: int | None = None):
         if threads is not None:  # process-wide: one per worker process when several run at once
             torch.set_num_threads(threads)
-        if not checkpoint:
-            raise CheckpointError("no checkpoint given: the learned segmenter needs the .pt "
-                                  "file that perception.train writes (RUN/best.pt)")
-        self.model, self.class_names, _ = load_model(Path(checkpoint))
+        self.checkpoint = Path(checkpoint) if checkpoint else SHIPPED_CHECKPOINT
+        self.model, self.class_names, _ = load_model(self.checkpoint)
         self.model.set_inference(score_thresh=score_thresh, nms_thresh=nms_thresh)
         self.model.predict_semantic = False  # the planner needs the instances only
         self.mask_nms_thresh = mask_nms_thresh

@@ -16,6 +16,7 @@ import json
 import multiprocessing as mp
 import os
 import queue
+import sys
 import tempfile
 import time
 import traceback
@@ -25,6 +26,7 @@ from typing import Callable, Iterable
 
 import numpy as np
 
+from perception.shipped import SHIPPED_CHECKPOINT
 from picker.outcomes import FAILURES, Outcome
 from picker.strategies import STRATEGIES
 from scenes.catalog import SUCTIONABLE_IDS, ObjectSpec, resolve
@@ -78,7 +80,7 @@ class TrialConfig:
     strategy: str = "occlusion"
     perception: str = "oracle"
     target: str | None = None  # catalog name of the target (target task)
-    checkpoint: str | None = None  # the trained model of the learned perception
+    checkpoint: str | None = None  # the learned perception's model; None: the shipped one
 
     def __post_init__(self):
         if self.task not in TASKS:
@@ -87,8 +89,11 @@ class TrialConfig:
             raise UsageError(f"unknown strategy {self.strategy!r}; valid: {', '.join(STRATEGIES)}")
         if self.perception not in PERCEPTIONS:
             raise UsageError(f"unknown perception {self.perception!r}; valid: {', '.join(PERCEPTIONS)}")
-        if (self.perception == "learned") != (self.checkpoint is not None):
-            raise UsageError("--perception learned needs --checkpoint PATH, and only it takes one")
+        if self.checkpoint is not None and self.perception != "learned":
+            raise UsageError("--checkpoint goes with --perception learned only")
+        if self.perception == "learned" and self.checkpoint is None:
+            # the run records which model it used
+            object.__setattr__(self, "checkpoint", str(SHIPPED_CHECKPOINT))
         if self.episodes < 1:
             raise UsageError(f"--episodes must be at least 1, got {self.episodes}")
         if (self.task == "target") != (self.target is not None):
@@ -171,7 +176,17 @@ def _run_one(config: TrialConfig, index: int, episode_fn: EpisodeFn,
     return record
 
 
+def _one_compute_thread() -> None:
+    """Worker processes share the cores: with a thread pool each (torch's, OpenMP's), they stall
+    one another, which slows the learned segmenter many times over."""
+    os.environ["OMP_NUM_THREADS"] = "1"  # read when torch loads, if it has not yet
+    torch = sys.modules.get("torch")
+    if torch is not None:
+        torch.set_num_threads(1)
+
+
 def _worker(slot: int, config: TrialConfig, episode_fn: EpisodeFn, tasks, results) -> None:
+    _one_compute_thread()
     while (index := tasks.get()) is not None:
         record = _run_one(config, index, episode_fn,
                           lambda rec, i=index: results.put(("attempt", slot, i, rec)))

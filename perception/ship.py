@@ -1,0 +1,94 @@
+"""python -m perception.ship --run RUN --test DIR [--checkpoint best.pt]
+
+Makes a training run's model the one the package ships: writes perception/weights/
+occlusion_segmentation.pt (the weights, model config, class names and training record, without
+the optimizer state) and test_metrics.json (its figures on the held-out test set, beside the
+ground truth's ceiling there), both atomically."""
+from __future__ import annotations
+
+import argparse
+import hashlib
+import json
+import os
+import sys
+import time
+from pathlib import Path
+
+import torch
+
+from perception.checkpoint import CheckpointError, load_model, read_checkpoint, save_checkpoint
+from perception.data import OcclusionDataset, read_class_names
+from perception.evaluate import evaluate_model, json_safe
+from perception.experiments import ceiling
+from perception.shipped import SHIPPED_CHECKPOINT, SHIPPED_METRICS
+
+MAX_SHIPPED_MB = 50.0  # what a package may carry
+
+
+def sha256_of(path: Path) -> str:
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        for chunk in iter(lambda: f.read(1 << 20), b""):
+            h.update(chunk)
+    return h.hexdigest()
+
+
+def ship(run: Path, test: Path, checkpoint: str = "best.pt", dest: Path = SHIPPED_CHECKPOINT,
+         metrics_path: Path = SHIPPED_METRICS, progress: bool = True) -> dict:
+    src = run / checkpoint
+    blob = read_checkpoint(src)
+    model, class_names, _ = load_model(src)
+    if read_class_names(test) != class_names:
+        raise ValueError(f"{test}/class_names.txt differs from the checkpoint's class names")
+    config_path = run / "config.json"
+    run_config = json.loads(config_path.read_text()) if config_path.exists() else {}
+    save_checkpoint(dest, model, class_names, iter=blob.get("iter"), seed=blob.get("seed"),
+                    train_config=blob.get("train_config"), source=str(src))
+    size_mb = dest.stat().st_size / 2**20
+    if size_mb > MAX_SHIPPED_MB:
+        dest.unlink()
+        raise ValueError(f"{src}: {size_mb:.1f} MB is over the {MAX_SHIPPED_MB:.0f} MB a package "
+                         f"may carry")
+    t0 = time.time()
+    result = evaluate_model(model, OcclusionDataset(test), progress=progress)
+    record = {"checkpoint": dest.name, "sha256": sha256_of(dest), "size_mb": round(size_mb, 2),
+              "source": str(src), "iter": blob.get("iter"),
+              "train_config": blob.get("train_config"),
+              "val_piles": run_config.get("val_piles"),
+              "test_data": str(test), "n_frames": result["n_frames"],
+              "n_piles": len(result["piles"]), "test": result["mean"],
+              "ceiling": ceiling(test),
+              "pile_mpq": {p: r["mpq"] for p, r in result["piles"].items()},
+              "eval_seconds": round(time.time() - t0, 1)}
+    tmp = metrics_path.with_name(f".{metrics_path.name}.tmp")
+    tmp.write_text(json.dumps(json_safe(record), indent=1) + "\n")
+    os.replace(tmp, metrics_path)
+    return record
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(prog="python -m perception.ship",
+                                description="Make a run's model the package's shipped model.")
+    p.add_argument("--run", required=True, type=Path, help="training run directory")
+    p.add_argument("--test", required=True, type=Path, help="held-out test dataset")
+    p.add_argument("--checkpoint", default="best.pt", help="file of the run (best.pt)")
+    p.add_argument("--threads", type=int, default=None, help="torch CPU threads")
+    args = p.parse_args(argv)
+    if args.threads is not None:
+        if args.threads < 1:
+            p.error("--threads must be >= 1")
+        torch.set_num_threads(args.threads)
+    try:
+        record = ship(args.run, args.test, args.checkpoint)
+    except (CheckpointError, FileNotFoundError, ValueError) as e:
+        print(f"perception.ship: error: {e}", file=sys.stderr)
+        return 2
+    t, c = record["test"], record["ceiling"]
+    print(f"shipped {record['source']} (iter {record['iter']}, {record['size_mb']} MB): "
+          f"test mPQ {100 * t['mpq']:.1f} (ceiling {100 * c['mpq']:.1f}, "
+          f"{t['mpq'] / c['mpq']:.2f} of it) on {record['n_frames']} frames")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
