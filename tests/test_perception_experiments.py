@@ -1,0 +1,100 @@
+"""The experiment runner and the shipping command, on toy datasets: the ceiling against a
+brute-force count, a finished run skipped on a second call, and a shipped checkpoint that loads
+without its optimizer state."""
+import json
+
+import numpy as np
+import pytest
+import torch
+
+from perception import experiments
+from perception.checkpoint import load_model, read_checkpoint
+from perception.data import OcclusionDataset
+from perception.ship import ship
+from perception.synthetic import write_toy_dataset
+from perception.train import TrainConfig, train
+
+TOY_MODEL = {"width": 8, "min_size": 192, "max_size": 256, "anchor_scales": (4.0, 8.0),
+             "rpn_batch": 64, "roi_batch": 64, "rpn_pre_nms_train": 500}
+
+
+@pytest.fixture(scope="module")
+def toy(tmp_path_factory):
+    root = tmp_path_factory.mktemp("toy")
+    # no rim: the top object of a frame, and any that nothing overlaps, has no occluded region
+    write_toy_dataset(root / "train", n_piles=1, frames_per_pile=2, n_fg=5, seed=0, rim=0)
+    write_toy_dataset(root / "test", n_piles=2, frames_per_pile=2, n_fg=5, seed=1, rim=0)
+    return root
+
+
+@pytest.fixture()
+def one_thread():
+    n = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(n)
+
+
+def test_the_ceiling_counts_an_empty_occluded_mask_as_half(toy):
+    # Ground truth against itself: every instance is found (DQ 1), its visible IoU is 1, and its
+    # occluded IoU is 1 where it has an occluded region and 0.5 where it has none.
+    dataset = OcclusionDataset(toy / "test")
+    per_pile: dict[str, dict[int, list[float]]] = {}
+    for i, ref in enumerate(dataset.refs):
+        _, target, _ = dataset[i]
+        for label, mask in zip(target["labels"].tolist(), target["masks"].numpy()):
+            occ_iou = 1.0 if (mask == 2).any() else 0.5
+            per_pile.setdefault(ref.pile, {}).setdefault(label, []).append((1.0 + occ_iou) / 2)
+    expected = np.mean([np.mean([np.mean(v) for v in classes.values()])
+                        for classes in per_pile.values()])
+    assert any(min(v) < 1.0 for c in per_pile.values() for v in c.values())  # the rule is used
+    got = experiments.ceiling(toy / "test")
+    assert got["mdq"] == pytest.approx(1.0)
+    assert got["mpq"] == pytest.approx(expected)
+    assert got["mpq"] < 1.0
+
+
+def test_a_finished_experiment_is_skipped_and_reported(toy, tmp_path, one_thread, capsys):
+    argv = ["--train", str(toy / "train"), "--test", str(toy / "test"), "--out",
+            str(tmp_path / "exp"), "--iters", "2", "--only", "instance_s0", "--quiet"]
+    assert experiments.main(argv) == 0
+    result = tmp_path / "exp" / "instance_s0" / "result.json"
+    record = json.loads(result.read_text())
+    assert record["experiment"]["sem_lambda"] == 0.0 and record["iters"] == 2
+    assert record["n_frames"] == 4 and set(record["pile_mpq"]) == {"pile_000000", "pile_000001"}
+    assert "--only instance_s0" in record["command"]
+    stamp = result.stat().st_mtime_ns
+    assert experiments.main(argv) == 0  # finished: nothing is trained again
+    assert result.stat().st_mtime_ns == stamp
+    capsys.readouterr()
+    assert experiments.main(argv[:6] + ["--report"]) == 0
+    table = capsys.readouterr().out
+    assert "| instance-only | 0 |" in table and "ceiling" in table
+
+
+def test_unknown_experiments_and_missing_datasets_are_usage_errors(toy, tmp_path, capsys):
+    with pytest.raises(SystemExit) as e:
+        experiments.main(["--train", str(toy / "train"), "--test", str(toy / "test"), "--out",
+                          str(tmp_path), "--only", "joint_s9"])
+    assert e.value.code == 2 and "valid: joint_s0" in capsys.readouterr().err
+    assert experiments.main(["--train", str(tmp_path / "none"), "--test", str(toy / "test"),
+                             "--out", str(tmp_path)]) == 2
+    assert "is not a dataset" in capsys.readouterr().err
+
+
+def test_shipping_drops_the_optimizer_and_records_the_test_figures(toy, tmp_path, one_thread):
+    run = tmp_path / "run"
+    train(TrainConfig(data=str(toy / "train"), out=str(run), val_fraction=0.0, iters=2,
+                      seed=0, model=TOY_MODEL), progress=False)
+    assert "optimizer" in read_checkpoint(run / "best.pt")
+    dest, metrics = tmp_path / "w" / "model.pt", tmp_path / "w" / "metrics.json"
+    record = ship(run, toy / "test", dest=dest, metrics_path=metrics, progress=False)
+    blob = read_checkpoint(dest)
+    assert "optimizer" not in blob and blob["iter"] == 2
+    model, names, _ = load_model(dest)
+    original, _, _ = load_model(run / "best.pt")
+    for (k, a), (_, b) in zip(model.state_dict().items(), original.state_dict().items()):
+        assert torch.equal(a, b), k
+    saved = json.loads(metrics.read_text())
+    assert saved == json.loads(json.dumps(saved)) and saved["sha256"] == record["sha256"]
+    assert saved["n_frames"] == 4 and 0.0 < saved["ceiling"]["mpq"] < 1.0
