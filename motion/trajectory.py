@@ -139,7 +139,8 @@ class Line:
             T = T0.copy()
             T[:3, 3] = self.p0 + self.direction * si
             check = collision_free_length is None or si <= collision_free_length + 1e-9
-            q = robot.ik(T, qs[-1], check_collision=check)
+            # each sample lies `spacing` from the last one solved: Newton steps from there
+            q = robot.ik_step(T, qs[-1], check_collision=check)
             if q is None:
                 raise PlanningError(f"line: no collision-free IK at {si:.3f} m of "
                                     f"{self.length:.3f} m (tip at {np.round(T[:3, 3], 3)})")
@@ -149,17 +150,16 @@ class Line:
         qs = np.array(qs)
         x = self._x(s)
         dense = np.linspace(-1.0, 1.0, 4 * n + 1)
+        expected = self.p0 + np.outer((dense + 1.0) / 2.0 * self.length, self.direction)
         for degree in range(3, min(max_degree, n) + 1):
             coef = cheb.chebfit(x, qs, degree)
             q_dense = cheb.chebval(dense, coef).T
             if (np.any(q_dense < robot.q_min) or np.any(q_dense > robot.q_max)):
                 continue
-            expected = self.p0 + np.outer((dense + 1.0) / 2.0 * self.length, self.direction)
-            err, turn = 0.0, 0.0
-            for q, p in zip(q_dense, expected):
-                T = robot.fk(q)
-                err = max(err, float(np.linalg.norm(T[:3, 3] - p)))
-                turn = max(turn, float(np.abs(T[:3, :3] - T0[:3, :3]).max()))
+            # the fitted path, checked against the line at four points per sample interval
+            p_fit, R_fit = robot.fk_many(q_dense)
+            err = float(np.linalg.norm(p_fit - expected, axis=1).max())
+            turn = float(np.abs(R_fit - T0[:3, :3]).max())
             if err <= tolerance and turn <= angle_tolerance:
                 break
         else:

@@ -91,6 +91,39 @@ def test_fk_agrees_with_pybullet(robot):
         pb.disconnect(client)
 
 
+def test_fk_many_agrees_with_fk_one_by_one():
+    # a tilted, shifted base as well: the batch composes the same transforms as Pinocchio
+    base = np.eye(4)
+    base[:3, :3] = np.array([[0.0, -1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, 1.0]])
+    base[:3, 3] = (-0.3, 0.1, 0.02)
+    for r in (Robot(), Robot(base)):
+        qs = random_configs(r, 50, seed=11)
+        positions, rotations = r.fk_many(qs)
+        for q, p, R in zip(qs, positions, rotations):
+            T = r.fk(q)
+            assert np.abs(p - T[:3, 3]).max() < 1e-12 and np.abs(R - T[:3, :3]).max() < 1e-12
+        assert r.fk_many(qs[:0])[0].shape == (0, 3)
+    with pytest.raises(ValueError, match="N×7"):
+        Robot().fk_many(np.zeros(7))
+
+
+def test_ik_step_answers_as_ik_does_for_the_next_point_of_a_path(cell_robot):
+    # the next point of a path (5 mm on) gives ik's own answer; one in the bin's floor, none
+    q = cell_robot.ik(top_down(0.5, 0.0, 0.20), free_yaw=True)
+    T = cell_robot.fk(q)
+    for dz in (-0.005, -0.05):
+        T_next = T.copy()
+        T_next[2, 3] += dz
+        step = cell_robot.ik_step(T_next, q)
+        assert np.array_equal(step, cell_robot.ik(T_next, q))
+        dp, da = pose_error(cell_robot.fk(step), T_next)
+        assert dp < 1e-5 and da < 1e-3
+    T_floor = T.copy()
+    T_floor[2, 3] = -0.005  # the cup into the bin's floor
+    assert cell_robot.ik_step(T_floor, q) is None
+    assert cell_robot.ik_step(T_floor, q, check_collision=False) is not None
+
+
 def test_closed_form_recovers_the_sampled_configuration(robot):
     cf = PandaClosedForm(PandaGeometry.from_model(robot.model, robot.tip_frame),
                          robot.q_min, robot.q_max)
