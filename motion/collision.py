@@ -14,8 +14,11 @@ import numpy as np
 import pinocchio as pin
 import pybullet as pb
 
+from motion.chain import SerialChain
+
 # Links that never move relative to the table: their contact with it is not a collision.
 _FIXED_LINKS = ("panda_link0",)
+BROAD_MARGIN_M = 1e-3  # boxes closer than this leave the check to coal
 
 
 @dataclass(frozen=True)
@@ -26,6 +29,16 @@ class Obstacle:
     kind: str  # "box", "sphere", "cylinder" or "capsule"
     size: tuple[float, ...]
     pose: np.ndarray  # 4×4 world from shape
+
+    def half_extents(self) -> np.ndarray:
+        """Half extents of a box, in the shape's frame, that holds the whole shape."""
+        if self.kind == "box":
+            return np.asarray(self.size, float) / 2.0
+        r = float(self.size[0])
+        if self.kind == "sphere":
+            return np.array([r, r, r])
+        half = float(self.size[1]) / 2.0 + (r if self.kind == "capsule" else 0.0)
+        return np.array([r, r, half])
 
     def geometry(self) -> coal.CollisionGeometry:
         if self.kind == "box":
@@ -100,6 +113,20 @@ class CollisionChecker:
         self.geometry = geom
         self.geometry_data = pin.GeometryData(geom)
         self.n_obstacles = len(obstacle_ids)
+        # The broad phase of `first_collision`: a box about each shape of the arm (centre,
+        # rotation and half extents in its joint's frame), and the world-aligned box about each
+        # obstacle (in the base frame), widened by a margin.
+        self.chain = SerialChain.from_model(model)
+        self._boxes = [(obj.parentJoint, *_local_box(obj))
+                       for obj in (geom.geometryObjects[a] for a in arm_ids)]
+        lo, hi = [], []
+        for ob in obstacles:
+            T = base_inv @ ob.pose
+            extent = np.abs(T[:3, :3]) @ ob.half_extents()
+            lo.append(T[:3, 3] - extent - BROAD_MARGIN_M)
+            hi.append(T[:3, 3] + extent + BROAD_MARGIN_M)
+        self._obstacle_lo = np.array(lo).reshape(-1, 3)
+        self._obstacle_hi = np.array(hi).reshape(-1, 3)
 
     def in_collision(self, q: np.ndarray) -> bool:
         if self.n_obstacles == 0:
@@ -107,9 +134,55 @@ class CollisionChecker:
         return bool(pin.computeCollisions(self.model, self.data, self.geometry,
                                           self.geometry_data, q, True))
 
+    def first_collision(self, qs: np.ndarray) -> int | None:
+        """Index of the first configuration of `qs` (N×nq) at which the arm touches an
+        obstacle, None when none does: what `in_collision` says of each, in order. Coal tests
+        only the configurations at which the world-aligned box about some shape's box meets an
+        obstacle's."""
+        qs = np.asarray(qs, dtype=float).reshape(-1, self.model.nq)
+        if self.n_obstacles == 0 or len(qs) == 0:
+            return None
+        n = len(qs)
+        frames = self.chain.joint_frames(qs)
+        near = np.zeros(n, bool)
+        for joint, centre, R_local, half in self._boxes:
+            R, p = frames[joint - 1]
+            R_stack = R.reshape(-1, 3)
+            c = (R_stack @ centre).reshape(n, 3) + p
+            # a rotated box's world-aligned extent: |R| times its half extents
+            e = (np.abs(R_stack @ R_local) @ half).reshape(n, 3)
+            lo, hi = c - e, c + e
+            meets = np.ones((n, len(self._obstacle_lo)), bool)
+            for k in range(3):
+                meets &= (lo[:, k, None] <= self._obstacle_hi[:, k]) & (
+                    hi[:, k, None] >= self._obstacle_lo[:, k])
+            near |= meets.any(axis=1)
+        for i in np.flatnonzero(near):
+            if self.in_collision(qs[i]):
+                return int(i)
+        return None
+
     def min_distance(self, q: np.ndarray) -> float:
         """Smallest distance (m) between the arm and an obstacle; negative when penetrating."""
         if self.n_obstacles == 0:
             return float("inf")
         pin.computeDistances(self.model, self.data, self.geometry, self.geometry_data, q)
         return min(r.min_distance for r in self.geometry_data.distanceResults)
+
+
+def _local_box(obj: pin.GeometryObject) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """A box about a shape, in its parent joint's frame: centre, rotation and half extents (a
+    mesh's box is about its vertices, which hold their convex hull, the shape collided)."""
+    geo, M = obj.geometry, obj.placement
+    if isinstance(geo, coal.ConvexBase):
+        pts = np.asarray(geo.points(), float)
+        lo, hi = pts.min(axis=0), pts.max(axis=0)
+    elif isinstance(geo, coal.Cylinder):
+        hi = np.array([geo.radius, geo.radius, geo.halfLength])
+        lo = -hi
+    elif isinstance(geo, coal.Sphere):
+        hi = np.full(3, geo.radius)
+        lo = -hi
+    else:
+        raise ValueError(f"{obj.name}: no bounding box for a {type(geo).__name__}")
+    return M.rotation @ ((lo + hi) / 2.0) + M.translation, M.rotation.copy(), (hi - lo) / 2.0

@@ -373,10 +373,10 @@ class Arm:
         return max(rims) if rims else 0.0
 
     def _check_segment(self, seg: JointSegment) -> None:
-        ts = np.arange(0.0, seg.duration, self.settings.collision_check_dt)
-        for t in [*ts, seg.duration]:
-            if self.robot.in_collision(seg.state(t)[0]):
-                raise PlanningError(f"{seg.name}: the arm would hit the cell at t = {t:.2f} s")
+        ts = [*np.arange(0.0, seg.duration, self.settings.collision_check_dt), seg.duration]
+        hit = self.robot.first_collision(np.array([seg.state(t)[0] for t in ts]))
+        if hit is not None:
+            raise PlanningError(f"{seg.name}: the arm would hit the cell at t = {ts[hit]:.2f} s")
 
     def plan_to(self, q_goal, name: str = "move") -> JointSegment | None:
         """A checked joint segment from the present configuration to q_goal, or None."""

@@ -11,6 +11,7 @@ import pinocchio as pin
 import pybullet as pb
 
 from motion import description
+from motion.chain import SerialChain
 from motion.closed_form import PandaClosedForm, PandaGeometry
 from motion.collision import CollisionChecker, Obstacle
 from motion.ik import DlsSolver, IkSettings, rot_z, yaw_about_z
@@ -90,7 +91,7 @@ class Robot:
         self.closed_form = PandaClosedForm(PandaGeometry.from_model(model, self.tip_frame),
                                            self.q_min, self.q_max)
         self.collision = CollisionChecker(model, geometry, obstacles or [], self.base_pose)
-        self._chain = _revolute_chain(model, self.tip_frame)
+        self.chain = SerialChain.from_model(model)
         self._q7_offsets = {False: q7_offsets(float(self.q_max[6] - self.q_min[6]),
                                               self.dls.settings),
                             True: q7_offsets(2.0 * math.pi, self.dls.settings)}
@@ -116,25 +117,11 @@ class Robot:
 
     def fk_many(self, qs) -> tuple[np.ndarray, np.ndarray]:
         """World positions (N×3) and rotations (N×3×3) of the tool tip at each row of `qs`
-        (N×nq): the same kinematics as `fk`, composed joint by joint for all rows at once."""
-        qs = np.asarray(qs, dtype=float)
-        if qs.ndim != 2 or qs.shape[1] != self.nq:
-            raise ValueError(f"joint vectors must be N×{self.nq}, got shape {qs.shape}")
-        n = len(qs)
-        # rows of all N rotations stacked (3N × 3): one matrix product per joint for all of them
-        R = np.tile(self.base_pose[:3, :3], (n, 1))
-        p = np.tile(self.base_pose[:3, 3], (n, 1))
-        c_all, s_all = np.repeat(np.cos(qs), 3, axis=0), np.repeat(np.sin(qs), 3, axis=0)
-        for j, (R_j, p_j) in enumerate(self._chain.joints):
-            p = p + (R @ p_j).reshape(n, 3)  # the joint's placement in its parent's frame...
-            A = R @ R_j
-            c, s = c_all[:, j], s_all[:, j]
-            R = np.empty_like(A)  # ...then its rotation about its own z axis: A · Rz(q)
-            R[:, 0] = c * A[:, 0] + s * A[:, 1]
-            R[:, 1] = c * A[:, 1] - s * A[:, 0]
-            R[:, 2] = A[:, 2]
-        R_t, p_t = self._chain.tip
-        return p + (R @ p_t).reshape(n, 3), (R @ R_t).reshape(n, 3, 3)
+        (N×nq): `fk` for many configurations at once."""
+        p, R = self.chain.frame(qs, self.model.frames[self.tip_frame].parentJoint,
+                                self.model.frames[self.tip_frame].placement)
+        B = self.base_pose
+        return p @ B[:3, :3].T + B[:3, 3], B[:3, :3] @ R
 
     def within_limits(self, q) -> bool:
         q = np.asarray(q, dtype=float)
@@ -143,6 +130,14 @@ class Robot:
     def in_collision(self, q) -> bool:
         """Does the arm at q touch the table or a container (the obstacles given)?"""
         return self.collision.in_collision(self._check_q(q))
+
+    def first_collision(self, qs) -> int | None:
+        """Index of the first row of `qs` (N×nq) at which the arm touches an obstacle (as
+        `in_collision` says), None when none does; many configurations are checked at once."""
+        qs = np.asarray(qs, dtype=float)
+        if qs.ndim != 2 or qs.shape[1] != self.nq or not np.all(np.isfinite(qs)):
+            raise ValueError(f"joint vectors must be a finite N×{self.nq} array")
+        return self.collision.first_collision(qs)
 
     def clearance(self, q) -> float:
         """Distance (m) from the arm to the nearest obstacle (negative: penetration)."""
@@ -210,21 +205,22 @@ class Robot:
                 return q
         return None
 
-    def ik_step(self, target: np.ndarray, q_near: np.ndarray,
-                check_collision: bool = True) -> np.ndarray | None:
-        """`ik(target, q_near, check_collision=...)` for a target next to fk(q_near) (within
-        `IkSettings.local_radius_m` and `local_angle_rad`, e.g. the next point of a sampled path),
-        without re-checking what the Newton steps already ensure: their result for such a target
-        when they converge, the full `ik` otherwise. A converged attempt is inside the joint
-        limits (each step is clipped to them) and a thousand times inside the acceptance."""
-        T = self._base_inv @ target
-        q, converged, _ = self.dls.attempt(np.asarray(q_near, dtype=float).copy(), T[:3, 3],
-                                           T[:3, :3], False,
-                                           self.dls.settings.iterations_per_attempt)
-        if converged and not (check_collision and self.collision.n_obstacles > 0
-                              and self.collision.in_collision(q)):
-            return q
-        return self.ik(target, q_near, check_collision=check_collision)
+    def track(self, targets, q_start: np.ndarray) -> list[np.ndarray]:
+        """Newton steps from q_start to the first of `targets` (4×4 each, world), from that
+        solution to the next, and so on, while they converge: the solutions of the first targets,
+        as `ik` finds them for a target near its q_init when they are clear of the obstacles
+        (which is not checked here). A converged attempt is inside the joint limits (each step is
+        clipped to them) and a thousand times inside ik's acceptance."""
+        q = np.asarray(q_start, dtype=float)
+        out = []
+        for target in targets:
+            T = self._base_inv @ target
+            q, converged, _ = self.dls.attempt(q.copy(), T[:3, 3], T[:3, :3], False,
+                                               self.dls.settings.iterations_per_attempt)
+            if not converged:
+                break
+            out.append(q)
+        return out
 
     def _untwist(self, q: np.ndarray, q0: np.ndarray, p_t: np.ndarray, R_t: np.ndarray,
                  free_yaw: bool) -> np.ndarray | None:
@@ -314,31 +310,6 @@ class Robot:
             pb.resetJointState(body, j, float(qj), 0.0, physicsClientId=client)
         return RobotBody(client, body, joints, links[description.TIP_LINK],
                          links[description.CUP_LINK], links[description.TUBE_LINK])
-
-
-@dataclass(frozen=True)
-class _Chain:
-    """The tip's kinematic chain as constant transforms: per joint, its placement (R, p) in the
-    parent joint's frame, each followed by a rotation about its z axis; then the tip frame's
-    placement in the last joint's frame."""
-
-    joints: tuple[tuple[np.ndarray, np.ndarray], ...]
-    tip: tuple[np.ndarray, np.ndarray]
-
-
-def _revolute_chain(model: pin.Model, frame_id: int) -> _Chain:
-    frame = model.frames[frame_id]
-    ids, j = [], frame.parentJoint
-    while j > 0:
-        ids.append(j)
-        j = model.parents[j]
-    ids.reverse()
-    if ids != list(range(1, model.njoints)) or any(
-            model.joints[j].shortname() != "JointModelRZ" for j in ids):
-        raise ValueError("fk_many needs a serial chain of revolute joints about their z axes")
-    joints = tuple((model.jointPlacements[j].rotation.copy(),
-                    model.jointPlacements[j].translation.copy()) for j in ids)
-    return _Chain(joints, (frame.placement.rotation.copy(), frame.placement.translation.copy()))
 
 
 def q7_offsets(span: float, settings: IkSettings) -> list[list[float]]:

@@ -134,18 +134,39 @@ class Line:
         self.direction = delta / self.length if self.length > 0 else np.zeros(3)
         n = max(int(np.ceil(self.length / spacing)), 2)
         s = np.linspace(0.0, self.length, n + 1)
-        qs = [np.asarray(q_start, dtype=float)]
-        for si in s[1:]:
+        targets = []
+        for si in s:
             T = T0.copy()
             T[:3, 3] = self.p0 + self.direction * si
-            check = collision_free_length is None or si <= collision_free_length + 1e-9
-            # each sample lies `spacing` from the last one solved: Newton steps from there
-            q = robot.ik_step(T, qs[-1], check_collision=check)
+            targets.append(T)
+        checked = [collision_free_length is None or si <= collision_free_length + 1e-9
+                   for si in s]
+        qs = [np.asarray(q_start, dtype=float)]
+        while len(qs) <= n:
+            # Each sample is solved from the last one, `spacing` away: Newton steps, while they
+            # converge; then the collisions of that run at once. A sample they leave unsolved,
+            # or in collision, goes to the full IK, which may find another solution.
+            k = len(qs)
+            run = robot.track(targets[k:], qs[-1])
+            must = [j for j in range(len(run)) if checked[k + j]]
+            hit = robot.first_collision(np.array([run[j] for j in must])) if must else None
+            good = len(run) if hit is None else must[hit]
+            jumps = np.abs(np.diff(np.array([qs[-1], *run[:good]]), axis=0)).max(axis=1) > 0.2
+            if jumps.any():
+                k += int(np.argmax(jumps))
+                raise PlanningError(f"line: the arm would jump between IK branches at "
+                                    f"{s[k]:.3f} m")
+            qs.extend(run[:good])
+            k = len(qs)
+            if k > n:
+                break
+            q = robot.ik(targets[k], qs[-1], check_collision=checked[k])
             if q is None:
-                raise PlanningError(f"line: no collision-free IK at {si:.3f} m of "
-                                    f"{self.length:.3f} m (tip at {np.round(T[:3, 3], 3)})")
+                tip = np.round(targets[k][:3, 3], 3)
+                raise PlanningError(f"line: no collision-free IK at {s[k]:.3f} m of "
+                                    f"{self.length:.3f} m (tip at {tip})")
             if np.abs(q - qs[-1]).max() > 0.2:
-                raise PlanningError(f"line: the arm would jump between IK branches at {si:.3f} m")
+                raise PlanningError(f"line: the arm would jump between IK branches at {s[k]:.3f} m")
             qs.append(q)
         qs = np.array(qs)
         x = self._x(s)

@@ -107,21 +107,47 @@ def test_fk_many_agrees_with_fk_one_by_one():
         Robot().fk_many(np.zeros(7))
 
 
-def test_ik_step_answers_as_ik_does_for_the_next_point_of_a_path(cell_robot):
-    # the next point of a path (5 mm on) gives ik's own answer; one in the bin's floor, none
+def test_track_follows_a_path_as_ik_does_point_by_point(cell_robot):
+    # 5 mm steps down into the source bin: each solution is ik's from the one before
     q = cell_robot.ik(top_down(0.5, 0.0, 0.20), free_yaw=True)
     T = cell_robot.fk(q)
-    for dz in (-0.005, -0.05):
+    targets = []
+    for z in np.arange(0.195, 0.0, -0.005):
         T_next = T.copy()
-        T_next[2, 3] += dz
-        step = cell_robot.ik_step(T_next, q)
-        assert np.array_equal(step, cell_robot.ik(T_next, q))
-        dp, da = pose_error(cell_robot.fk(step), T_next)
+        T_next[2, 3] = z
+        targets.append(T_next)
+    run = cell_robot.track(targets, q)
+    assert len(run) == len(targets)
+    previous = q
+    for T_next, q_next in zip(targets, run):
+        assert np.array_equal(q_next, cell_robot.ik(T_next, previous, check_collision=False))
+        dp, da = pose_error(cell_robot.fk(q_next), T_next)
         assert dp < 1e-5 and da < 1e-3
-    T_floor = T.copy()
-    T_floor[2, 3] = -0.005  # the cup into the bin's floor
-    assert cell_robot.ik_step(T_floor, q) is None
-    assert cell_robot.ik_step(T_floor, q, check_collision=False) is not None
+        previous = q_next
+    # the last ones put the cup into the bin's floor: found, and in collision
+    hit = cell_robot.first_collision(np.array(run))
+    assert hit is not None and cell_robot.in_collision(run[hit])
+    assert not any(cell_robot.in_collision(qi) for qi in run[:hit])
+    # a target out of reach ends the run
+    far = T.copy()
+    far[:3, 3] = (1.5, 0.0, 0.2)
+    assert len(cell_robot.track([targets[0], far, targets[1]], q)) == 1
+
+
+def test_first_collision_agrees_with_coal_one_by_one(cell_robot):
+    # configurations all over and near the cell's boxes: the broad phase never hides a
+    # collision, and the first index is the first colliding row
+    rng = np.random.default_rng(12)
+    qs = [cell_robot.ik(top_down(*rng.uniform([0.0, -0.7, -0.02], [0.8, 0.7, 0.3])),
+                        check_collision=False) for _ in range(150)]
+    qs = np.array([q for q in qs if q is not None] + list(random_configs(cell_robot, 150, 13)))
+    colliding = np.array([cell_robot.in_collision(q) for q in qs])
+    assert 10 < colliding.sum() < len(qs) - 10
+    assert [cell_robot.first_collision(q[None]) == 0 for q in qs] == colliding.tolist()
+    assert cell_robot.first_collision(qs) == int(np.argmax(colliding))
+    assert cell_robot.first_collision(qs[~colliding]) is None
+    with pytest.raises(ValueError, match="N×7"):
+        cell_robot.first_collision(np.zeros(7))
 
 
 def test_closed_form_recovers_the_sampled_configuration(robot):
