@@ -46,6 +46,8 @@ class TrainConfig:
     log_every: int = 20
     val_max_frames: int | None = None  # validate on at most this many frames (evenly spread)
     pretrained: str | None = None  # torchvision-layout ResNet state_dict
+    init: str | None = None  # a checkpoint of ours to start from (same model config): more
+    # training for a finished run, in a new run with its own schedule
     seed: int = 0
     model: dict = field(default_factory=dict)  # ModelConfig fields
 
@@ -101,6 +103,13 @@ def train(cfg: TrainConfig, resume: bool = False, progress: bool = True) -> dict
     if cfg.pretrained:
         load_torchvision_resnet(model, Path(cfg.pretrained))
         model.backbone.freeze_stem()
+    if cfg.init:
+        blob = read_checkpoint(Path(cfg.init))
+        if blob["model_config"] != model_cfg.to_dict():
+            raise CheckpointError(f"{cfg.init}: its model config differs from this run's flags")
+        if blob["class_names"] != class_names:
+            raise CheckpointError(f"{cfg.init}: its class names differ from {cfg.data}'s")
+        model.load_state_dict(blob["model"])
     params = [p for p in model.parameters() if p.requires_grad]
     opt = torch.optim.SGD(params, lr=cfg.lr, momentum=cfg.momentum, weight_decay=cfg.weight_decay)
     train_set, val_set, train_piles, val_piles = _datasets(cfg)
@@ -218,6 +227,8 @@ def main(argv=None) -> int:
     p.add_argument("--norm", default="gn", choices=("gn", "bn", "frozen_bn"))
     p.add_argument("--pretrained", type=Path, help="torchvision-layout ResNet state_dict "
                    "(needs --norm frozen_bn and --width 64)")
+    p.add_argument("--init", type=Path, help="start from the weights of this checkpoint (same "
+                   "model flags), e.g. to train the shipped model further")
     p.add_argument("--iters", type=int, default=TrainConfig.iters)
     p.add_argument("--lr", type=float, default=TrainConfig.lr)
     p.add_argument("--warmup", type=int, default=TrainConfig.warmup_iters)
@@ -254,6 +265,7 @@ def main(argv=None) -> int:
                           eval_every=args.eval_every, checkpoint_every=args.checkpoint_every,
                           val_max_frames=args.val_max_frames,
                           pretrained=str(args.pretrained) if args.pretrained else None,
+                          init=str(args.init) if args.init else None,
                           seed=args.seed, model=model)
         result = train(cfg, resume=args.resume)
     except (CheckpointError, FileNotFoundError, FileExistsError, ValueError) as e:

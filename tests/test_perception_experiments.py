@@ -98,3 +98,22 @@ def test_shipping_drops_the_optimizer_and_records_the_test_figures(toy, tmp_path
     saved = json.loads(metrics.read_text())
     assert saved == json.loads(json.dumps(saved)) and saved["sha256"] == record["sha256"]
     assert saved["n_frames"] == 4 and 0.0 < saved["ceiling"]["mpq"] < 1.0
+
+
+def test_a_run_can_start_from_another_runs_weights(toy, tmp_path, one_thread):
+    first = tmp_path / "first"
+    train(TrainConfig(data=str(toy / "train"), out=str(first), val_fraction=0.0, iters=2,
+                      seed=0, model=TOY_MODEL), progress=False)
+    # lr 0: nothing moves, so the second run's model is exactly the first one's
+    train(TrainConfig(data=str(toy / "train"), out=str(tmp_path / "second"), val_fraction=0.0,
+                      iters=1, lr=0.0, weight_decay=0.0, seed=3, init=str(first / "best.pt"),
+                      model=TOY_MODEL), progress=False)
+    a, _, _ = load_model(first / "best.pt")
+    b, _, _ = load_model(tmp_path / "second" / "best.pt")
+    for (k, x), (_, y) in zip(a.state_dict().items(), b.state_dict().items()):
+        assert torch.equal(x, y), k
+    other = {**TOY_MODEL, "width": 16}
+    with pytest.raises(ValueError, match="model config differs"):
+        train(TrainConfig(data=str(toy / "train"), out=str(tmp_path / "third"), iters=1,
+                          val_fraction=0.0, init=str(first / "best.pt"), model=other),
+              progress=False)
