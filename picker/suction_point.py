@@ -16,8 +16,6 @@ import cv2
 import numpy as np
 import open3d as o3d
 
-from scenes.observation import backproject
-
 CLUSTER_TOLERANCE_M = 0.02  # Euclidean clustering distance of the original
 CLUSTER_MIN_POINTS = 10  # smallest cluster of the original, in depth pixels
 MAX_TILT_DEG = 30.0  # steepest surface approached along its normal
@@ -128,9 +126,25 @@ def _grid_stride(mask: np.ndarray, depth: np.ndarray, K: np.ndarray, spacing_m: 
     mask. The clustering's cost grows with the number of neighbours within its tolerance, so the
     density of the points is what must be bounded."""
     n = int(np.count_nonzero(mask))
-    z = float(np.median(depth[mask]))
+    z = _median(depth[mask])
     stride = max(int(round(spacing_m * K[0, 0] / z)), int(np.ceil(np.sqrt(n / max_points))))
     return max(1, min(stride, int(np.sqrt(n / min_points))))
+
+
+def _median(values: np.ndarray) -> float:
+    """np.median of a non-empty 1-D array, by one partial sort."""
+    n = values.size
+    k = n // 2
+    part = np.partition(values, k if n % 2 else [k - 1, k])
+    return float(part[k]) if n % 2 else float((part[k - 1] + part[k]) / 2.0)
+
+
+def _pixel_points(depth: np.ndarray, K: np.ndarray, cam_pose: np.ndarray, rows: np.ndarray,
+                  cols: np.ndarray) -> np.ndarray:
+    """World points (N×3) of the pixels (rows, cols): `backproject` of pixels given by index."""
+    z = depth[rows, cols].astype(np.float64)
+    cam = np.stack([(cols - K[0, 2]) * z / K[0, 0], (rows - K[1, 2]) * z / K[1, 1], z], axis=1)
+    return cam @ cam_pose[:3, :3].T + cam_pose[:3, 3]
 
 
 def _block_samples(mask: np.ndarray, stride: int) -> tuple[np.ndarray, np.ndarray]:
@@ -191,7 +205,7 @@ def find_suction_point(depth: np.ndarray, K: np.ndarray, cam_pose: np.ndarray,
     stride = _grid_stride(mask, d, Kc, params.point_spacing_m, params.max_points)
     samples, weight = _block_samples(mask, stride)
     rows, cols = np.nonzero(samples)
-    points = backproject(d, Kc, cam_pose, samples)
+    points = _pixel_points(d, Kc, cam_pose, rows, cols)
     keep = largest_cluster(points, params.cluster_tolerance_m, params.cluster_min_points,
                            weights=weight[rows, cols])
     if keep.size == 0:
@@ -208,8 +222,8 @@ def find_suction_point(depth: np.ndarray, K: np.ndarray, cam_pose: np.ndarray,
     fine[::fine_stride, ::fine_stride] = member[::fine_stride, ::fine_stride]
     if not fine.any():
         fine = member
-    pts = backproject(d, Kc, cam_pose, fine)
     px = np.argwhere(fine)
+    pts = _pixel_points(d, Kc, cam_pose, px[:, 0], px[:, 1])
     centroid = pts.mean(axis=0)
 
     clear = params.cup_radius_m + params.wall_margin_m
@@ -328,14 +342,11 @@ def _lip_on(depth: np.ndarray, K: np.ndarray, cam_pose: np.ndarray, member: np.n
         return False
     # The probe's distance to the surface seen along its ray: its offset from the observed point
     # there, along the surface's normal at that point (from the neighbouring pixels).
-    def seen(dr: int, dc: int) -> np.ndarray:
-        r, c = rows + dr, cols + dc
-        z = depth[r, c].astype(np.float64)
-        xyz = np.stack([(c - K[0, 2]) * z / K[0, 0], (r - K[1, 2]) * z / K[1, 1], z], axis=1)
-        return xyz @ cam_pose[:3, :3].T + cam_pose[:3, 3]
-
-    here = seen(0, 0)
-    n_seen = np.cross(seen(0, 1) - seen(0, -1), seen(1, 0) - seen(-1, 0))
+    offsets = np.array([(0, 0), (0, 1), (0, -1), (1, 0), (-1, 0)])
+    r = (rows[None, :] + offsets[:, :1]).ravel()
+    c = (cols[None, :] + offsets[:, 1:]).ravel()
+    here, right, left, down, up = _pixel_points(depth, K, cam_pose, r, c).reshape(5, -1, 3)
+    n_seen = np.cross(right - left, down - up)
     n_seen /= np.maximum(np.linalg.norm(n_seen, axis=1, keepdims=True), 1e-12)
     gap = np.abs(np.sum((probes - here) * n_seen, axis=1))
     return bool(np.all(gap <= params.lip_gap_m))
@@ -387,14 +398,18 @@ def _obstructed(depth: np.ndarray, K: np.ndarray, cam_pose: np.ndarray, position
                                                        0.05)))
     r0, r1 = max(r - half, 0), min(r + half + 1, depth.shape[0])
     c0, c1 = max(c - half, 0), min(c + half + 1, depth.shape[1])
-    window = np.zeros((r1 - r0, c1 - c0), bool)
-    window[::2, ::2] = True  # every other pixel is dense enough for a 5 mm margin
-    window &= np.isfinite(depth[r0:r1, c0:c1])
-    pts = backproject(depth[r0:r1, c0:c1], crop_intrinsics(K, r0, c0), cam_pose, window)
-    v = pts - position
-    along = v @ axis
-    radial = np.linalg.norm(v - np.outer(along, axis), axis=1)
-    hit = (radial <= radius) & (along > params.obstacle_tolerance_m) & (along < params.obstacle_height_m)
+    # every other pixel is dense enough for a 5 mm margin; each one's offset from the suction
+    # point, in the world, as (camera ray · depth) rotated into the world, minus the point
+    z = depth[r0:r1:2, c0:c1:2].astype(np.float64)
+    z[~np.isfinite(z)] = np.nan  # no depth seen: compares False below
+    x = ((np.arange(c0, c1, 2) - K[0, 2]) / K[0, 0])[None, :] * z
+    y = ((np.arange(r0, r1, 2) - K[1, 2]) / K[1, 1])[:, None] * z
+    R, t = cam_pose[:3, :3], cam_pose[:3, 3] - position
+    v = [R[k, 0] * x + R[k, 1] * y + R[k, 2] * z + t[k] for k in range(3)]
+    along = v[0] * axis[0] + v[1] * axis[1] + v[2] * axis[2]
+    radial2 = v[0] * v[0] + v[1] * v[1] + v[2] * v[2] - along * along
+    hit = ((radial2 <= radius * radius) & (along > params.obstacle_tolerance_m)
+           & (along < params.obstacle_height_m))
     return bool(hit.any())
 
 
@@ -449,10 +464,8 @@ def _window_points(depth: np.ndarray, K: np.ndarray, cam_pose: np.ndarray, mask:
     """World points and (row, col) pixels of the mask in the (2·half + 1)² window at `pixel`."""
     r, c = int(pixel[0]), int(pixel[1])
     r0, c0 = max(r - half, 0), max(c - half, 0)
-    win = mask[r0:r + half + 1, c0:c + half + 1]
-    pts = backproject(depth[r0:r + half + 1, c0:c + half + 1], crop_intrinsics(K, r0, c0), cam_pose, win)
-    px = np.argwhere(win) + [r0, c0]
-    return pts, px
+    px = np.argwhere(mask[r0:r + half + 1, c0:c + half + 1]) + [r0, c0]
+    return _pixel_points(depth, K, cam_pose, px[:, 0], px[:, 1]), px
 
 
 def _plane_fit(points: np.ndarray, towards: np.ndarray) -> tuple[np.ndarray, float]:
