@@ -2,9 +2,10 @@
 Cartesian straight lines of the tool tip.
 
 A joint segment is one ruckig state-to-state trajectory of the seven joints. A Cartesian line is
-first a geometric path: the line is sampled every few millimetres, each sample is solved by IK
-from the previous one (so the arm stays on one branch), and each joint is fitted by a Chebyshev
-polynomial in the arc length s (checked against the line to a few hundredths of a millimetre).
+first a geometric path: the line is sampled every centimetre, each sample is solved by IK from
+the previous one (so the arm stays on one branch), and each joint is fitted by a Chebyshev
+polynomial in the arc length s, checked against the line to a few hundredths of a millimetre
+(every 1.25 mm) and against the cell for collisions (every 5 mm).
 The line is then timed by a one-dimensional ruckig profile s(t) whose limits are derived from the
 joint limits through the chain rule:
 
@@ -22,6 +23,10 @@ from numpy.polynomial import chebyshev as cheb
 from ruckig import ControlInterface, InputParameter, Result, Ruckig, Trajectory
 
 from motion.robot import Robot
+
+
+BRANCH_JUMP_RAD_PER_M = 40.0  # a joint turning faster than this along the line (0.2 rad over
+# 5 mm) has jumped to another IK branch
 
 
 class PlanningError(RuntimeError):
@@ -118,11 +123,14 @@ class Line:
     polynomials of the arc length s ∈ [0, length] (m)."""
 
     def __init__(self, robot: Robot, q_start: np.ndarray, p_end: np.ndarray,
-                 spacing: float = 0.005, tolerance: float = 5e-5, angle_tolerance: float = 5e-5,
-                 max_degree: int = 15,
+                 spacing: float = 0.01, tolerance: float = 5e-5, angle_tolerance: float = 5e-5,
+                 max_degree: int = 15, check_spacing: float = 0.00125,
+                 collision_spacing: float = 0.005, min_samples: int = 6,
                  collision_free_length: float | None = None):
-        """`collision_free_length`: the first metres of the line whose IK must be clear of the
-        obstacles (all of it when None); beyond, the cup is meant to touch something."""
+        """The line is solved by IK every `spacing` (at least `min_samples` times); the fitted
+        path is checked against the line every `check_spacing` and, over its first
+        `collision_free_length` metres (all of it when None; beyond, the cup is meant to touch
+        something), for collisions every `collision_spacing`."""
         T0 = robot.fk(q_start)
         self.start_pose = T0
         self.p0 = T0[:3, 3].copy()
@@ -132,52 +140,47 @@ class Line:
         if self.length < 1e-4:
             raise PlanningError(f"line: {self.length * 1e3:.3f} mm is too short to be a line")
         self.direction = delta / self.length if self.length > 0 else np.zeros(3)
-        n = max(int(np.ceil(self.length / spacing)), 2)
+        n = max(int(np.ceil(self.length / spacing)), min_samples)
         s = np.linspace(0.0, self.length, n + 1)
         targets = []
         for si in s:
             T = T0.copy()
             T[:3, 3] = self.p0 + self.direction * si
             targets.append(T)
-        checked = [collision_free_length is None or si <= collision_free_length + 1e-9
-                   for si in s]
+        # Each sample is solved from the one before: Newton steps while they converge; a sample
+        # they leave unsolved goes to the full IK (clear of the obstacles where the path must
+        # be, as the fitted path is checked below).
         qs = [np.asarray(q_start, dtype=float)]
         while len(qs) <= n:
-            # Each sample is solved from the last one, `spacing` away: Newton steps, while they
-            # converge; then the collisions of that run at once. A sample they leave unsolved,
-            # or in collision, goes to the full IK, which may find another solution.
-            k = len(qs)
-            run = robot.track(targets[k:], qs[-1])
-            must = [j for j in range(len(run)) if checked[k + j]]
-            hit = robot.first_collision(np.array([run[j] for j in must])) if must else None
-            good = len(run) if hit is None else must[hit]
-            jumps = np.abs(np.diff(np.array([qs[-1], *run[:good]]), axis=0)).max(axis=1) > 0.2
-            if jumps.any():
-                k += int(np.argmax(jumps))
-                raise PlanningError(f"line: the arm would jump between IK branches at "
-                                    f"{s[k]:.3f} m")
-            qs.extend(run[:good])
+            qs.extend(robot.track(targets[len(qs):], qs[-1]))
             k = len(qs)
             if k > n:
                 break
-            q = robot.ik(targets[k], qs[-1], check_collision=checked[k])
+            check = collision_free_length is None or s[k] <= collision_free_length + 1e-9
+            q = robot.ik(targets[k], qs[-1], check_collision=check)
             if q is None:
                 tip = np.round(targets[k][:3, 3], 3)
                 raise PlanningError(f"line: no collision-free IK at {s[k]:.3f} m of "
                                     f"{self.length:.3f} m (tip at {tip})")
-            if np.abs(q - qs[-1]).max() > 0.2:
-                raise PlanningError(f"line: the arm would jump between IK branches at {s[k]:.3f} m")
             qs.append(q)
         qs = np.array(qs)
+        step = self.length / n
+        joint_step = np.abs(np.diff(qs, axis=0)).max(axis=1)
+        jumps = np.flatnonzero(joint_step > BRANCH_JUMP_RAD_PER_M * step)
+        if jumps.size:
+            raise PlanningError(f"line: the arm would jump between IK branches at "
+                                f"{s[jumps[0] + 1]:.3f} m")
         x = self._x(s)
-        dense = np.linspace(-1.0, 1.0, 4 * n + 1)
-        expected = self.p0 + np.outer((dense + 1.0) / 2.0 * self.length, self.direction)
+        per_sample = max(int(np.ceil(step / check_spacing)), 1)
+        dense = np.linspace(-1.0, 1.0, per_sample * n + 1)
+        s_dense = (dense + 1.0) / 2.0 * self.length
+        expected = self.p0 + np.outer(s_dense, self.direction)
         for degree in range(3, min(max_degree, n) + 1):
             coef = cheb.chebfit(x, qs, degree)
             q_dense = cheb.chebval(dense, coef).T
             if (np.any(q_dense < robot.q_min) or np.any(q_dense > robot.q_max)):
                 continue
-            # the fitted path, checked against the line at four points per sample interval
+            # the fitted path, checked against the line
             p_fit, R_fit = robot.fk_many(q_dense)
             err = float(np.linalg.norm(p_fit - expected, axis=1).max())
             turn = float(np.abs(R_fit - T0[:3, :3]).max())
@@ -186,6 +189,15 @@ class Line:
         else:
             raise PlanningError(f"line: no polynomial of degree ≤ {max_degree} follows the line "
                                 f"within {tolerance * 1e3:.2f} mm and {angle_tolerance} rad")
+        # the path the arm will follow, checked against the cell where it must be clear
+        every = max(int(round(collision_spacing / (self.length / (per_sample * n)))), 1)
+        on = np.arange(0, len(dense), every)
+        if collision_free_length is not None:
+            on = on[s_dense[on] <= collision_free_length + 1e-9]
+        hit = robot.first_collision(q_dense[on]) if on.size else None
+        if hit is not None:
+            raise PlanningError(f"line: the arm would hit the cell at {s_dense[on[hit]]:.3f} m "
+                                f"of {self.length:.3f} m")
         self.degree = degree
         self.fit_error = float(err)
         self.coef = coef  # (degree + 1) × nq, in x = 2 s / length − 1
