@@ -6,23 +6,27 @@ ids of the world, for the outcome classification only.
 """
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 from ruckig import RuckigError
 
 from motion import Arm as PandaArm
 from motion import ArmSettings, PickPlan, PlanningError, SuctionSettings
 from picker.episode import PickResult
-from picker.suction_point import SuctionParams
+from picker.suction_point import STEEP_MAX_TILT_DEG, SuctionParams
 
 
-
-def suction_params(settings: SuctionSettings | None = None) -> SuctionParams:
-    """The suction-point search sized for the arm's cup."""
+def suction_params(settings: SuctionSettings | None = None,
+                   steep: bool = False) -> SuctionParams:
+    """The suction-point search sized for the arm's cup; with `steep`, surfaces too steep for
+    the usual cone of approaches are met on a wider one (STEEP_MAX_TILT_DEG)."""
     s = settings or SuctionSettings()
     # The whole of the cup's face must find the surface: the simulated lip is checked about the
     # point where the cup first touches, which may lie off its axis, up to its rim.
-    return SuctionParams(cup_radius_m=s.cup_radius_m, seal_max_tilt_deg=s.max_tilt_deg,
-                         lip_radius_m=s.cup_radius_m, lip_gap_m=s.lip_gap_m)
+    params = SuctionParams(cup_radius_m=s.cup_radius_m, seal_max_tilt_deg=s.max_tilt_deg,
+                           lip_radius_m=s.cup_radius_m, lip_gap_m=s.lip_gap_m)
+    return replace(params, steep_max_tilt_deg=STEEP_MAX_TILT_DEG) if steep else params
 
 
 class MotionArm:

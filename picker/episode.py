@@ -365,5 +365,7 @@ def run_episode(config: TrialConfig, index: int, seed: int, emit: Callable[[dict
         spec = TaskSpec(strategy=config.strategy, target_label=target.id if target else None,
                         max_attempts=ATTEMPTS_PER_OBJECT * len(pile) + 2,
                         keep_frames=index < FRAMES_OF_FIRST_EPISODES,
-                        suction=suction_params())
+                        # digging out a target, a steep approach is worth its risk: the
+                        # alternative is to give the target up; clearing a bin, it is not tried
+                        suction=suction_params(steep=target is not None))
         return {**record, **run_task(world, segmenter, arm, spec, emit)}

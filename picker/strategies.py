@@ -106,11 +106,19 @@ def target_picking(instances: Sequence[Instance], graph: OcclusionGraph, target_
     free = [v for v in obstacles if not set(graph.occluders(v)) & obstacles]
     head = seq[0]
     others = _by_score_then_quality([v for v in free if v != head], instances, quality)
-    # Should none of those be pickable, a fully visible obstacle with a little on it may go.
+    # Should none of those be pickable, a fully visible obstacle with a little on it may go;
+    # and, last, an obstacle with more on it: into the destination bin, what lies on it comes
+    # along (a double pick, but no wrong object in the box) or slides off. The graph has no
+    # cycles, so the target lies on none of its obstacles and never comes along.
     touched = [v for v in obstacles if v not in free
                and graph.occluded_ratio(v) <= graph.fully_visible_max_occluded]
-    fallback = (Decision(tuple(_by_score_then_quality(touched, instances, quality)),
-                         DESTINATION_BIN, "obstacle_touched", target) if touched else None)
+    buried = sorted((v for v in obstacles if v not in free and v not in touched),
+                    key=lambda v: (graph.occluded_ratio(v), -instances[v].score, v))
+    fallback = (Decision(tuple(buried), DESTINATION_BIN, "obstacle_buried", target)
+                if buried else None)
+    if touched:
+        fallback = Decision(tuple(_by_score_then_quality(touched, instances, quality)),
+                            DESTINATION_BIN, "obstacle_touched", target, fallback)
     return Decision(tuple([head] + others), DESTINATION_BIN, "obstacle", target, fallback)
 
 

@@ -19,6 +19,9 @@ import open3d as o3d
 CLUSTER_TOLERANCE_M = 0.02  # Euclidean clustering distance of the original
 CLUSTER_MIN_POINTS = 10  # smallest cluster of the original, in depth pixels
 MAX_TILT_DEG = 30.0  # steepest surface approached along its normal
+STEEP_MAX_TILT_DEG = 45.0  # the tool's largest tilt from vertical on surfaces too steep for the
+# cone of MAX_TILT_DEG, where such steep approaches are allowed (the target task)
+STEEP_MARGIN_DEG = 5.0  # such a surface is met this far inside the seal's limit
 SEAL_MAX_TILT_DEG = 20.0  # largest angle between the cup's axis and the surface that still seals
 CUP_RADIUS_M = 0.015  # radius of the suction cup's lip
 WALL_MARGIN_M = 0.005  # gap kept between the cup's lip and a bin wall
@@ -96,6 +99,8 @@ class SuctionParams:
     max_tilt_deg: float = MAX_TILT_DEG
     seal_max_tilt_deg: float = SEAL_MAX_TILT_DEG
     steep_approach: str = "cone"  # beyond max_tilt_deg: "cone" or "top_down"
+    # with "cone": the wider cone of surfaces too steep for max_tilt_deg's (none when no wider)
+    steep_max_tilt_deg: float = MAX_TILT_DEG
     cup_radius_m: float = CUP_RADIUS_M
     wall_margin_m: float = WALL_MARGIN_M
     point_spacing_m: float = POINT_SPACING_M
@@ -296,6 +301,14 @@ def _evaluate(depth, K, cam_pose, d, Kc, member, position, pixel, offset, bin_ge
 
     down = np.array([0.0, 0.0, -1.0])
     approach = approach_direction(normal, params.max_tilt_deg, params.steep_approach)
+    too_steep = _misalign_deg(approach, normal) > params.seal_max_tilt_deg
+    if (params.steep_approach == "cone" and too_steep
+            and params.steep_max_tilt_deg > params.max_tilt_deg):
+        # Too steep for the usual cone's edge to seal: a leaning book, a box on its side. The
+        # tool tilts further, as little as sealing needs (within a margin), up to its limit.
+        tilt = np.degrees(np.arccos(np.clip(normal[2], -1.0, 1.0)))
+        wider = tilt - (params.seal_max_tilt_deg - STEEP_MARGIN_DEG)
+        approach = approach_direction(normal, min(wider, params.steep_max_tilt_deg))
     if bin_geometry is not None and not _approach_clear(position, approach, bin_geometry, params):
         approach = down
     full_px = (pr + int(offset[0]), pc + int(offset[1]))
@@ -309,12 +322,17 @@ def _evaluate(depth, K, cam_pose, d, Kc, member, position, pixel, offset, bin_ge
     pixel_m = float(d[pr, pc]) / float(Kc[0, 0])
     expected = np.pi * params.cup_radius_m**2 * max(normal[2], 0.2) / pixel_m**2
     fill = float(min(1.0, len(local) / expected))
-    misalign = np.degrees(np.arccos(np.clip(-approach @ normal, -1.0, 1.0)))
-    seals = misalign <= params.seal_max_tilt_deg and not obstructed and lip_on
+    seals = (_misalign_deg(approach, normal) <= params.seal_max_tilt_deg and not obstructed
+             and lip_on)
     quality = float(seals * max(normal[2], 0.0) * np.exp(-rms / FLATNESS_SCALE_M) * fill)
     return SuctionPoint(position=np.asarray(position, float), normal=normal, approach=approach,
                         pixel=full_px, quality=quality, flatness_rms_m=rms, cup_fill=fill,
                         n_points=n_cluster_px, obstructed=obstructed, lip_on=lip_on)
+
+
+def _misalign_deg(approach: np.ndarray, normal: np.ndarray) -> float:
+    """Angle between the cup's axis coming in along `approach` and the surface's normal."""
+    return float(np.degrees(np.arccos(np.clip(-approach @ normal, -1.0, 1.0))))
 
 
 def _lip_on(depth: np.ndarray, K: np.ndarray, cam_pose: np.ndarray, member: np.ndarray,

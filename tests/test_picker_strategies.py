@@ -155,3 +155,24 @@ def test_a_fully_visible_obstacle_with_a_little_on_it_is_the_fallback():
     d = target_picking(inst, g, target_label=1)
     assert d.candidates == (2,) and d.reason == "obstacle"
     assert d.fallback.candidates == (1,) and d.fallback.destination == DESTINATION_BIN
+
+
+def test_obstacles_with_others_on_them_are_the_last_resort_least_buried_first():
+    # BURIED: C (index 3) and D (4) lie free on A (1) and B (2); A is 57% hidden, B 41%. When
+    # neither C nor D can be picked, B and then A go to the destination bin, with what lies on
+    # them; the target never goes there.
+    inst = paint((20, 20), BURIED)
+    g = OcclusionGraph(inst)
+    d = target_picking(inst, g, target_label=1)
+    assert d.reason == "obstacle" and set(d.candidates) == {3, 4}
+    last = d.fallback
+    assert last.reason == "obstacle_buried" and last.candidates == (2, 1)
+    assert last.destination == DESTINATION_BIN and last.fallback is None
+    assert g.occluded_ratio(2) < g.occluded_ratio(1)
+
+
+def test_random_picking_never_falls_back_to_an_object_with_something_on_it():
+    # the same frame without a target: only the free ones, nothing under them
+    inst = paint((20, 20), BURIED)
+    d = random_picking(inst, OcclusionGraph(inst))
+    assert set(d.candidates) == {3, 4} and d.fallback is None

@@ -85,6 +85,32 @@ def test_steep_plane_keeps_the_right_normal_and_the_nearest_allowed_approach():
     assert top.quality == 0.0
 
 
+@pytest.mark.parametrize("tilt_deg, tool_deg", [(55.0, 40.0), (62.0, 45.0), (70.0, 45.0)])
+def test_a_surface_too_steep_for_the_cone_is_met_on_a_wider_one(tilt_deg, tool_deg):
+    # Beyond 50° the 30° cone's edge meets the surface more than the lip's 20° off: the tool
+    # tilts to 15° short of the surface (5° inside the seal's limit), at most 45° from vertical;
+    # past 65° even that cannot seal.
+    p0 = np.array([0.5, 0.0, 0.06])
+    n = np.array([0.0, -np.sin(np.radians(tilt_deg)), np.cos(np.radians(tilt_deg))])
+    depth, hits = plane_depth(p0, n)
+    mask = (np.abs(hits[..., 0] - 0.5) < 0.04) & (np.abs(hits[..., 1]) < 0.02)
+    sp = find_suction_point(depth, K, POSE, mask, params=SuctionParams(steep_max_tilt_deg=45.0))
+    assert angle_deg(sp.normal, n) < 1.0
+    assert angle_deg(-sp.approach, [0, 0, 1]) == pytest.approx(tool_deg, abs=1.0)
+    assert sp.approach[1] > 0  # leaning towards the normal, in its vertical plane
+    assert abs(sp.approach[0]) < 1e-6
+    misalign = tilt_deg - tool_deg
+    if misalign <= 20.0:
+        assert sp.quality > 0.0
+        assert sp.quality == pytest.approx(np.cos(np.radians(tilt_deg)), rel=0.15)
+    else:
+        assert sp.quality == 0.0
+    # without a wider cone (the default), only the 30° one
+    narrow = find_suction_point(depth, K, POSE, mask)
+    assert angle_deg(-narrow.approach, [0, 0, 1]) == pytest.approx(30.0, abs=1.0)
+    assert narrow.quality == 0.0
+
+
 def test_approach_direction_by_hand():
     for tilt in (0.0, 10.0, 29.0):
         n = np.array([np.sin(np.radians(tilt)), 0.0, np.cos(np.radians(tilt))])
