@@ -109,8 +109,9 @@ def choose(decision: Decision, suction_of: Callable[[int], SuctionPoint | None],
                 choice.index, choice.suction, choice.plan = i, option, plan
                 choice.decision = decision
                 return choice
-    if decision.fallback is not None:
-        other = choose(decision.fallback, suction_of, arm, max_plans, variants)
+    fallback = decision.next()
+    if fallback is not None:
+        other = choose(fallback, suction_of, arm, max_plans, variants)
         other.tried += choice.tried
         other.considered += choice.considered
         other.motion_plan_s += choice.motion_plan_s
@@ -125,7 +126,8 @@ def _demote(decision: Decision, failures: Callable[[int], int]) -> Decision:
     that failed MAX_TRIES_PER_OBJECT times left out."""
     ranked = sorted((i for i in decision.candidates if failures(i) < MAX_TRIES_PER_OBJECT),
                     key=failures)
-    fallback = None if decision.fallback is None else _demote(decision.fallback, failures)
+    fallback = None if decision.fallback is None else (
+        lambda: _demote(decision.next(), failures))
     return replace(decision, candidates=tuple(ranked), fallback=fallback)
 
 

@@ -30,11 +30,17 @@ class Decision:
     destination: str  # DESTINATION_BIN or CARDBOARD_BOX
     reason: str  # why these candidates: see the strategies below
     target: int | None = None  # index of the target instance when it was detected
-    fallback: "Decision | None" = None  # what to do when no candidate here can be picked
+    # What to do when no candidate here can be picked; a callable builds it only then, since
+    # ranking its candidates may cost suction points.
+    fallback: "Decision | Callable[[], Decision] | None" = None
 
     @property
     def empty(self) -> bool:
         return not self.candidates
+
+    def next(self) -> "Decision | None":
+        """The fallback, built now when it was deferred."""
+        return self.fallback() if callable(self.fallback) else self.fallback
 
 
 def _no_quality(_: int) -> float:
@@ -50,18 +56,25 @@ def _by_score_then_quality(indices: Sequence[int], instances: Sequence[Instance]
 def random_picking(instances: Sequence[Instance], graph: OcclusionGraph,
                    quality: Quality | None = None) -> Decision:
     """Occlusion-aware clearing of the bin: only fully visible objects are candidates while
-    there are any; those nothing at all lies on come first, then those a little is on, each by
-    score, then suction quality. When no object is fully visible, all are candidates, the least
-    occluded first. An object with something on it is never a fallback for a fully visible one
-    that cannot be picked: lifting it would drag the other along (a double pick)."""
+    there are any; those nothing at all lies on come first, then (a fallback, ranked only if
+    needed) those a little is on, each by score, then suction quality. When no object is fully
+    visible, all are candidates, the least occluded first. An object with something on it is
+    never a fallback for a fully visible one that cannot be picked: lifting it would drag the
+    other along (a double pick)."""
     quality = quality or _no_quality
     free = graph.fully_visible()
     if free:
         clear = [i for i in free if not graph.occluders(i)]
         touched = [i for i in free if graph.occluders(i)]
-        ranked = (_by_score_then_quality(clear, instances, quality)
-                  + _by_score_then_quality(touched, instances, quality))
-        return Decision(tuple(ranked), DESTINATION_BIN, "fully_visible")
+
+        def touched_ones() -> Decision:
+            return Decision(tuple(_by_score_then_quality(touched, instances, quality)),
+                            DESTINATION_BIN, "fully_visible")
+
+        if not clear:
+            return touched_ones()
+        return Decision(tuple(_by_score_then_quality(clear, instances, quality)),
+                        DESTINATION_BIN, "fully_visible", fallback=touched_ones if touched else None)
     ranked = sorted(range(len(instances)),
                     key=lambda i: (graph.occluded_ratio(i), -instances[i].score, i))
     return Decision(tuple(ranked), DESTINATION_BIN, "least_occluded")
@@ -102,24 +115,35 @@ def target_picking(instances: Sequence[Instance], graph: OcclusionGraph, target_
         # the target itself is the only thing to try.
         return Decision((target,), CARDBOARD_BOX, "target_occluded_by_nothing_seen", target)
     seq = graph.removal_sequence(target)
-    # Every obstacle nothing else lies on may go first; the removal sequence's head leads.
+    # Every obstacle nothing else lies on may go first; the removal sequence's head leads, the
+    # others follow when it cannot be picked. Should none of those be pickable, a fully visible
+    # obstacle with a little on it may go; and, last, an obstacle with more on it: into the
+    # destination bin, what lies on it comes along (a double pick, but no wrong object in the
+    # box) or slides off. The graph has no cycles, so the target lies on none of its obstacles
+    # and never comes along. Each fallback is ranked only when it is needed.
     free = [v for v in obstacles if not set(graph.occluders(v)) & obstacles]
     head = seq[0]
-    others = _by_score_then_quality([v for v in free if v != head], instances, quality)
-    # Should none of those be pickable, a fully visible obstacle with a little on it may go;
-    # and, last, an obstacle with more on it: into the destination bin, what lies on it comes
-    # along (a double pick, but no wrong object in the box) or slides off. The graph has no
-    # cycles, so the target lies on none of its obstacles and never comes along.
+    others = [v for v in free if v != head]
     touched = [v for v in obstacles if v not in free
                and graph.occluded_ratio(v) <= graph.fully_visible_max_occluded]
     buried = sorted((v for v in obstacles if v not in free and v not in touched),
                     key=lambda v: (graph.occluded_ratio(v), -instances[v].score, v))
-    fallback = (Decision(tuple(buried), DESTINATION_BIN, "obstacle_buried", target)
-                if buried else None)
-    if touched:
-        fallback = Decision(tuple(_by_score_then_quality(touched, instances, quality)),
-                            DESTINATION_BIN, "obstacle_touched", target, fallback)
-    return Decision(tuple([head] + others), DESTINATION_BIN, "obstacle", target, fallback)
+
+    def buried_ones() -> Decision:
+        return Decision(tuple(buried), DESTINATION_BIN, "obstacle_buried", target)
+
+    def touched_ones() -> Decision:
+        return Decision(tuple(_by_score_then_quality(touched, instances, quality)),
+                        DESTINATION_BIN, "obstacle_touched", target,
+                        buried_ones if buried else None)
+
+    def other_free_ones() -> Decision:
+        return Decision(tuple(_by_score_then_quality(others, instances, quality)),
+                        DESTINATION_BIN, "obstacle", target, after_others)
+
+    after_others = touched_ones if touched else (buried_ones if buried else None)
+    return Decision((head,), DESTINATION_BIN, "obstacle", target,
+                    other_free_ones if others else after_others)
 
 
 def naive_target_picking(instances: Sequence[Instance], target_label: int) -> Decision:

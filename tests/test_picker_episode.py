@@ -5,7 +5,7 @@ import pybullet as pb
 import pytest
 
 from perception.oracle import OracleSegmenter
-from picker.episode import PickResult, TaskSpec, choose, run_task
+from picker.episode import PickResult, TaskSpec, _demote, choose, run_task
 from picker.strategies import Decision
 from picker.suction_point import SuctionPoint, approach_variants
 from scenes.catalog import resolve
@@ -168,6 +168,25 @@ def test_choose_skips_what_cannot_seal_tries_less_tilted_approaches_then_the_fal
     # Nothing worth a plan anywhere: considered stays 0, the loop gives up.
     c = choose(Decision((0,), "destination_bin", "x"), points.get, arm)
     assert c.considered == 0 and c.plan is None
+
+
+def test_a_deferred_fallback_is_built_only_when_nothing_before_it_can_be_planned():
+    points = {0: _sp(0.0), 1: _sp(0.0)}
+    built = []
+
+    def later():
+        built.append(True)
+        return Decision((1,), "destination_bin", "later")
+
+    d = Decision((0,), "destination_bin", "first", fallback=later)
+    c = choose(d, points.get, ScriptedArm(lambda sp, dest: True))
+    assert c.index == 0 and not built
+    c = choose(d, points.get, ScriptedArm(lambda sp, dest: sp is points[1]))
+    assert c.index == 1 and c.decision.reason == "later" and len(built) == 1
+    # demoted, it stays deferred, and is demoted in turn once built
+    demoted = _demote(d, lambda i: 2 if i == 1 else 0)
+    assert demoted.candidates == (0,) and len(built) == 1
+    assert demoted.next().candidates == () and len(built) == 2
 
 
 def test_an_object_that_failed_twice_is_left_alone(world):

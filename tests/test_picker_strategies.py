@@ -37,7 +37,10 @@ def test_fully_visible_objects_nothing_lies_on_come_first():
     g = OcclusionGraph(inst)
     assert g.fully_visible() == [0, 1, 2] and g.occluders(0) == [1]
     q = {0: 0.9, 1: 0.5, 2: 0.3}
-    assert random_picking(inst, g, q.get).candidates == (1, 2, 0)
+    asked = []
+    d = random_picking(inst, g, lambda i: asked.append(i) or q[i])
+    assert d.candidates == (1, 2) and 0 not in asked  # A's rank is not needed yet
+    assert d.next().candidates == (0,) and d.next().destination == DESTINATION_BIN
 
 
 def test_score_then_suction_quality_break_ties():
@@ -154,7 +157,7 @@ def test_a_fully_visible_obstacle_with_a_little_on_it_is_the_fallback():
     assert g.occluded_ratio(1) <= 0.1
     d = target_picking(inst, g, target_label=1)
     assert d.candidates == (2,) and d.reason == "obstacle"
-    assert d.fallback.candidates == (1,) and d.fallback.destination == DESTINATION_BIN
+    assert d.next().candidates == (1,) and d.next().destination == DESTINATION_BIN
 
 
 def test_obstacles_with_others_on_them_are_the_last_resort_least_buried_first():
@@ -164,10 +167,13 @@ def test_obstacles_with_others_on_them_are_the_last_resort_least_buried_first():
     inst = paint((20, 20), BURIED)
     g = OcclusionGraph(inst)
     d = target_picking(inst, g, target_label=1)
-    assert d.reason == "obstacle" and set(d.candidates) == {3, 4}
-    last = d.fallback
+    # the removal sequence's head, then the other free one, then the buried ones
+    assert d.reason == "obstacle" and len(d.candidates) == 1
+    then = d.next()
+    assert then.reason == "obstacle" and set(d.candidates + then.candidates) == {3, 4}
+    last = then.next()
     assert last.reason == "obstacle_buried" and last.candidates == (2, 1)
-    assert last.destination == DESTINATION_BIN and last.fallback is None
+    assert last.destination == DESTINATION_BIN and last.next() is None
     assert g.occluded_ratio(2) < g.occluded_ratio(1)
 
 
@@ -175,4 +181,4 @@ def test_random_picking_never_falls_back_to_an_object_with_something_on_it():
     # the same frame without a target: only the free ones, nothing under them
     inst = paint((20, 20), BURIED)
     d = random_picking(inst, OcclusionGraph(inst))
-    assert set(d.candidates) == {3, 4} and d.fallback is None
+    assert set(d.candidates) == {3, 4} and d.next() is None
