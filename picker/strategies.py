@@ -7,6 +7,7 @@ it costs a suction-point search, so the strategies ask it only of the objects wh
 """
 from __future__ import annotations
 
+from collections import Counter
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Callable, Sequence
 
@@ -49,8 +50,15 @@ def _no_quality(_: int) -> float:
 
 def _by_score_then_quality(indices: Sequence[int], instances: Sequence[Instance],
                            quality: Quality) -> list[int]:
-    """Highest score first; equal scores by suction quality, then by index."""
-    return sorted(indices, key=lambda i: (-instances[i].score, -quality(i), i))
+    """Highest score first; equal scores by suction quality, then by index. Quality is asked
+    only of candidates that share their score with another (it costs a suction point)."""
+    shared = Counter(instances[i].score for i in indices)
+
+    def key(i: int) -> tuple[float, float, int]:
+        score = instances[i].score
+        return -score, (-quality(i) if shared[score] > 1 else 0.0), i
+
+    return sorted(indices, key=key)
 
 
 def random_picking(instances: Sequence[Instance], graph: OcclusionGraph,

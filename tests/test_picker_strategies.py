@@ -54,6 +54,15 @@ def test_score_then_suction_quality_break_ties():
     asked = []
     random_picking(inst, g, lambda i: asked.append(i) or 0.0)
     assert sorted(asked) == [0, 1, 2]
+    # quality breaks ties only: asked of the two that share a score, not of the third
+    asked.clear()
+    random_picking(scored, OcclusionGraph(scored), lambda i: asked.append(i) or q[i])
+    assert sorted(asked) == [0, 2]
+    apart = [Instance(i.label, i.name, s, i.bbox, i.visible, i.occluded)
+             for i, s in zip(inst, (0.9, 0.8, 0.7))]
+    asked.clear()
+    assert random_picking(apart, OcclusionGraph(apart), asked.append).candidates == (0, 1, 2)
+    assert asked == []
 
 
 def test_nothing_fully_visible_gives_the_least_occluded_first():
