@@ -191,7 +191,7 @@ class Line:
                                 f"within {tolerance * 1e3:.2f} mm and {angle_tolerance} rad")
         # the path the arm will follow, checked against the cell where it must be clear
         every = max(int(round(collision_spacing / (self.length / (per_sample * n)))), 1)
-        on = np.arange(0, len(dense), every)
+        on = np.union1d(np.arange(0, len(dense), every), [len(dense) - 1])
         if collision_free_length is not None:
             on = on[s_dense[on] <= collision_free_length + 1e-9]
         hit = robot.first_collision(q_dense[on]) if on.size else None

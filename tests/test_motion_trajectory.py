@@ -1,11 +1,14 @@
 """Trajectories: ruckig joint segments and timed Cartesian lines stay within the Panda's limits,
 reach their goals, and have the durations that theory gives."""
 import numpy as np
+import pybullet as pb
 import pytest
 
+from motion.collision import obstacles_from_pybullet
 from motion.robot import Robot
 from motion.trajectory import (CartesianLimits, JointLimits, JointSegment, Line, LineSegment,
                                PlanningError)
+from scenes.cell import Cell, CellLayout
 
 DT = 1e-3  # s, sampling step of the checks
 
@@ -145,3 +148,23 @@ def test_line_duration_is_time_optimal_in_s(robot):
     # long enough to reach every limit of s: the optimum is L/v + v/a + a/j
     assert line.length > v * v / a + v * a / j
     assert seg.duration == pytest.approx(line.length / v + v / a + a / j, rel=1e-6)
+
+
+def test_line_into_the_bin_floor_collides_unless_only_its_start_must_be_clear():
+    client = pb.connect(pb.DIRECT)
+    try:
+        cell = Cell.build(client, CellLayout())
+        cell_robot = Robot(CellLayout().arm_base_pose, obstacles_from_pybullet(client,
+                                                                               cell.static_ids))
+    finally:
+        pb.disconnect(client)
+    # the source bin's floor is 1 cm thick: the cup face 1 cm into it at the end of the line
+    q0 = cell_robot.ik(top_down(0.5, 0.0, 0.30), free_yaw=True)
+    with pytest.raises(PlanningError, match="hit the cell"):
+        Line(cell_robot, q0, np.array([0.5, 0.0, 0.0]))
+    line = Line(cell_robot, q0, np.array([0.5, 0.0, 0.0]), collision_free_length=0.27)
+    assert line.length == pytest.approx(0.30, abs=1e-6)
+    # every 5 mm of the fitted path up to there is clear, the end is not
+    for s in np.arange(0.0, 0.27, 0.005):
+        assert not cell_robot.in_collision(line.q(s))
+    assert cell_robot.in_collision(line.q(line.length))
