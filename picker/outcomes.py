@@ -59,13 +59,14 @@ def classify(f: AttemptFacts) -> Verdict:
         return Verdict(Outcome.UNREACHABLE, "no candidate had a suction point and an IK solution")
     left = tuple(sorted(i for i, c in f.before.items()
                         if c == SOURCE_BIN and f.after.get(i) != SOURCE_BIN))
-    if len(left) > 1:
-        return Verdict(Outcome.DOUBLE_PICK, f"{len(left)} objects left the source bin", left)
     if f.target is not None:
+        # the target task's worst failure, whatever else came along
         boxed = [i for i, c in f.after.items()
                  if c == "cardboard_box" and f.before.get(i) != "cardboard_box" and i != f.target]
         if boxed:
             return Verdict(Outcome.WRONG_OBJECT, f"non-target {boxed[0]} in the cardboard box", left)
+    if len(left) > 1:
+        return Verdict(Outcome.DOUBLE_PICK, f"{len(left)} objects left the source bin", left)
     if f.sealed is None:
         return Verdict(Outcome.GRASP_FAILED, "no seal", left)
     if f.sealed != f.intended:

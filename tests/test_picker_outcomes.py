@@ -109,6 +109,11 @@ def test_wrong_object_and_target_success(staged):
     v = verdict(staged, before, destination="cardboard_box", intended=0, sealed=0,
                 held_after_lift=True, target=0)
     assert v.outcome is Outcome.SUCCESS
+    # the target with a non-target on it, both into the box: a wrong object, not a double pick
+    move(staged, 1, np.asarray(IN_BOX) + (0.0, 0.0, 0.05))
+    v = verdict(staged, before, destination="cardboard_box", intended=0, sealed=0,
+                held_after_lift=True, target=0)
+    assert v.outcome is Outcome.WRONG_OBJECT and v.left_source == (0, 1)
 
 
 def test_unreachable_needs_no_motion(staged):
