@@ -1,12 +1,13 @@
 """python -m perception.ship --run RUN --test DIR [--checkpoint best.pt]
 
 Makes a training run's model the one the package ships: writes perception/weights/
-occlusion_segmentation.pt (the weights, model config, class names and training record, without
-the optimizer state) and test_metrics.json (its figures on the held-out test set, beside the
+occlusion_segmentation.pt (the weights in half precision, model config, class names and training
+record, without the optimizer state) and test_metrics.json (its figures on the held-out test set, beside the
 ground truth's ceiling there), both atomically."""
 from __future__ import annotations
 
 import argparse
+import copy
 import hashlib
 import json
 import os
@@ -42,15 +43,19 @@ def ship(run: Path, test: Path, checkpoint: str = "best.pt", dest: Path = SHIPPE
         raise ValueError(f"{test}/class_names.txt differs from the checkpoint's class names")
     config_path = run / "config.json"
     run_config = json.loads(config_path.read_text()) if config_path.exists() else {}
-    save_checkpoint(dest, model, class_names, iter=blob.get("iter"), seed=blob.get("seed"),
-                    train_config=blob.get("train_config"), source=str(src))
+    # Half precision: half the size in the package and in the repository's history; the
+    # weights are cast back to float32 as they load, and the figures below are the half copy's.
+    save_checkpoint(dest, copy.deepcopy(model).half(), class_names, iter=blob.get("iter"),
+                    seed=blob.get("seed"), train_config=blob.get("train_config"),
+                    source=str(src), stored_dtype="float16")
     size_mb = dest.stat().st_size / 2**20
     if size_mb > MAX_SHIPPED_MB:
         dest.unlink()
         raise ValueError(f"{src}: {size_mb:.1f} MB is over the {MAX_SHIPPED_MB:.0f} MB a package "
                          f"may carry")
+    shipped, _, _ = load_model(dest)
     t0 = time.time()
-    result = evaluate_model(model, OcclusionDataset(test), progress=progress)
+    result = evaluate_model(shipped, OcclusionDataset(test), progress=progress)
     record = {"checkpoint": dest.name, "sha256": sha256_of(dest), "size_mb": round(size_mb, 2),
               "source": str(src), "iter": blob.get("iter"),
               "train_config": blob.get("train_config"),

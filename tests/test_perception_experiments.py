@@ -93,8 +93,9 @@ def test_shipping_drops_the_optimizer_and_records_the_test_figures(toy, tmp_path
     assert "optimizer" not in blob and blob["iter"] == 2
     model, names, _ = load_model(dest)
     original, _, _ = load_model(run / "best.pt")
+    assert blob["model"]["backbone.conv1.weight"].dtype == torch.float16
     for (k, a), (_, b) in zip(model.state_dict().items(), original.state_dict().items()):
-        assert torch.equal(a, b), k
+        assert a.dtype == torch.float32 and torch.equal(a, b.half().float()), k
     saved = json.loads(metrics.read_text())
     assert saved == json.loads(json.dumps(saved)) and saved["sha256"] == record["sha256"]
     assert saved["n_frames"] == 4 and 0.0 < saved["ceiling"]["mpq"] < 1.0
