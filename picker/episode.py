@@ -91,8 +91,10 @@ def choose(decision: Decision, suction_of: Callable[[int], SuctionPoint | None],
     the cup's way, the lip over an edge) is never tried. `considered` of the result is 0 when no
     candidate was worth a plan: the loop then gives up rather than make an attempt it expects to
     fail. When nothing here can be planned, the decision's fallback is tried."""
-    choice = _Choice(index=decision.candidates[0] if decision.candidates else None)
-    for i in decision.candidates:
+    choice = _Choice()
+    for i in decision.ranked():
+        if choice.index is None:
+            choice.index = i  # named in the record when nothing can be planned
         sp = suction_of(i)
         if sp is None or sp.quality <= 0.0:
             continue
@@ -122,13 +124,22 @@ def choose(decision: Decision, suction_of: Callable[[int], SuctionPoint | None],
 
 
 def _demote(decision: Decision, failures: Callable[[int], int]) -> Decision:
-    """The decision (and its fallbacks) with candidates that failed before put last, and those
-    that failed MAX_TRIES_PER_OBJECT times left out."""
-    ranked = sorted((i for i in decision.candidates if failures(i) < MAX_TRIES_PER_OBJECT),
-                    key=failures)
+    """The decision (and its fallbacks) with candidates that failed before put after all its
+    other candidates (the further ones included), fewest failures first, and those that failed
+    MAX_TRIES_PER_OBJECT times left out; what was deferred stays deferred."""
+    def failed(indices) -> list[int]:
+        return [i for i in indices if 0 < failures(i) < MAX_TRIES_PER_OBJECT]
+
+    def rest() -> tuple[int, ...]:
+        further = decision.more() if decision.more is not None else ()
+        return tuple([i for i in further if failures(i) == 0]
+                     + sorted(failed((*decision.candidates, *further)), key=failures))
+
+    fresh = tuple(i for i in decision.candidates if failures(i) == 0)
+    deferred = decision.more is not None or failed(decision.candidates)
     fallback = None if decision.fallback is None else (
         lambda: _demote(decision.next(), failures))
-    return replace(decision, candidates=tuple(ranked), fallback=fallback)
+    return replace(decision, candidates=fresh, more=rest if deferred else None, fallback=fallback)
 
 
 def _vec(v) -> list[float] | None:

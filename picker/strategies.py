@@ -8,8 +8,8 @@ it costs a suction-point search, so the strategies ask it only of the objects wh
 from __future__ import annotations
 
 from collections import Counter
-from dataclasses import dataclass
-from typing import TYPE_CHECKING, Callable, Sequence
+from dataclasses import dataclass, replace
+from typing import TYPE_CHECKING, Callable, Iterator, Sequence
 
 import numpy as np
 
@@ -31,13 +31,21 @@ class Decision:
     destination: str  # DESTINATION_BIN or CARDBOARD_BOX
     reason: str  # why these candidates: see the strategies below
     target: int | None = None  # index of the target instance when it was detected
-    # What to do when no candidate here can be picked; a callable builds it only then, since
-    # ranking its candidates may cost suction points.
+    # Further candidates after `candidates`, for the same destination, and what to do when no
+    # candidate can be picked; callables give them only when they are reached, since ranking
+    # them may cost suction points.
+    more: Callable[[], tuple[int, ...]] | None = None
     fallback: "Decision | Callable[[], Decision] | None" = None
 
     @property
     def empty(self) -> bool:
-        return not self.candidates
+        return not self.candidates and self.more is None
+
+    def ranked(self) -> Iterator[int]:
+        """All candidates, best first (the further ones ranked when reached)."""
+        yield from self.candidates
+        if self.more is not None:
+            yield from self.more()
 
     def next(self) -> "Decision | None":
         """The fallback, built now when it was deferred."""
@@ -64,25 +72,24 @@ def _by_score_then_quality(indices: Sequence[int], instances: Sequence[Instance]
 def random_picking(instances: Sequence[Instance], graph: OcclusionGraph,
                    quality: Quality | None = None) -> Decision:
     """Occlusion-aware clearing of the bin: only fully visible objects are candidates while
-    there are any; those nothing at all lies on come first, then (a fallback, ranked only if
-    needed) those a little is on, each by score, then suction quality. When no object is fully
-    visible, all are candidates, the least occluded first. An object with something on it is
-    never a fallback for a fully visible one that cannot be picked: lifting it would drag the
-    other along (a double pick)."""
+    there are any; those nothing at all lies on come first, then those a little is on (ranked
+    only when reached), each by score, then suction quality. When no object is fully visible,
+    all are candidates, the least occluded first. An object with something on it is never a
+    fallback for a fully visible one that cannot be picked: lifting it would drag the other
+    along (a double pick)."""
     quality = quality or _no_quality
     free = graph.fully_visible()
     if free:
         clear = [i for i in free if not graph.occluders(i)]
         touched = [i for i in free if graph.occluders(i)]
 
-        def touched_ones() -> Decision:
-            return Decision(tuple(_by_score_then_quality(touched, instances, quality)),
-                            DESTINATION_BIN, "fully_visible")
+        def touched_ones() -> tuple[int, ...]:
+            return tuple(_by_score_then_quality(touched, instances, quality))
 
         if not clear:
-            return touched_ones()
+            return Decision(touched_ones(), DESTINATION_BIN, "fully_visible")
         return Decision(tuple(_by_score_then_quality(clear, instances, quality)),
-                        DESTINATION_BIN, "fully_visible", fallback=touched_ones if touched else None)
+                        DESTINATION_BIN, "fully_visible", more=touched_ones if touched else None)
     ranked = sorted(range(len(instances)),
                     key=lambda i: (graph.occluded_ratio(i), -instances[i].score, i))
     return Decision(tuple(ranked), DESTINATION_BIN, "least_occluded")
@@ -105,8 +112,7 @@ def target_picking(instances: Sequence[Instance], graph: OcclusionGraph, target_
     quality = quality or _no_quality
     found = [i for i, inst in enumerate(instances) if inst.label == target_label]
     if not found:
-        d = random_picking(instances, graph, quality)
-        return Decision(d.candidates, DESTINATION_BIN, "target_not_detected")
+        return replace(random_picking(instances, graph, quality), reason="target_not_detected")
     target = max(found, key=lambda i: (instances[i].score, -i))
     obstacles = set(graph.obstacles(target))
     pick_target = Decision((target,), CARDBOARD_BOX, "target", target)
@@ -143,15 +149,14 @@ def target_picking(instances: Sequence[Instance], graph: OcclusionGraph, target_
     def touched_ones() -> Decision:
         return Decision(tuple(_by_score_then_quality(touched, instances, quality)),
                         DESTINATION_BIN, "obstacle_touched", target,
-                        buried_ones if buried else None)
+                        fallback=buried_ones if buried else None)
 
-    def other_free_ones() -> Decision:
-        return Decision(tuple(_by_score_then_quality(others, instances, quality)),
-                        DESTINATION_BIN, "obstacle", target, after_others)
+    def other_free_ones() -> tuple[int, ...]:
+        return tuple(_by_score_then_quality(others, instances, quality))
 
-    after_others = touched_ones if touched else (buried_ones if buried else None)
     return Decision((head,), DESTINATION_BIN, "obstacle", target,
-                    other_free_ones if others else after_others)
+                    more=other_free_ones if others else None,
+                    fallback=touched_ones if touched else (buried_ones if buried else None))
 
 
 def naive_target_picking(instances: Sequence[Instance], target_label: int) -> Decision:

@@ -189,6 +189,23 @@ def test_a_deferred_fallback_is_built_only_when_nothing_before_it_can_be_planned
     assert demoted.next().candidates == () and len(built) == 2
 
 
+def test_an_object_that_failed_goes_after_the_further_candidates_which_stay_deferred():
+    asked = []
+
+    def further():
+        asked.append(True)
+        return (3, 4)
+
+    d = Decision((1, 2), "destination_bin", "fully_visible", more=further)
+    demoted = _demote(d, lambda i: {1: 1, 4: 2}.get(i, 0))
+    assert demoted.candidates == (2,) and not asked
+    # 1 failed once: after 3; 4 failed twice: left out
+    assert list(demoted.ranked()) == [2, 3, 1] and len(asked) == 1
+    points = {i: _sp(0.0) for i in range(5)}
+    c = choose(demoted, points.get, ScriptedArm(lambda sp, dest: sp is points[3]))
+    assert c.index == 3 and c.tried == 2
+
+
 def test_an_object_that_failed_twice_is_left_alone(world):
     arm = TeleportArm(world)
     arm.execute = lambda plan: PickResult(None, False, 2.0, "no seal")

@@ -40,7 +40,7 @@ def test_fully_visible_objects_nothing_lies_on_come_first():
     asked = []
     d = random_picking(inst, g, lambda i: asked.append(i) or q[i])
     assert d.candidates == (1, 2) and 0 not in asked  # A's rank is not needed yet
-    assert d.next().candidates == (0,) and d.next().destination == DESTINATION_BIN
+    assert list(d.ranked()) == [1, 2, 0] and d.next() is None
 
 
 def test_score_then_suction_quality_break_ties():
@@ -178,9 +178,8 @@ def test_obstacles_with_others_on_them_are_the_last_resort_least_buried_first():
     d = target_picking(inst, g, target_label=1)
     # the removal sequence's head, then the other free one, then the buried ones
     assert d.reason == "obstacle" and len(d.candidates) == 1
-    then = d.next()
-    assert then.reason == "obstacle" and set(d.candidates + then.candidates) == {3, 4}
-    last = then.next()
+    assert sorted(d.ranked()) == [3, 4]
+    last = d.next()
     assert last.reason == "obstacle_buried" and last.candidates == (2, 1)
     assert last.destination == DESTINATION_BIN and last.next() is None
     assert g.occluded_ratio(2) < g.occluded_ratio(1)
@@ -190,4 +189,4 @@ def test_random_picking_never_falls_back_to_an_object_with_something_on_it():
     # the same frame without a target: only the free ones, nothing under them
     inst = paint((20, 20), BURIED)
     d = random_picking(inst, OcclusionGraph(inst))
-    assert set(d.candidates) == {3, 4} and d.next() is None
+    assert set(d.ranked()) == {3, 4} and d.next() is None
