@@ -29,6 +29,9 @@ BRANCH_JUMP_RAD_PER_M = 40.0  # a joint turning faster than this along the line 
 # 5 mm) has jumped to another IK branch
 
 
+S_LIMIT_STEPS_BEYOND = 3  # speeds tried below the first that leaves acceleration along a line
+
+
 class PlanningError(RuntimeError):
     """A segment could not be planned (unreachable, colliding or a ruckig failure)."""
 
@@ -232,18 +235,28 @@ class Line:
         return self.p0 + self.direction * s
 
     def s_limits(self, joint: JointLimits, cart: CartesianLimits) -> tuple[float, float, float]:
-        """(ṡ, s̈, s⃛) maxima that keep every joint within `joint` and the tip within `cart`."""
+        """(ṡ, s̈, s⃛) maxima that keep every joint within `joint` and the tip within `cart`.
+
+        A higher speed leaves less of the joints' acceleration for s̈ (the q''(s) ṡ² term):
+        the speed is lowered by steps of 0.7 until some acceleration and jerk are left, and a
+        few steps further, and of these the limits that would cross the line soonest (about
+        L/ṡ + ṡ/s̈ + s̈/s⃛) are taken; the first ones may leave almost no acceleration."""
         D1 = np.maximum(self.bound1, 1e-9)
         D2, D3 = self.bound2, self.bound3
         v = min(cart.velocity, float(np.min(joint.velocity / D1)))
+        feasible: list[tuple[float, float, float]] = []
         for _ in range(30):
             a = min(cart.acceleration, float(np.min((joint.acceleration - D2 * v * v) / D1)))
             if a > 0:
                 j = min(cart.jerk, float(np.min((joint.jerk - D3 * v ** 3 - 3 * D2 * v * a) / D1)))
                 if j > 0:
-                    return v, a, j
+                    feasible.append((v, a, j))
+                    if len(feasible) > S_LIMIT_STEPS_BEYOND:
+                        break
             v *= 0.7
-        raise PlanningError("line: the joint limits leave no speed along the line")
+        if not feasible:
+            raise PlanningError("line: the joint limits leave no speed along the line")
+        return min(feasible, key=lambda f: self.length / f[0] + f[0] / f[1] + f[1] / f[2])
 
 
 def pass_speed(limits: tuple[float, float, float], distance: float) -> float:
