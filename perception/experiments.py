@@ -148,7 +148,36 @@ def report(out: Path, test: Path) -> str:
     if records:
         lines.append(f"\n{records[0]['iters']} iterations each; test set {test} "
                      f"({records[0]['n_frames']} frames); figures in %, mean over piles.")
+    lines += paired_differences(records)
     return "\n".join(lines)
+
+
+BASELINE_GROUP = "instance-only"
+
+
+def paired_differences(records: list[dict]) -> list[str]:
+    """Each configuration's mPQ minus the instance-only baseline's, pile by pile, for the seeds
+    both have: mean, its standard error over piles, and the share of piles where it is higher.
+    Pairing by pile removes the piles' own spread, which is much larger than the difference."""
+    base = {r["experiment"]["seed"]: r["pile_mpq"] for r in records
+            if r["experiment"]["group"] == BASELINE_GROUP}
+    lines = []
+    for r in records:
+        seed, group = r["experiment"]["seed"], r["experiment"]["group"]
+        if group == BASELINE_GROUP or seed not in base:
+            continue
+        d = np.array([r["pile_mpq"][p] - base[seed][p] for p in r["pile_mpq"]
+                      if r["pile_mpq"][p] is not None and base[seed].get(p) is not None])
+        if len(d) < 2:
+            continue
+        se = d.std(ddof=1) / np.sqrt(len(d))
+        lines.append(f"| {group} | {seed} | {100 * d.mean():+.2f} ± {100 * se:.2f} | "
+                     f"{100 * (d > 0).mean():.0f}% of {len(d)} |")
+    if lines:
+        lines = ["", f"mPQ minus {BASELINE_GROUP}, paired by pile (same seed): mean ± standard "
+                 "error, and the piles where it is higher", "",
+                 "| configuration | seed | difference | piles higher |", "|---|---|---|---|"] + lines
+    return lines
 
 
 def main(argv=None) -> int:

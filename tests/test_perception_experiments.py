@@ -118,3 +118,15 @@ def test_a_run_can_start_from_another_runs_weights(toy, tmp_path, one_thread):
         train(TrainConfig(data=str(toy / "train"), out=str(tmp_path / "third"), iters=1,
                           val_fraction=0.0, init=str(first / "best.pt"), model=other),
               progress=False)
+
+
+def test_paired_differences_by_hand():
+    def rec(group, seed, piles):
+        return {"experiment": {"group": group, "seed": seed}, "pile_mpq": piles}
+    base = rec("instance-only", 0, {"a": 0.10, "b": 0.20, "c": 0.30})
+    joint = rec("joint", 0, {"a": 0.12, "b": 0.18, "c": 0.34})  # +2, -2, +4 points
+    other_seed = rec("joint", 1, {"a": 0.5, "b": 0.5, "c": 0.5})  # no baseline of seed 1
+    lines = experiments.paired_differences([base, joint, other_seed])
+    rows = [line for line in lines if line.startswith("| joint")]
+    # mean +4/3; sample sd of (2, -2, 4) is sqrt(28/3), over sqrt(3): 1.76
+    assert rows == ["| joint | 0 | +1.33 ± 1.76 | 67% of 3 |"]
