@@ -1,0 +1,80 @@
+"""The model shipped in the package, on piles it has never seen: fresh piles are simulated here,
+from a seed far from those of the training and test sets, and scored with the paper's mPQ. A
+broken checkpoint, or a broken link anywhere from the simulator's frames to the model's masks,
+fails this test. The floor sits well under the figure measured on the 60-pile test set
+(perception/weights/test_metrics.json, mPQ 24.2), since three piles vary more, and well above
+what an untrained or broken model scores (0)."""
+import json
+
+import numpy as np
+import pytest
+import torch
+
+from perception.checkpoint import load_model, read_checkpoint
+from perception.data import OcclusionDataset
+from perception.evaluate import evaluate_model
+from perception.segmenter import LearnedSegmenter
+from perception.shipped import SHIPPED_CHECKPOINT, SHIPPED_METRICS
+from perception.ship import MAX_SHIPPED_MB, sha256_of
+from scenes import generate
+
+FRESH_SEED = 7_000_001  # training piles come from seed 0, test piles from seed 1
+FRESH_PILES = 3
+FRESH_MPQ_FLOOR = 0.12
+
+
+@pytest.fixture(scope="module")
+def fresh_piles(tmp_path_factory):
+    out = tmp_path_factory.mktemp("fresh")
+    assert generate.main(["--out", str(out), "--piles", str(FRESH_PILES), "--seed",
+                          str(FRESH_SEED), "--workers", "1"]) == 0
+    return out
+
+
+def test_the_shipped_checkpoint_is_small_and_records_how_it_was_made():
+    assert SHIPPED_CHECKPOINT.stat().st_size <= MAX_SHIPPED_MB * 2**20
+    blob = read_checkpoint(SHIPPED_CHECKPOINT)
+    assert "optimizer" not in blob
+    assert blob["train_config"]["data"] and 0 < blob["iter"] <= blob["train_config"]["iters"]
+    metrics = json.loads(SHIPPED_METRICS.read_text())
+    assert metrics["n_piles"] >= 40  # the issue's size of a stable test set
+    assert metrics["sha256"] == sha256_of(SHIPPED_CHECKPOINT)  # the figures are of this file
+    assert 0.0 < metrics["test"]["mpq"] < metrics["ceiling"]["mpq"] < 1.0
+
+
+def test_the_shipped_model_segments_fresh_piles(fresh_piles):
+    n = torch.get_num_threads()
+    torch.set_num_threads(2)
+    try:
+        model, _, _ = load_model(SHIPPED_CHECKPOINT)
+        result = evaluate_model(model, OcclusionDataset(fresh_piles))
+    finally:
+        torch.set_num_threads(n)
+    assert result["n_frames"] >= 3 * FRESH_PILES
+    assert result["mean"]["mpq"] >= FRESH_MPQ_FLOOR, result["mean"]
+
+
+def test_the_learned_segmenter_defaults_to_the_shipped_model(fresh_piles):
+    # At the robot's score threshold (0.5) this model finds about one object per frame, nearly
+    # always one that is there (measured on three test piles: 24 of 33 frames, 28 of 28 right).
+    segmenter = LearnedSegmenter()
+    assert segmenter.checkpoint == SHIPPED_CHECKPOINT
+    dataset = OcclusionDataset(fresh_piles)
+    frames_with_any, found, right = 0, 0, 0
+    for i in range(len(dataset)):
+        img, target, _ = dataset[i]
+        instances = segmenter.segment(Observation(img))
+        truth = set(target["labels"].tolist())
+        frames_with_any += bool(instances)
+        found += len(instances)
+        right += sum(inst.label in truth for inst in instances)
+        for inst in instances:
+            assert inst.visible.shape == img.shape[:2] and not (inst.visible & inst.occluded).any()
+            assert np.count_nonzero(inst.visible) > 0
+    assert frames_with_any >= 0.5 * len(dataset)
+    assert right >= 0.9 * found
+
+
+class Observation:  # the learned segmenter reads the image only
+    def __init__(self, rgb):
+        self.rgb = rgb
