@@ -9,6 +9,10 @@ import numpy as np
 from perception.data import OCCLUDED, VISIBLE, boxes_of
 
 
+# A model small enough to learn the toy frames in seconds on one core (192 x 256 input).
+TOY_MODEL_CONFIG = {"width": 8, "min_size": 192, "max_size": 256, "anchor_scales": (4.0, 8.0),
+                    "rpn_batch": 64, "roi_batch": 64, "rpn_pre_nms_train": 500}
+
 def class_texture(label: int, shape: tuple[int, int]) -> np.ndarray:
     """A class-specific colour with stripes of a class-specific period and direction."""
     rng = np.random.default_rng(1000 + label)

@@ -11,11 +11,9 @@ from perception import experiments
 from perception.checkpoint import load_model, read_checkpoint
 from perception.data import OcclusionDataset
 from perception.ship import ship
-from perception.synthetic import write_toy_dataset
+from perception.synthetic import TOY_MODEL_CONFIG, write_toy_dataset
 from perception.train import TrainConfig, train
 
-TOY_MODEL = {"width": 8, "min_size": 192, "max_size": 256, "anchor_scales": (4.0, 8.0),
-             "rpn_batch": 64, "roi_batch": 64, "rpn_pre_nms_train": 500}
 
 
 @pytest.fixture(scope="module")
@@ -25,14 +23,6 @@ def toy(tmp_path_factory):
     write_toy_dataset(root / "train", n_piles=1, frames_per_pile=2, n_fg=5, seed=0, rim=0)
     write_toy_dataset(root / "test", n_piles=2, frames_per_pile=2, n_fg=5, seed=1, rim=0)
     return root
-
-
-@pytest.fixture()
-def one_thread():
-    n = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(n)
 
 
 def test_the_ceiling_counts_an_empty_occluded_mask_as_half(toy):
@@ -85,7 +75,7 @@ def test_unknown_experiments_and_missing_datasets_are_usage_errors(toy, tmp_path
 def test_shipping_drops_the_optimizer_and_records_the_test_figures(toy, tmp_path, one_thread):
     run = tmp_path / "run"
     train(TrainConfig(data=str(toy / "train"), out=str(run), val_fraction=0.0, iters=2,
-                      seed=0, model=TOY_MODEL), progress=False)
+                      seed=0, model=TOY_MODEL_CONFIG), progress=False)
     assert "optimizer" in read_checkpoint(run / "best.pt")
     dest, metrics = tmp_path / "w" / "model.pt", tmp_path / "w" / "metrics.json"
     record = ship(run, toy / "test", dest=dest, metrics_path=metrics, progress=False)
@@ -104,16 +94,16 @@ def test_shipping_drops_the_optimizer_and_records_the_test_figures(toy, tmp_path
 def test_a_run_can_start_from_another_runs_weights(toy, tmp_path, one_thread):
     first = tmp_path / "first"
     train(TrainConfig(data=str(toy / "train"), out=str(first), val_fraction=0.0, iters=2,
-                      seed=0, model=TOY_MODEL), progress=False)
+                      seed=0, model=TOY_MODEL_CONFIG), progress=False)
     # lr 0: nothing moves, so the second run's model is exactly the first one's
     train(TrainConfig(data=str(toy / "train"), out=str(tmp_path / "second"), val_fraction=0.0,
                       iters=1, lr=0.0, weight_decay=0.0, seed=3, init=str(first / "best.pt"),
-                      model=TOY_MODEL), progress=False)
+                      model=TOY_MODEL_CONFIG), progress=False)
     a, _, _ = load_model(first / "best.pt")
     b, _, _ = load_model(tmp_path / "second" / "best.pt")
     for (k, x), (_, y) in zip(a.state_dict().items(), b.state_dict().items()):
         assert torch.equal(x, y), k
-    other = {**TOY_MODEL, "width": 16}
+    other = {**TOY_MODEL_CONFIG, "width": 16}
     with pytest.raises(ValueError, match="model config differs"):
         train(TrainConfig(data=str(toy / "train"), out=str(tmp_path / "third"), iters=1,
                           val_fraction=0.0, init=str(first / "best.pt"), model=other),

@@ -5,16 +5,12 @@ import json
 
 import numpy as np
 import pytest
-import torch
 
 from perception.checkpoint import load_model
 from perception.data import OcclusionDataset
 from perception.evaluate import evaluate_model
-from perception.synthetic import write_toy_dataset
+from perception.synthetic import TOY_MODEL_CONFIG, write_toy_dataset
 from perception.train import TrainConfig, train
-
-TOY_MODEL = {"width": 8, "min_size": 192, "max_size": 256, "anchor_scales": (4.0, 8.0),
-             "rpn_batch": 64, "roi_batch": 64, "rpn_pre_nms_train": 500}
 
 
 @pytest.fixture(scope="module")
@@ -24,20 +20,13 @@ def four_frames(tmp_path_factory):
     return root
 
 
-@pytest.fixture()
-def one_thread():
-    n = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(n)
-
-
 @pytest.mark.parametrize("sem_lambda", [0.25, 0.0], ids=["joint", "instance-only"])
 def test_overfits_four_frames(four_frames, tmp_path, one_thread, sem_lambda):
     run = tmp_path / "run"
     cfg = TrainConfig(data=str(four_frames), out=str(run), val_data=str(four_frames), iters=1000,
                       lr=0.05, warmup_iters=50, lr_steps=(0.8,), augment=False, eval_every=100,
-                      checkpoint_every=500, seed=0, model={**TOY_MODEL, "sem_lambda": sem_lambda})
+                      checkpoint_every=500, seed=0,
+                      model={**TOY_MODEL_CONFIG, "sem_lambda": sem_lambda})
     result = train(cfg, progress=False)
     # the kept checkpoint, reloaded from disk and scored afresh, reaches the bar
     model, names, blob = load_model(run / "best.pt")

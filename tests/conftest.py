@@ -1,0 +1,12 @@
+"""Fixtures shared by the test files."""
+import pytest
+import torch
+
+
+@pytest.fixture()
+def one_thread():
+    """One torch thread: faster than two on a shared 2-core machine, and deterministic."""
+    n = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(n)
