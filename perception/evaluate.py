@@ -18,6 +18,7 @@ from tqdm import tqdm
 
 from perception import metrics
 from perception.checkpoint import CheckpointError, load_model
+from perception.cli import apply_threads
 from perception.data import OcclusionDataset, boxes_of, read_class_names, semantic_targets
 from perception.shipped import SHIPPED_CHECKPOINT
 
@@ -126,10 +127,7 @@ def main(argv=None) -> int:
                    help="RPN proposals per frame (default: the checkpoint's, 64)")
     p.add_argument("--threads", type=int, default=None, help="torch CPU threads")
     args = p.parse_args(argv)
-    if args.threads is not None:
-        if args.threads < 1:
-            p.error("--threads must be >= 1")
-        torch.set_num_threads(args.threads)
+    apply_threads(p, args.threads)
     try:
         model, class_names, _ = load_model(args.checkpoint)
         data_names = read_class_names(args.data)

@@ -21,10 +21,10 @@ from dataclasses import asdict, dataclass
 from pathlib import Path
 
 import numpy as np
-import torch
 
 from perception import metrics
 from perception.checkpoint import load_model
+from perception.cli import apply_threads
 from perception.data import OcclusionDataset, read_class_names
 from perception.evaluate import METRIC_KEYS, evaluate_model, json_safe
 from perception.train import TrainConfig, train
@@ -198,10 +198,7 @@ def main(argv=None) -> int:
     unknown = [n for n in args.only or [] if n not in BY_NAME]
     if unknown:
         p.error(f"unknown experiment {', '.join(unknown)}; valid: {', '.join(BY_NAME)}")
-    if args.threads is not None:
-        if args.threads < 1:
-            p.error("--threads must be >= 1")
-        torch.set_num_threads(args.threads)
+    apply_threads(p, args.threads)
     for d in (args.train, args.test):
         if not (d / "class_names.txt").exists():
             print(f"perception.experiments: error: {d} is not a dataset (no class_names.txt); "

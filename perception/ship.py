@@ -15,9 +15,8 @@ import sys
 import time
 from pathlib import Path
 
-import torch
-
 from perception.checkpoint import CheckpointError, load_model, read_checkpoint, save_checkpoint
+from perception.cli import apply_threads
 from perception.data import OcclusionDataset, read_class_names
 from perception.evaluate import evaluate_model, json_safe
 from perception.experiments import ceiling
@@ -79,10 +78,7 @@ def main(argv=None) -> int:
     p.add_argument("--checkpoint", default="best.pt", help="file of the run (best.pt)")
     p.add_argument("--threads", type=int, default=None, help="torch CPU threads")
     args = p.parse_args(argv)
-    if args.threads is not None:
-        if args.threads < 1:
-            p.error("--threads must be >= 1")
-        torch.set_num_threads(args.threads)
+    apply_threads(p, args.threads)
     try:
         record = ship(args.run, args.test, args.checkpoint)
     except (CheckpointError, FileNotFoundError, ValueError) as e:

@@ -22,6 +22,7 @@ from tqdm import tqdm
 from perception.augment import augment
 from perception.checkpoint import (CheckpointError, load_torchvision_resnet, read_checkpoint,
                                    save_checkpoint)
+from perception.cli import apply_threads
 from perception.data import OcclusionDataset, list_frames, read_class_names, split_piles
 from perception.evaluate import evaluate_model, json_safe
 from perception.model import ModelConfig, OcclusionSegmentationModel
@@ -246,10 +247,7 @@ def main(argv=None) -> int:
             p.error(f"--{name.replace('_', '-')} must be >= 1")
     if args.lam < 0:
         p.error("--lambda must be >= 0")
-    if args.threads is not None:
-        if args.threads < 1:
-            p.error("--threads must be >= 1")
-        torch.set_num_threads(args.threads)
+    apply_threads(p, args.threads)
     try:
         overrides = _model_overrides(args.overrides)
         model = {"depth": args.backbone, "width": args.width, "norm": args.norm,
