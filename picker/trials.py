@@ -39,12 +39,13 @@ RUN_FILE, ATTEMPTS_FILE, EPISODES_FILE, SUMMARY_FILE = (
 FRAMES_DIR = "frames"
 MAX_FRAMES = 40  # decision frames kept per run folder
 
-# The issue's floors, with the oracle segmenter.
-FLOOR_SUCCESS_RATE = 0.97
+# The issues' floors. Learned perception has lower success floors of its own (the paper's real
+# robot reached 94.0%); double picks and picks to target are bounded for the oracle only.
+FLOOR_SUCCESS_RATE = {"oracle": 0.97, "learned": 0.95}
 FLOOR_MIN_ATTEMPTS = 100
-FLOOR_DOUBLE_PICK_RATE = 0.01
-FLOOR_TARGET_SUCCESS_RATE = 0.95
-FLOOR_PICKS_TO_TARGET_FACTOR = 1.1  # mean picks ≤ factor × (mean minimal obstacles + 1)
+FLOOR_DOUBLE_PICK_RATE = 0.01  # oracle
+FLOOR_TARGET_SUCCESS_RATE = {"oracle": 0.95, "learned": 0.90}
+FLOOR_PICKS_TO_TARGET_FACTOR = 1.1  # oracle; mean picks ≤ factor × (mean minimal obstacles + 1)
 FLOOR_PICKS_PER_HOUR = 600.0
 FLOOR_PLAN_MS = 20.0
 
@@ -447,13 +448,17 @@ def floors(s: dict) -> dict:
 
     out = {"picks_per_hour": check(s["picks_per_hour"], FLOOR_PICKS_PER_HOUR),
            "mean_plan_ms": check(s["mean_plan_ms"], FLOOR_PLAN_MS, at_least=False)}
+    oracle = s["perception"] == "oracle"
     if s["task"] == "random":
-        out["success_rate"] = check(s["success_rate"], FLOOR_SUCCESS_RATE)
+        out["success_rate"] = check(s["success_rate"], FLOOR_SUCCESS_RATE[s["perception"]])
         out["attempts"] = check(s["attempts"], FLOOR_MIN_ATTEMPTS)
-        out["double_pick_rate"] = check(s["double_pick_rate"], FLOOR_DOUBLE_PICK_RATE,
-                                        at_least=False)
-    else:
-        out["target_success_rate"] = check(s["target_success_rate"], FLOOR_TARGET_SUCCESS_RATE)
+        if oracle:
+            out["double_pick_rate"] = check(s["double_pick_rate"], FLOOR_DOUBLE_PICK_RATE,
+                                            at_least=False)
+        return out
+    out["target_success_rate"] = check(s["target_success_rate"],
+                                       FLOOR_TARGET_SUCCESS_RATE[s["perception"]])
+    if oracle:
         bound = (None if s["mean_min_obstacles"] is None
                  else FLOOR_PICKS_TO_TARGET_FACTOR * (s["mean_min_obstacles"] + 1))
         out["mean_picks_to_target"] = (check(s["mean_picks_to_target"], bound, at_least=False)

@@ -164,3 +164,27 @@ def test_target_summary_compares_picks_with_obstacles_on_the_same_episodes():
     assert f["bound"] == pytest.approx(2.2) and f["met"] is True
     assert s["picks_per_hour"] == pytest.approx(3600 * 4 / 24)
     assert s["floors"]["target_success_rate"]["met"] is False
+
+
+def test_floors_follow_the_perception():
+    """A 96% run meets the learned floor (95%) and misses the oracle's (97%); a 92% target run
+    meets the learned floor (90%) only. The bounds on double picks and on picks to target are the
+    oracle's, so a learned run does not report them."""
+    attempts = ([{"episode": 0, "attempt": i, "outcome": "success", "plan_ms": 2.0,
+                  "motion_s": 5.0, "compute_s": 1.0} for i in range(96)]
+                + [{"episode": 0, "attempt": 96 + i, "outcome": "double_pick", "plan_ms": 2.0,
+                    "motion_s": 5.0, "compute_s": 1.0} for i in range(4)])
+    episodes = [{"episode": 0, "status": "completed"}]
+    for perception, met in (("oracle", False), ("learned", True)):
+        s = summarize(TrialConfig(task="random", episodes=1, perception=perception),
+                      attempts, episodes)
+        assert s["floors"]["success_rate"]["met"] is met
+        assert s["floors"]["attempts"]["met"] is True
+        assert ("double_pick_rate" in s["floors"]) is (perception == "oracle")
+    boxed = [{"episode": i, "target_boxed": i < 23, "picks_to_target": 2, "min_obstacles": 1}
+             for i in range(25)]
+    for perception, met in (("oracle", False), ("learned", True)):
+        s = summarize(TrialConfig(task="target", episodes=25, target="green_book",
+                                  perception=perception), attempts, boxed)
+        assert s["floors"]["target_success_rate"]["met"] is met
+        assert ("mean_picks_to_target" in s["floors"]) is (perception == "oracle")
