@@ -2,6 +2,7 @@
 loading of torchvision-layout ResNet weights."""
 from __future__ import annotations
 
+import hashlib
 import os
 from pathlib import Path
 
@@ -16,6 +17,15 @@ VERSION = 1
 class CheckpointError(ValueError):
     """A checkpoint file that is missing, truncated or not one of ours; the message is one line
     that names the file."""
+
+
+def sha256_of(path: Path) -> str:
+    """Hex digest of a file's bytes: what a record names when it says which checkpoint it is of."""
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        for chunk in iter(lambda: f.read(1 << 20), b""):
+            h.update(chunk)
+    return h.hexdigest()
 
 
 def save_checkpoint(path: Path, model: OcclusionSegmentationModel, class_names: list[str],

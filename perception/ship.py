@@ -8,14 +8,14 @@ from __future__ import annotations
 
 import argparse
 import copy
-import hashlib
 import json
 import os
 import sys
 import time
 from pathlib import Path
 
-from perception.checkpoint import CheckpointError, load_model, read_checkpoint, save_checkpoint
+from perception.checkpoint import (CheckpointError, load_model, read_checkpoint, save_checkpoint,
+                                   sha256_of)
 from perception.cli import apply_threads
 from perception.data import OcclusionDataset, read_class_names
 from perception.evaluate import evaluate_model, json_safe
@@ -25,12 +25,23 @@ from perception.shipped import SHIPPED_CHECKPOINT, SHIPPED_METRICS
 MAX_SHIPPED_MB = 50.0  # what a package may carry
 
 
-def sha256_of(path: Path) -> str:
-    h = hashlib.sha256()
-    with open(path, "rb") as f:
-        for chunk in iter(lambda: f.read(1 << 20), b""):
-            h.update(chunk)
-    return h.hexdigest()
+def _init_record(train_config: dict, run_config: dict, dest: Path,
+                 metrics_path: Path) -> dict | None:
+    """Where the run's weights started (`perception.train --init`): the file and its sha256 (as
+    the run recorded it when it began, else as the file is now), and, when that was the model
+    shipped until now, that model's record, so that the shipped model's whole training history
+    stays beside it. Read before `dest` is overwritten."""
+    init = train_config.get("init")
+    if not init:
+        return None
+    path = Path(init)
+    sha = run_config.get("init_sha256") or (sha256_of(path) if path.exists() else None)
+    record = {"path": str(init), "sha256": sha}
+    if sha is not None and metrics_path.exists():
+        previous = json.loads(metrics_path.read_text())
+        if previous.get("sha256") == sha:
+            record["shipped_record"] = previous
+    return record
 
 
 def ship(run: Path, test: Path, checkpoint: str = "best.pt", dest: Path = SHIPPED_CHECKPOINT,
@@ -42,6 +53,7 @@ def ship(run: Path, test: Path, checkpoint: str = "best.pt", dest: Path = SHIPPE
         raise ValueError(f"{test}/class_names.txt differs from the checkpoint's class names")
     config_path = run / "config.json"
     run_config = json.loads(config_path.read_text()) if config_path.exists() else {}
+    lineage = _init_record(blob.get("train_config") or {}, run_config, dest, metrics_path)
     # Half precision: half the size in the package and in the repository's history; the
     # weights are cast back to float32 as they load, and the figures below are the half copy's.
     save_checkpoint(dest, copy.deepcopy(model).half(), class_names, iter=blob.get("iter"),
@@ -59,6 +71,7 @@ def ship(run: Path, test: Path, checkpoint: str = "best.pt", dest: Path = SHIPPE
               "source": str(src), "iter": blob.get("iter"),
               "train_config": blob.get("train_config"),
               "val_piles": run_config.get("val_piles"),
+              "init": lineage,
               "test_data": str(test), "n_frames": result["n_frames"],
               "n_piles": len(result["piles"]), "test": result["mean"],
               "ceiling": ceiling(test),

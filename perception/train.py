@@ -21,7 +21,7 @@ from tqdm import tqdm
 
 from perception.augment import augment
 from perception.checkpoint import (CheckpointError, load_torchvision_resnet, read_checkpoint,
-                                   save_checkpoint)
+                                   save_checkpoint, sha256_of)
 from perception.cli import apply_threads
 from perception.data import OcclusionDataset, list_frames, read_class_names, split_piles
 from perception.evaluate import evaluate_model, json_safe
@@ -136,6 +136,8 @@ def train(cfg: TrainConfig, resume: bool = False, progress: bool = True) -> dict
         os.replace(tmp, log)
     run_info = {"train_config": json_safe(asdict(cfg)), "train_piles": train_piles,
                 "val_piles": val_piles}
+    if cfg.init:  # the file may be replaced later (perception.ship): pin what this run read
+        run_info["init_sha256"] = sha256_of(Path(cfg.init))
     if not resume:
         (out / "config.json").write_text(json.dumps(
             {**run_info, "model_config": model_cfg.to_dict()}, indent=1) + "\n")

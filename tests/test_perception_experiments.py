@@ -120,3 +120,22 @@ def test_paired_differences_by_hand():
     rows = [line for line in lines if line.startswith("| joint")]
     # mean +4/3; sample sd of (2, -2, 4) is sqrt(28/3), over sqrt(3): 1.76
     assert rows == ["| joint | 0 | +1.33 ± 1.76 | 67% of 3 |"]
+
+
+def test_a_model_shipped_from_the_shipped_model_keeps_its_history(toy, tmp_path, one_thread):
+    dest, metrics = tmp_path / "w" / "model.pt", tmp_path / "w" / "metrics.json"
+    train(TrainConfig(data=str(toy / "train"), out=str(tmp_path / "first"), val_fraction=0.0,
+                      iters=1, seed=0, model=TOY_MODEL_CONFIG), progress=False)
+    first = ship(tmp_path / "first", toy / "test", dest=dest, metrics_path=metrics,
+                 progress=False)
+    assert first["init"] is None
+    train(TrainConfig(data=str(toy / "train"), out=str(tmp_path / "second"), val_fraction=0.0,
+                      iters=1, seed=1, init=str(dest), model=TOY_MODEL_CONFIG), progress=False)
+    run_config = json.loads((tmp_path / "second" / "config.json").read_text())
+    assert run_config["init_sha256"] == first["sha256"]
+    second = ship(tmp_path / "second", toy / "test", dest=dest, metrics_path=metrics,
+                  progress=False)
+    assert second["sha256"] != first["sha256"]
+    assert second["init"]["sha256"] == first["sha256"]
+    assert second["init"]["shipped_record"] == json.loads(json.dumps(first))
+    assert json.loads(metrics.read_text())["init"]["shipped_record"]["source"] == first["source"]
