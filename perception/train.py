@@ -50,6 +50,9 @@ class TrainConfig:
     init: str | None = None  # a checkpoint of ours to start from (same model config): more
     # training for a finished run, in a new run with its own schedule
     seed: int = 0
+    # bfloat16 autocast of the forward pass (weights, gradients and losses stay float32): about
+    # 1.8x faster on CPUs with AMX or AVX512-BF16, slower on CPUs without them
+    bf16: bool = False
     model: dict = field(default_factory=dict)  # ModelConfig fields
 
     def lr_at(self, it: int) -> float:
@@ -104,7 +107,7 @@ def train(cfg: TrainConfig, resume: bool = False, progress: bool = True) -> dict
     if cfg.pretrained:
         load_torchvision_resnet(model, Path(cfg.pretrained))
         model.backbone.freeze_stem()
-    if cfg.init:
+    if cfg.init and not resume:  # a resumed run's weights come from its last.pt
         blob = read_checkpoint(Path(cfg.init))
         if blob["model_config"] != model_cfg.to_dict():
             raise CheckpointError(f"{cfg.init}: its model config differs from this run's flags")
@@ -136,11 +139,18 @@ def train(cfg: TrainConfig, resume: bool = False, progress: bool = True) -> dict
         os.replace(tmp, log)
     run_info = {"train_config": json_safe(asdict(cfg)), "train_piles": train_piles,
                 "val_piles": val_piles}
-    if cfg.init:  # the file may be replaced later (perception.ship): pin what this run read
+    if cfg.init and not resume:  # the file may be replaced later (perception.ship): pin it
         run_info["init_sha256"] = sha256_of(Path(cfg.init))
+    config_path = out / "config.json"
     if not resume:
-        (out / "config.json").write_text(json.dumps(
-            {**run_info, "model_config": model_cfg.to_dict()}, indent=1) + "\n")
+        record = {**run_info, "model_config": model_cfg.to_dict()}
+    else:  # a resumed run may change its length or speed settings: keep each in the record
+        record = json.loads(config_path.read_text()) if config_path.exists() else run_info
+        record.setdefault("resumed", []).append(
+            {"iter": start, "train_config": run_info["train_config"]})
+    tmp = config_path.with_name(".config.json.tmp")
+    tmp.write_text(json.dumps(record, indent=1) + "\n")
+    os.replace(tmp, config_path)
 
     def checkpoint(path: Path, it: int) -> None:
         save_checkpoint(path, model, class_names, optimizer=opt.state_dict(), iter=it,
@@ -160,7 +170,9 @@ def train(cfg: TrainConfig, resume: bool = False, progress: bool = True) -> dict
         for g in opt.param_groups:
             g["lr"] = lr
         if len(target["labels"]):  # a frame the augmentation left empty teaches nothing
-            losses = model([img], [target])
+            with torch.autocast("cpu", dtype=torch.bfloat16, enabled=cfg.bf16):
+                losses = model([img], [target])
+            losses = {k: v.float() for k, v in losses.items()}
             loss = model.total_loss(losses)
             if not torch.isfinite(loss):
                 raise FloatingPointError(
@@ -243,6 +255,8 @@ def main(argv=None) -> int:
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--threads", type=int, help="torch CPU threads")
     p.add_argument("--resume", action="store_true", help="continue RUN/last.pt")
+    p.add_argument("--bf16", action="store_true",
+                   help="bfloat16 autocast: faster on CPUs with AMX or AVX512-BF16")
     args = p.parse_args(argv)
     for name in ("iters", "eval_every", "checkpoint_every"):
         if getattr(args, name) < 1:
@@ -266,7 +280,7 @@ def main(argv=None) -> int:
                           val_max_frames=args.val_max_frames,
                           pretrained=str(args.pretrained) if args.pretrained else None,
                           init=str(args.init) if args.init else None,
-                          seed=args.seed, model=model)
+                          seed=args.seed, bf16=args.bf16, model=model)
         result = train(cfg, resume=args.resume)
     except (CheckpointError, FileNotFoundError, FileExistsError, ValueError) as e:
         print(f"perception.train: error: {e}", file=sys.stderr)

@@ -265,6 +265,23 @@ def test_resumed_training_continues_the_same_run(toy_data, tmp_path, monkeypatch
     assert [r["iter"] for r in logs if "val" in r] == [6]
     config = json.loads((tmp_path / "cut" / "config.json").read_text())
     assert config["train_config"]["seed"] == 4 and len(config["val_piles"]) == 1
+    assert [r["iter"] for r in config["resumed"]] == [3]  # the resume is on the record
+
+
+def test_bf16_autocast_trains_with_nearly_the_same_losses(toy_data, tmp_path, one_thread):
+    # bfloat16 keeps 8 bits of mantissa: the first iteration's losses, from the same weights and
+    # frame, agree with float32 to about a percent; the weights stay float32.
+    runs = {}
+    for bf16 in (False, True):
+        out = tmp_path / str(bf16)
+        train(_tiny_train_config(toy_data, out, 1, bf16=bf16), progress=False)
+        runs[bf16] = json.loads((out / "log.jsonl").read_text().splitlines()[0])
+        _, _, blob = load_model(out / "last.pt")
+        assert all(v.dtype == torch.float32 for v in blob["model"].values()
+                   if v.is_floating_point())
+    for key in ("loss_cls", "loss_mask", "loss_rpn_cls", "loss"):
+        assert runs[True][key] == pytest.approx(runs[False][key], rel=0.03), key
+    assert runs[True]["loss"] != runs[False]["loss"]  # the autocast did take effect
 
 
 def test_train_command_line_errors(toy_data, tmp_path, capsys):
