@@ -1,10 +1,12 @@
 """python -m perception.experiments --train data/train --test data/test --out runs/experiments
-[--iters 3000] [--only NAME ...] [--threads 1] [--report]
+[--iters 3000] [--bf16] [--only NAME ...] [--threads 1] [--report]
 
 The paper's perception comparisons (its Tables I-III) on our simulated data: instance-only versus
 joint learning, a sweep of the semantic weight lambda, augmentation on and off, and a second
 backbone depth. Every run shares one training budget (--iters, one image per iteration, all
 training piles, no model selection) and is scored on the held-out test set with the last model.
+A budget is its iterations and its arithmetic (--bf16 or float32); the report says when rows
+differ in it.
 
 Each finished run leaves OUT/NAME/result.json; an interrupted run resumes from OUT/NAME/last.pt,
 and a finished one is skipped, so the whole table can be filled over several sessions.
@@ -55,17 +57,20 @@ EXPERIMENTS = (
 BY_NAME = {e.name: e for e in EXPERIMENTS}
 
 
-def train_config(e: Experiment, train_data: Path, out: Path, iters: int) -> TrainConfig:
+def train_config(e: Experiment, train_data: Path, out: Path, iters: int,
+                 bf16: bool = False) -> TrainConfig:
     """The shared budget: every run trains on all of `train_data` for `iters` iterations with the
     default schedule, and keeps its last model (validation would cost CPU and pick per run)."""
     return TrainConfig(data=str(train_data), out=str(out / e.name), val_fraction=0.0,
                        iters=iters, augment=e.augment, eval_every=iters + 1, seed=e.seed,
+                       bf16=bf16,
                        model={"depth": e.depth, "sem_lambda": e.sem_lambda})
 
 
 def command_of(e: Experiment, args) -> str:
     return (f"python -m perception.experiments --train {args.train} --test {args.test} "
-            f"--out {args.out} --iters {args.iters} --only {e.name}")
+            f"--out {args.out} --iters {args.iters}{' --bf16' if args.bf16 else ''} "
+            f"--only {e.name}")
 
 
 def _write_json(path: Path, obj) -> None:
@@ -79,14 +84,15 @@ def run_one(e: Experiment, args) -> dict:
     done = run_dir / "result.json"
     if done.exists():
         return json.loads(done.read_text())
-    cfg = train_config(e, args.train, args.out, args.iters)
+    cfg = train_config(e, args.train, args.out, args.iters, args.bf16)
     t0 = time.time()
     train(cfg, resume=(run_dir / "last.pt").exists(), progress=not args.quiet)
     train_s = time.time() - t0  # of this session only, when resumed
     model, _, _ = load_model(run_dir / "best.pt")
     t0 = time.time()
     result = evaluate_model(model, OcclusionDataset(args.test), progress=not args.quiet)
-    record = {"experiment": asdict(e), "iters": args.iters, "train_data": str(args.train),
+    record = {"experiment": asdict(e), "iters": args.iters, "bf16": args.bf16,
+              "train_data": str(args.train),
               "test_data": str(args.test), "command": command_of(e, args),
               "train_seconds_last_session": round(train_s, 1),
               "eval_seconds": round(time.time() - t0, 1),
@@ -145,11 +151,20 @@ def report(out: Path, test: Path) -> str:
         lines.append(f"| {group} | {seeds} | " + " | ".join(cells) + " |")
     lines.append("| ground truth against itself (ceiling) | - | " + " | ".join(
         "-" if ceil.get(k) is None else f"{100 * ceil[k]:.1f}" for k in keys) + " |")
-    if records:
-        lines.append(f"\n{records[0]['iters']} iterations each; test set {test} "
+    budgets = sorted({_budget(r) for r in records})
+    if len(budgets) == 1:
+        lines.append(f"\n{budgets[0]} each; test set {test} "
                      f"({records[0]['n_frames']} frames); figures in %, mean over piles.")
+    elif budgets:
+        lines.append("\nThe rows do not share one budget: " + "; ".join(
+            f"{r['experiment']['name']} {_budget(r)}" for r in records) + ".")
     lines += paired_differences(records)
     return "\n".join(lines)
+
+
+def _budget(record: dict) -> str:
+    return (f"{record['iters']} iterations"
+            f"{' under bfloat16 autocast' if record.get('bf16') else ' in float32'}")
 
 
 BASELINE_GROUP = "instance-only"
@@ -189,6 +204,8 @@ def main(argv=None) -> int:
     p.add_argument("--iters", type=int, default=3000, help="the shared budget (3000)")
     p.add_argument("--only", nargs="+", metavar="NAME", help=f"run only these: "
                    f"{', '.join(BY_NAME)}")
+    p.add_argument("--bf16", action="store_true",
+                   help="bfloat16 autocast in training (faster on CPUs with AMX)")
     p.add_argument("--threads", type=int, default=None, help="torch CPU threads")
     p.add_argument("--report", action="store_true", help="print the table of finished runs")
     p.add_argument("--quiet", action="store_true", help="no progress bars")

@@ -60,6 +60,16 @@ def test_a_finished_experiment_is_skipped_and_reported(toy, tmp_path, one_thread
     assert experiments.main(argv[:6] + ["--report"]) == 0
     table = capsys.readouterr().out
     assert "| instance-only | 0 |" in table and "ceiling" in table
+    assert "2 iterations in float32 each" in table
+    # a row trained under another budget is reported as such, not silently mixed in
+    bf16 = [a if a != "instance_s0" else "joint_s0" for a in argv] + ["--bf16"]
+    assert experiments.main(bf16) == 0
+    assert json.loads((tmp_path / "exp" / "joint_s0" / "result.json").read_text())["bf16"]
+    capsys.readouterr()
+    assert experiments.main(argv[:6] + ["--report"]) == 0
+    table = capsys.readouterr().out
+    assert "do not share one budget" in table
+    assert "joint_s0 2 iterations under bfloat16 autocast" in table
 
 
 def test_unknown_experiments_and_missing_datasets_are_usage_errors(toy, tmp_path, capsys):
