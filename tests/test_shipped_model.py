@@ -2,8 +2,9 @@
 from a seed far from those of the training and test sets, and scored with the paper's mPQ. A
 broken checkpoint, or a broken link anywhere from the simulator's frames to the model's masks,
 fails this test. The floor sits well under the figure measured on the 60-pile test set
-(perception/weights/test_metrics.json, mPQ 24.2), since three piles vary more, and well above
-what an untrained or broken model scores (0)."""
+(perception/weights/test_metrics.json, mPQ 38.4; 32.6 on these three piles), since three piles
+vary more, and well above what an untrained or broken model scores (0) or the first model shipped
+(24.2 on the test set)."""
 import json
 
 import numpy as np
@@ -20,7 +21,7 @@ from scenes import generate
 
 FRESH_SEED = 7_000_001  # training piles come from seed 0, test piles from seed 1
 FRESH_PILES = 3
-FRESH_MPQ_FLOOR = 0.12
+FRESH_MPQ_FLOOR = 0.25
 
 
 @pytest.fixture(scope="module")
@@ -55,8 +56,8 @@ def test_the_shipped_model_segments_fresh_piles(fresh_piles):
 
 
 def test_the_learned_segmenter_defaults_to_the_shipped_model(fresh_piles):
-    # At the robot's score threshold (0.5) this model finds about one object per frame, nearly
-    # always one that is there (measured on three test piles: 24 of 33 frames, 28 of 28 right).
+    # At the robot's score threshold (0.5) this model finds about four objects per frame, nearly
+    # always ones that are there (measured on these piles: 37 of 37 frames, 140 of 140 right).
     segmenter = LearnedSegmenter()
     assert segmenter.checkpoint == SHIPPED_CHECKPOINT
     dataset = OcclusionDataset(fresh_piles)
@@ -71,8 +72,8 @@ def test_the_learned_segmenter_defaults_to_the_shipped_model(fresh_piles):
         for inst in instances:
             assert inst.visible.shape == img.shape[:2] and not (inst.visible & inst.occluded).any()
             assert np.count_nonzero(inst.visible) > 0
-    assert frames_with_any >= 0.5 * len(dataset)
-    assert right >= 0.9 * found
+    assert frames_with_any >= 0.9 * len(dataset)
+    assert right >= 0.95 * found
 
 
 class Observation:  # the learned segmenter reads the image only
