@@ -25,12 +25,11 @@ from perception.shipped import SHIPPED_CHECKPOINT, SHIPPED_METRICS
 MAX_SHIPPED_MB = 50.0  # what a package may carry
 
 
-def _init_record(train_config: dict, run_config: dict, dest: Path,
-                 metrics_path: Path) -> dict | None:
+def _init_record(train_config: dict, run_config: dict, metrics_path: Path) -> dict | None:
     """Where the run's weights started (`perception.train --init`): the file and its sha256 (as
     the run recorded it when it began, else as the file is now), and, when that was the model
     shipped until now, that model's record, so that the shipped model's whole training history
-    stays beside it. Read before `dest` is overwritten."""
+    stays beside it. Read before `metrics_path` is overwritten."""
     init = train_config.get("init")
     if not init:
         return None
@@ -53,7 +52,7 @@ def ship(run: Path, test: Path, checkpoint: str = "best.pt", dest: Path = SHIPPE
         raise ValueError(f"{test}/class_names.txt differs from the checkpoint's class names")
     config_path = run / "config.json"
     run_config = json.loads(config_path.read_text()) if config_path.exists() else {}
-    lineage = _init_record(blob.get("train_config") or {}, run_config, dest, metrics_path)
+    lineage = _init_record(blob.get("train_config") or {}, run_config, metrics_path)
     # Half precision: half the size in the package and in the repository's history; the
     # weights are cast back to float32 as they load, and the figures below are the half copy's.
     save_checkpoint(dest, copy.deepcopy(model).half(), class_names, iter=blob.get("iter"),

@@ -50,8 +50,8 @@ class TrainConfig:
     init: str | None = None  # a checkpoint of ours to start from (same model config): more
     # training for a finished run, in a new run with its own schedule
     seed: int = 0
-    # bfloat16 autocast of the forward pass (weights, gradients and losses stay float32): about
-    # 1.8x faster on CPUs with AMX or AVX512-BF16, slower on CPUs without them
+    # bfloat16 autocast of the forward pass (weights, gradients and losses stay float32): 1.5x
+    # faster on 2 threads of a CPU with AMX; no gain on CPUs without bfloat16 instructions
     bf16: bool = False
     model: dict = field(default_factory=dict)  # ModelConfig fields
 
