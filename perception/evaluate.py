@@ -36,6 +36,14 @@ def json_safe(x):
     return x
 
 
+def write_json(path: Path, obj) -> None:
+    """`obj` as strict, indented JSON, written atomically: a reader sees the old file or the new
+    one, never half of one."""
+    tmp = path.with_name(f".{path.name}.tmp")
+    tmp.write_text(json.dumps(json_safe(obj), indent=1) + "\n")
+    os.replace(tmp, path)
+
+
 def predict_frame(model, img: np.ndarray) -> dict:
     """The model's prediction of one H x W x 3 uint8 frame, as numpy arrays."""
     with torch.no_grad():

@@ -16,7 +16,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
 import sys
 import time
 from dataclasses import asdict, dataclass
@@ -28,7 +27,7 @@ from perception import metrics
 from perception.checkpoint import load_model
 from perception.cli import apply_threads
 from perception.data import OcclusionDataset, read_class_names
-from perception.evaluate import METRIC_KEYS, evaluate_model, json_safe
+from perception.evaluate import evaluate_model, write_json
 from perception.train import TrainConfig, train
 
 
@@ -73,12 +72,6 @@ def command_of(e: Experiment, args) -> str:
             f"--only {e.name}")
 
 
-def _write_json(path: Path, obj) -> None:
-    tmp = path.with_name(f".{path.name}.tmp")
-    tmp.write_text(json.dumps(json_safe(obj), indent=1) + "\n")
-    os.replace(tmp, path)
-
-
 def run_one(e: Experiment, args) -> dict:
     run_dir = args.out / e.name
     done = run_dir / "result.json"
@@ -98,7 +91,7 @@ def run_one(e: Experiment, args) -> dict:
               "eval_seconds": round(time.time() - t0, 1),
               "test": result["mean"], "n_frames": result["n_frames"],
               "pile_mpq": {p: r["mpq"] for p, r in result["piles"].items()}}
-    _write_json(done, record)
+    write_json(done, record)
     return record
 
 
@@ -129,7 +122,7 @@ def report(out: Path, test: Path) -> str:
     ceil_path = out / "ceiling.json"
     if not ceil_path.exists():
         out.mkdir(parents=True, exist_ok=True)
-        _write_json(ceil_path, {"test_data": str(test), "mean": ceiling(test)})
+        write_json(ceil_path, {"test_data": str(test), "mean": ceiling(test)})
     ceil = json.loads(ceil_path.read_text())["mean"]
     keys = ("mpq", "msq", "mdq", "map", "miou_vis", "miou_occ")
     lines = ["| configuration | seeds | " + " | ".join(keys) + " |",

@@ -9,7 +9,6 @@ from __future__ import annotations
 import argparse
 import copy
 import json
-import os
 import sys
 import time
 from pathlib import Path
@@ -18,7 +17,7 @@ from perception.checkpoint import (CheckpointError, load_model, read_checkpoint,
                                    sha256_of)
 from perception.cli import apply_threads
 from perception.data import OcclusionDataset, read_class_names
-from perception.evaluate import evaluate_model, json_safe
+from perception.evaluate import evaluate_model, write_json
 from perception.experiments import ceiling
 from perception.shipped import SHIPPED_CHECKPOINT, SHIPPED_METRICS
 
@@ -76,9 +75,7 @@ def ship(run: Path, test: Path, checkpoint: str = "best.pt", dest: Path = SHIPPE
               "ceiling": ceiling(test),
               "pile_mpq": {p: r["mpq"] for p, r in result["piles"].items()},
               "eval_seconds": round(time.time() - t0, 1)}
-    tmp = metrics_path.with_name(f".{metrics_path.name}.tmp")
-    tmp.write_text(json.dumps(json_safe(record), indent=1) + "\n")
-    os.replace(tmp, metrics_path)
+    write_json(metrics_path, record)
     return record
 
 

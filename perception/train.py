@@ -24,7 +24,7 @@ from perception.checkpoint import (CheckpointError, load_torchvision_resnet, rea
                                    save_checkpoint, sha256_of)
 from perception.cli import apply_threads
 from perception.data import OcclusionDataset, list_frames, read_class_names, split_piles
-from perception.evaluate import evaluate_model, json_safe
+from perception.evaluate import evaluate_model, json_safe, write_json
 from perception.model import ModelConfig, OcclusionSegmentationModel
 
 
@@ -148,9 +148,7 @@ def train(cfg: TrainConfig, resume: bool = False, progress: bool = True) -> dict
         record = json.loads(config_path.read_text()) if config_path.exists() else run_info
         record.setdefault("resumed", []).append(
             {"iter": start, "train_config": run_info["train_config"]})
-    tmp = config_path.with_name(".config.json.tmp")
-    tmp.write_text(json.dumps(record, indent=1) + "\n")
-    os.replace(tmp, config_path)
+    write_json(config_path, record)
 
     def checkpoint(path: Path, it: int) -> None:
         save_checkpoint(path, model, class_names, optimizer=opt.state_dict(), iter=it,

@@ -10,6 +10,7 @@ import torch
 from perception import experiments
 from perception.checkpoint import load_model, read_checkpoint
 from perception.data import OcclusionDataset
+from perception.evaluate import write_json
 from perception.ship import ship
 from perception.synthetic import TOY_MODEL_CONFIG, write_toy_dataset
 from perception.train import TrainConfig, train
@@ -149,3 +150,14 @@ def test_a_model_shipped_from_the_shipped_model_keeps_its_history(toy, tmp_path,
     assert second["init"]["sha256"] == first["sha256"]
     assert second["init"]["shipped_record"] == json.loads(json.dumps(first))
     assert json.loads(metrics.read_text())["init"]["shipped_record"]["source"] == first["source"]
+
+
+def test_write_json_is_strict_and_leaves_the_old_file_when_it_fails(tmp_path):
+    path = tmp_path / "record.json"
+    write_json(path, {"mpq": float("nan"), "piles": [0.25, float("nan")]})
+    assert path.read_text().strip().startswith("{")
+    assert json.loads(path.read_text()) == {"mpq": None, "piles": [0.25, None]}
+    with pytest.raises(TypeError):  # not serialisable: nothing is replaced
+        write_json(path, {"mpq": object()})
+    assert json.loads(path.read_text()) == {"mpq": None, "piles": [0.25, None]}
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["record.json"]
