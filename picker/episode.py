@@ -32,6 +32,7 @@ MAX_FAILURES_IN_A_ROW = 5  # an episode that fails this often in a row is stuck
 MAX_TRIES_PER_OBJECT = 2  # failed attempts on one object after which it is left alone
 ATTEMPTS_PER_OBJECT = 3  # an episode ends after this many attempts per object of its pile
 FRAMES_OF_FIRST_EPISODES = 3  # decision frames kept: first attempt of these episodes, failures
+TOTE_FULL_ABOVE_RIM_M = 0.03  # m; an object in a destination rising higher over its rim fills the tote
 
 
 @dataclass(frozen=True)
@@ -307,15 +308,18 @@ def run_task(world, segmenter: Segmenter, arm: Arm, spec: TaskSpec,
 
 
 def _swap_full_totes(world, delivered: dict[int, str]) -> int:
-    """Takes away the contents of every destination on which objects heap above the rim (they
-    are recorded in `delivered`); returns how many totes were exchanged."""
+    """Takes away the contents of every destination that is full (they are recorded in
+    `delivered`); returns how many totes were exchanged. A tote is full when an object rests on
+    a heap above its rim, or rises more than TOTE_FULL_ABOVE_RIM_M over it: an object dropped
+    from the transfer height onto such a heap bounces out of the tote."""
     swapped = 0
     for box in world.layout.containers:
         if box.name == SOURCE_BIN:
             continue
         inside = [o.instance_id for o in world.objects
                   if container_of(world, o.instance_id) == box.name]
-        if any(above_rim(world, i) for i in inside):
+        if any(above_rim(world, i) or world.top_z(i) > box.rim_z + TOTE_FULL_ABOVE_RIM_M
+               for i in inside):
             for i in inside:
                 delivered[i] = box.name
                 world.remove(i)

@@ -194,6 +194,11 @@ class World:
         pose[:3, 3] = pos
         return pose
 
+    def top_z(self, instance_id: int) -> float:
+        """Height of the object's highest point (m): the top of its bounding box in the world."""
+        lo_hi = pb.getAABB(self.object(instance_id).body_id, physicsClientId=self.client)
+        return float(lo_hi[1][2])
+
     def container_of(self, instance_id: int) -> str | None:
         """The container whose inner volume holds the object's centre, or None (on the table,
         the floor, in the air, on a rim)."""

@@ -215,3 +215,24 @@ def test_an_object_that_failed_twice_is_left_alone(world):
     assert sorted(tried) == ["crayons", "crayons", "expo_eraser", "expo_eraser"]
     # The book stays under the crayons: never a candidate while they lie on it.
     assert ep["status"] == "nothing_pickable" and ep["left_in_source"] == 3
+
+
+@pytest.mark.parametrize("standing, full", [(True, True), (False, False)])
+def test_a_tote_is_full_when_an_object_rises_over_its_rim(standing, full):
+    # The epsom salts box (18 x 12 x 6 cm) in the middle of the destination (rim 12 cm): standing
+    # on end its centre is at 10 cm, inside the tote, but its top at 19 cm rises 7 cm over the
+    # rim, and what is dropped on it next bounces out; lying flat its top is at 7 cm.
+    from picker.episode import _swap_full_totes
+    with World() as w:
+        box = w.layout.destination_bin
+        spec = resolve("epsom_salts")
+        z = box.floor_z + (0.09 if standing else 0.03)
+        # a quarter turn about y stands the 18 cm side up
+        q = (0.0, np.sin(np.pi / 4), 0.0, np.cos(np.pi / 4)) if standing else (0, 0, 0, 1)
+        obj = w.add_object(spec, (*box.center_xy, z), q)
+        assert w.container_of(obj.instance_id) == box.name
+        assert w.top_z(obj.instance_id) == pytest.approx(z + (0.09 if standing else 0.03), abs=2e-3)
+        delivered = {}
+        assert _swap_full_totes(w, delivered) == int(full)
+        assert delivered == ({obj.instance_id: box.name} if full else {})
+        assert len(w.objects) == (0 if full else 1)
