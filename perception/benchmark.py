@@ -27,17 +27,11 @@ from perception.data import OcclusionDataset, clean_instances, to_target
 from perception.model import ModelConfig, OcclusionSegmentationModel
 from perception.segmenter import LearnedSegmenter
 from perception.synthetic import toy_frame
+from perception.types import ImageFrame
 from perception.train import _model_overrides
 
 LATENCY_FLOOR_MS = 250.0
 FRAME_SIZE = (480, 640)  # px, the camera's
-
-
-class _Frame:
-    """The part of an Observation the segmenter reads."""
-
-    def __init__(self, rgb: np.ndarray):
-        self.rgb = rgb
 
 
 def _frames(data: Path | None, n: int, seed: int) -> list[dict]:
@@ -53,12 +47,12 @@ def _frames(data: Path | None, n: int, seed: int) -> list[dict]:
 
 def bench_segment(segmenter: LearnedSegmenter, frames: list[dict], repeats: int) -> dict:
     for f in frames[:2]:
-        segmenter.segment(_Frame(f["img"]))  # warm-up
+        segmenter.segment(ImageFrame(f["img"]))  # warm-up
     times, counts = [], []
     for _ in range(repeats):
         for f in frames:
             t = time.perf_counter()
-            counts.append(len(segmenter.segment(_Frame(f["img"]))))
+            counts.append(len(segmenter.segment(ImageFrame(f["img"]))))
             times.append(1e3 * (time.perf_counter() - t))
     return {"segment_ms_mean": statistics.fmean(times),
             "segment_ms_median": statistics.median(times),

@@ -35,3 +35,11 @@ class Instance:
 class Segmenter(Protocol):
     def segment(self, observation: Observation) -> list[Instance]:
         ...
+
+
+@dataclass(frozen=True)
+class ImageFrame:
+    """The part of an Observation a learned segmenter reads, for frames that come from a dataset
+    rather than from the simulator: the H×W×3 uint8 image."""
+
+    rgb: np.ndarray

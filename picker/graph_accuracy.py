@@ -27,7 +27,7 @@ from typing import Sequence
 import numpy as np
 
 from perception.data import OCCLUDED, VISIBLE, list_frames, load_frame, read_class_names
-from perception.types import Instance, mask_bbox
+from perception.types import ImageFrame, Instance, mask_bbox
 from picker.occlusion import FULLY_VISIBLE_MAX_OCCLUDED, Masked, OcclusionGraph
 from picker.strategies import random_picking
 
@@ -99,10 +99,6 @@ def match(detections: Sequence[Masked], truth: Sequence[Masked],
     return out
 
 
-def _is_clear(graph: OcclusionGraph, i: int) -> bool:
-    return graph.occluded_ratio(i) <= graph.fully_visible_max_occluded and not graph.occluders(i)
-
-
 def frame_counts(detections: Sequence[Instance], truth: Sequence[Instance]) -> GraphCounts:
     """The counts of one frame."""
     c = GraphCounts(frames=1, objects=len(truth), detections=len(detections))
@@ -124,7 +120,7 @@ def frame_counts(detections: Sequence[Instance], truth: Sequence[Instance]) -> G
     def truly_free(d: int) -> bool:
         return d in m and true_ratio[m[d]] <= FULLY_VISIBLE_MAX_OCCLUDED
 
-    clear = [d for d in range(len(detections)) if _is_clear(graph, d)]
+    clear = graph.clear()
     c.clear = len(clear)
     c.clear_correct = sum(truly_free(d) for d in clear)
     c.first_picks = 1
@@ -164,7 +160,7 @@ def main(argv=None) -> int:
         total = GraphCounts()
         for ref in refs:
             frame = load_frame(ref.path)
-            total.add(frame_counts(seg.segment(_Frame(frame["img"])), truth_instances(frame)))
+            total.add(frame_counts(seg.segment(ImageFrame(frame["img"])), truth_instances(frame)))
     except (CheckpointError, FileNotFoundError, ValueError) as e:
         print(f"picker.graph_accuracy: error: {e}", file=sys.stderr)
         return 2
@@ -185,13 +181,6 @@ def main(argv=None) -> int:
           f"{total.first_picks} frames (ground truth as perception: "
           f"{r['oracle_first_buried_rate']})")
     return 0
-
-
-class _Frame:
-    """The part of an Observation the segmenter reads."""
-
-    def __init__(self, rgb: np.ndarray):
-        self.rgb = rgb
 
 
 if __name__ == "__main__":

@@ -151,6 +151,10 @@ class OcclusionGraph:
         return [i for i in range(len(self))
                 if self.occluded_ratio(i) <= self.fully_visible_max_occluded]
 
+    def clear(self) -> list[int]:
+        """Fully visible indices that nothing lies on: what random picking takes first."""
+        return [i for i in self.fully_visible() if not self._pred[i]]
+
     def occluders(self, i: int) -> list[int]:
         """What lies directly on i."""
         return sorted(self._pred[i])

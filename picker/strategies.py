@@ -80,7 +80,7 @@ def random_picking(instances: Sequence[Instance], graph: OcclusionGraph,
     quality = quality or _no_quality
     free = graph.fully_visible()
     if free:
-        clear = [i for i in free if not graph.occluders(i)]
+        clear = graph.clear()
         touched = [i for i in free if graph.occluders(i)]
 
         def touched_ones() -> tuple[int, ...]:

@@ -83,6 +83,7 @@ def test_fully_visible_target_and_thresholds():
     g = OcclusionGraph(inst)
     assert inst[0].occluded_ratio == pytest.approx(0.1)
     assert g.fully_visible() == [0, 1]  # ≤ 0.1 counts as fully visible
+    assert g.clear() == [1]  # T is fully visible, but S lies on a strip of it
     assert g.removal_sequence(1) == [1]
     assert g.obstacles(1) == []
     # An occluder has to cover strictly more than the threshold of the occluded region.
