@@ -7,6 +7,9 @@ and can be removed in an order where each pick is of an object nothing else lies
 
 Masks from a learned segmenter can make two objects hide each other. Such cycles are broken
 deterministically, by dropping the weakest edge of each cycle, and are reported in `broken_edges`.
+The weakest edge is the one with the fewest pixels of evidence (visible over occluded), not the
+lowest coverage: when a large hidden region lies under B and a small, spurious one under A, both
+coverages can be near 1, and only the pixel counts tell which relation the masks support.
 """
 from __future__ import annotations
 
@@ -42,14 +45,13 @@ def _bbox(mask: np.ndarray) -> tuple[int, int, int, int] | None:
     return int(rows[0]), int(cols[0]), int(rows[-1]) + 1, int(cols[-1]) + 1
 
 
-def coverage_matrix(items: Sequence[Masked]) -> np.ndarray:
-    """C[a, b] = fraction of b's occluded region covered by a's visible mask (0 on the diagonal
-    and where b has no occluded pixel). Only the overlap of the two masks' boxes is read."""
+def overlap_matrix(items: Sequence[Masked]) -> np.ndarray:
+    """O[a, b] = pixels of b's occluded region under a's visible mask (0 on the diagonal). Only
+    the overlap of the two masks' boxes is read."""
     n = len(items)
-    cover = np.zeros((n, n))
+    overlap = np.zeros((n, n), dtype=np.int64)
     vis_boxes = [_bbox(np.asarray(it.visible, bool)) for it in items]
     occ_boxes = [_bbox(np.asarray(it.occluded, bool)) for it in items]
-    occ_area = [int(np.count_nonzero(it.occluded)) for it in items]
     for b in range(n):
         if occ_boxes[b] is None:
             continue
@@ -62,9 +64,23 @@ def coverage_matrix(items: Sequence[Masked]) -> np.ndarray:
             r1, c1 = min(va[2], ob[2]), min(va[3], ob[3])
             if r0 >= r1 or c0 >= c1:
                 continue
-            both = np.count_nonzero(items[a].visible[r0:r1, c0:c1] & items[b].occluded[r0:r1, c0:c1])
-            cover[a, b] = both / occ_area[b]
-    return cover
+            overlap[a, b] = np.count_nonzero(items[a].visible[r0:r1, c0:c1]
+                                             & items[b].occluded[r0:r1, c0:c1])
+    return overlap
+
+
+def coverage_of(overlap: np.ndarray, items: Sequence[Masked]) -> np.ndarray:
+    """C[a, b] = fraction of b's occluded region covered by a's visible mask, from the overlap
+    matrix (0 where b has no occluded pixel)."""
+    occ_area = np.array([int(np.count_nonzero(it.occluded)) for it in items], dtype=float)
+    return np.divide(overlap, occ_area[None, :], out=np.zeros(overlap.shape),
+                     where=occ_area[None, :] > 0)
+
+
+def coverage_matrix(items: Sequence[Masked]) -> np.ndarray:
+    """C[a, b] = fraction of b's occluded region covered by a's visible mask (0 on the diagonal
+    and where b has no occluded pixel)."""
+    return coverage_of(overlap_matrix(items), items)
 
 
 def _find_cycle(succ: dict[int, set[int]], nodes: Sequence[int]) -> list[int] | None:
@@ -106,7 +122,8 @@ class OcclusionGraph:
         self.instances = list(instances)
         self.cover_threshold = cover_threshold
         self.fully_visible_max_occluded = fully_visible_max_occluded
-        self.coverage = coverage_matrix(self.instances)
+        self.overlap = overlap_matrix(self.instances)  # pixels of evidence of each relation
+        self.coverage = coverage_of(self.overlap, self.instances)
         n = len(self.instances)
         self._pred: dict[int, set[int]] = {v: set() for v in range(n)}  # occluders of v
         self._succ: dict[int, set[int]] = {v: set() for v in range(n)}  # what v occludes
@@ -130,8 +147,9 @@ class OcclusionGraph:
         nodes = list(range(len(self)))
         while (cycle := _find_cycle(self._succ, nodes)) is not None:
             ring = [(cycle[k], cycle[(k + 1) % len(cycle)]) for k in range(len(cycle))]
-            # The weakest evidence goes; ties by index so that the result never depends on order.
-            a, b = min(ring, key=lambda e: (self.coverage[e], e))
+            # The weakest evidence goes: the fewest pixels, then the lowest coverage; ties by
+            # index, so that the result never depends on order.
+            a, b = min(ring, key=lambda e: (self.overlap[e], self.coverage[e], e))
             self._remove(a, b)
             broken.append(Edge(a, b, float(self.coverage[a, b])))
         return broken

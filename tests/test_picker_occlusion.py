@@ -144,6 +144,24 @@ def test_cycle_is_broken_at_its_weakest_edge_and_reported():
     assert g.removal_sequence(1) == [1]
 
 
+def test_a_cycle_of_two_full_coverages_keeps_the_relation_with_more_pixels():
+    # The learned model's mistake in a target episode: the book (A) is mostly hidden, all of its
+    # 36 occluded pixels under the binder (B), and B has a spurious 4-pixel occluded region under
+    # A's visible strip. Both coverages are 1; the pixels show that B lies on A.
+    shape = (6, 10)
+    va, oa, vb, ob = (np.zeros(shape, bool) for _ in range(4))
+    va[:, 0:2] = True
+    oa[:, 2:8] = True            # 36 px, all under B's visible mask
+    vb[:, 2:10] = True
+    ob[0:2, 0:2] = True          # 4 px, all under A's visible mask
+    mk = lambda v, o: Instance(1, "x", 1.0, (0, 0, 6, 10), v, o)
+    g = OcclusionGraph([mk(va, oa), mk(vb, ob)])
+    assert g.coverage[1, 0] == pytest.approx(1.0) and g.coverage[0, 1] == pytest.approx(1.0)
+    assert g.overlap[1, 0] == 36 and g.overlap[0, 1] == 4
+    assert [(e.occluder, e.occluded) for e in g.broken_edges] == [(0, 1)]
+    assert edge_set(g) == {(1, 0)} and g.obstacles(0) == [1]
+
+
 def test_three_cycle_is_deterministic():
     # A → B → C → A with coverages 0.5, 0.25, 0.75 (4-pixel occluded regions, one per object).
     shape = (1, 12)
