@@ -146,8 +146,8 @@ def test_cycle_is_broken_at_its_weakest_edge_and_reported():
 
 def test_a_cycle_of_two_full_coverages_keeps_the_relation_with_more_pixels():
     # The learned model's mistake in a target episode: the book (A) is mostly hidden, all of its
-    # 36 occluded pixels under the binder (B), and B has a spurious 4-pixel occluded region under
-    # A's visible strip. Both coverages are 1; the pixels show that B lies on A.
+    # 36 occluded pixels under another book (B), and B has a spurious 4-pixel occluded region
+    # under A's visible strip. Both coverages are 1; the pixels show that B lies on A.
     shape = (6, 10)
     va, oa, vb, ob = (np.zeros(shape, bool) for _ in range(4))
     va[:, 0:2] = True
