@@ -26,7 +26,10 @@ from typing import Sequence
 
 import numpy as np
 
+from perception.checkpoint import CheckpointError
+from perception.cli import apply_threads
 from perception.data import OCCLUDED, VISIBLE, list_frames, load_frame, read_class_names
+from perception.segmenter import ROBOT_SCORE_THRESH, LearnedSegmenter
 from perception.types import ImageFrame, Instance, mask_bbox
 from picker.occlusion import FULLY_VISIBLE_MAX_OCCLUDED, Masked, OcclusionGraph
 from picker.strategies import random_picking
@@ -144,17 +147,13 @@ def main(argv=None) -> int:
     args = p.parse_args(argv)
     if args.every < 1:
         p.error("--every must be >= 1")
-    if args.threads is not None and args.threads < 1:
-        p.error("--threads must be >= 1")
     if args.score_thresh is not None and not 0.0 <= args.score_thresh < 1.0:
         p.error("--score-thresh must lie in [0, 1)")
-    # torch only now: a usage error above costs no model load
-    from perception.checkpoint import CheckpointError
-    from perception.segmenter import ROBOT_SCORE_THRESH, LearnedSegmenter
+    apply_threads(p, args.threads)
     try:
         read_class_names(args.data)
         refs = list_frames(args.data)[::args.every]
-        seg = LearnedSegmenter(args.checkpoint, threads=args.threads,
+        seg = LearnedSegmenter(args.checkpoint,
                                score_thresh=(ROBOT_SCORE_THRESH if args.score_thresh is None
                                              else args.score_thresh))
         total = GraphCounts()
