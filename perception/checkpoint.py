@@ -81,6 +81,33 @@ def load_model(path: Path) -> tuple[OcclusionSegmentationModel, list[str], dict]
     return model.eval(), list(blob["class_names"]), blob
 
 
+# Model settings a run started from another checkpoint (--init) may change: the layers they add
+# keep their own initialisation, every other weight is loaded.
+GROWABLE_SETTINGS = ("mask_size",)
+
+
+def load_init_weights(model: OcclusionSegmentationModel, blob: dict, path: Path) -> list[str]:
+    """Load a checkpoint's weights into `model` to start a run from them. The two model configs
+    must agree except in GROWABLE_SETTINGS; weights the checkpoint lacks (the layers such a
+    change adds) keep their initialisation, and their names are returned. Raises
+    CheckpointError naming the setting or weight that does not fit."""
+    theirs, ours = dict(blob["model_config"]), model.config.to_dict()
+    differ = sorted(k for k in set(theirs) | set(ours) if theirs.get(k) != ours.get(k))
+    fixed = [k for k in differ if k not in GROWABLE_SETTINGS]
+    if fixed:
+        raise CheckpointError(f"{path}: its model config differs from this run's flags in "
+                              f"{', '.join(fixed)} (only {', '.join(GROWABLE_SETTINGS)} may change)")
+    own = model.state_dict()
+    unexpected = sorted(set(blob["model"]) - set(own))
+    misfit = sorted(k for k in set(blob["model"]) & set(own)
+                    if blob["model"][k].shape != own[k].shape)
+    if unexpected or misfit:
+        what = unexpected or misfit
+        raise CheckpointError(f"{path}: weights do not fit this model ({', '.join(what[:4])})")
+    model.load_state_dict(blob["model"], strict=False)
+    return sorted(set(own) - set(blob["model"]))
+
+
 def load_torchvision_resnet(model: OcclusionSegmentationModel, path: Path) -> None:
     """Initialise the backbone (conv1, bn1, layer1..3) and every res5 (layer4) from a torchvision
     ResNet state_dict of the same depth and width; fc is ignored. Raises ValueError naming the

@@ -20,8 +20,8 @@ import torch
 from tqdm import tqdm
 
 from perception.augment import augment
-from perception.checkpoint import (CheckpointError, load_torchvision_resnet, read_checkpoint,
-                                   save_checkpoint, sha256_of)
+from perception.checkpoint import (CheckpointError, load_init_weights, load_torchvision_resnet,
+                                   read_checkpoint, save_checkpoint, sha256_of)
 from perception.cli import apply_threads
 from perception.data import OcclusionDataset, list_frames, read_class_names, split_piles
 from perception.evaluate import evaluate_model, json_safe, write_json
@@ -47,8 +47,8 @@ class TrainConfig:
     log_every: int = 20
     val_max_frames: int | None = None  # validate on at most this many frames (evenly spread)
     pretrained: str | None = None  # torchvision-layout ResNet state_dict
-    init: str | None = None  # a checkpoint of ours to start from (same model config): more
-    # training for a finished run, in a new run with its own schedule
+    init: str | None = None  # a checkpoint of ours to start from: more training for a finished
+    # run, in a new run with its own schedule (the model config may differ in GROWABLE_SETTINGS)
     seed: int = 0
     # bfloat16 autocast of the forward pass (weights, gradients and losses stay float32): 1.5x
     # faster on 2 threads of a CPU with AMX; no gain on CPUs without bfloat16 instructions
@@ -109,11 +109,9 @@ def train(cfg: TrainConfig, resume: bool = False, progress: bool = True) -> dict
         model.backbone.freeze_stem()
     if cfg.init and not resume:  # a resumed run's weights come from its last.pt
         blob = read_checkpoint(Path(cfg.init))
-        if blob["model_config"] != model_cfg.to_dict():
-            raise CheckpointError(f"{cfg.init}: its model config differs from this run's flags")
         if blob["class_names"] != class_names:
             raise CheckpointError(f"{cfg.init}: its class names differ from {cfg.data}'s")
-        model.load_state_dict(blob["model"])
+        new_weights = load_init_weights(model, blob, Path(cfg.init))
     params = [p for p in model.parameters() if p.requires_grad]
     opt = torch.optim.SGD(params, lr=cfg.lr, momentum=cfg.momentum, weight_decay=cfg.weight_decay)
     train_set, val_set, train_piles, val_piles = _datasets(cfg)
@@ -141,6 +139,7 @@ def train(cfg: TrainConfig, resume: bool = False, progress: bool = True) -> dict
                 "val_piles": val_piles}
     if cfg.init and not resume:  # the file may be replaced later (perception.ship): pin it
         run_info["init_sha256"] = sha256_of(Path(cfg.init))
+        run_info["init_new_weights"] = new_weights
     config_path = out / "config.json"
     if not resume:
         record = {**run_info, "model_config": model_cfg.to_dict()}
@@ -241,7 +240,8 @@ def main(argv=None) -> int:
     p.add_argument("--pretrained", type=Path, help="torchvision-layout ResNet state_dict "
                    "(needs --norm frozen_bn and --width 64)")
     p.add_argument("--init", type=Path, help="start from the weights of this checkpoint (same "
-                   "model flags), e.g. to train the shipped model further")
+                   "model flags, except that --set mask_size=28 may grow a 14 x 14 mask head), "
+                   "e.g. to train the shipped model further")
     p.add_argument("--iters", type=int, default=TrainConfig.iters)
     p.add_argument("--lr", type=float, default=TrainConfig.lr)
     p.add_argument("--warmup", type=int, default=TrainConfig.warmup_iters)

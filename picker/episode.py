@@ -28,6 +28,8 @@ from picker.suction_point import (BinGeometry, SuctionParams, SuctionPoint, appr
 from picker.trials import TrialConfig, UsageError, pile_pool, target_spec
 
 MAX_PLANS = 6  # motion plans asked for in one decision before the attempt is unreachable
+ELSEWHERE_RADIUS_M = 0.04  # a second suction point on an object lies at least this far from a
+# first one the arm could not plan at
 MAX_FAILURES_IN_A_ROW = 5  # an episode that fails this often in a row is stuck
 MAX_TRIES_PER_OBJECT = 2  # failed attempts on one object after which it is left alone
 ATTEMPTS_PER_OBJECT = 3  # an episode ends after this many attempts per object of its pile
@@ -84,25 +86,24 @@ class _Choice:
 
 def choose(decision: Decision, suction_of: Callable[[int], SuctionPoint | None], arm: Arm,
            max_plans: int = MAX_PLANS,
-           variants: Callable[[SuctionPoint], list[np.ndarray]] = lambda sp: [sp.approach]
+           variants: Callable[[SuctionPoint], list[np.ndarray]] = lambda sp: [sp.approach],
+           elsewhere: Callable[[int, SuctionPoint], SuctionPoint | None] | None = None
            ) -> _Choice:
     """The first candidate, in the decision's order, whose suction point can seal and that the
     arm can plan along one of its `variants` of approach (at most `max_plans` plans). A candidate
     whose suction point the planner expects not to seal (quality 0: too oblique, something in
-    the cup's way, the lip over an edge) is never tried. `considered` of the result is 0 when no
-    candidate was worth a plan: the loop then gives up rather than make an attempt it expects to
-    fail. When nothing here can be planned, the decision's fallback is tried."""
+    the cup's way, the lip over an edge) is never tried. When the arm can plan no approach at a
+    candidate's point, `elsewhere(i, point)` may offer one more point on the same object, away
+    from it (a wall or the arm's own reach may be what is in the way there). `considered` of the
+    result is 0 when no candidate was worth a plan: the loop then gives up rather than make an
+    attempt it expects to fail. When nothing here can be planned, the decision's fallback is
+    tried."""
     choice = _Choice()
-    for i in decision.ranked():
-        if choice.index is None:
-            choice.index = i  # named in the record when nothing can be planned
-        sp = suction_of(i)
-        if sp is None or sp.quality <= 0.0:
-            continue
-        choice.considered += 1
+
+    def plan_at(i: int, sp: SuctionPoint) -> bool:
         for approach in variants(sp):
             if choice.tried >= max_plans:
-                break
+                return False
             option = sp if approach is sp.approach else replace(sp, approach=approach)
             choice.tried += 1
             t0 = time.perf_counter()
@@ -111,10 +112,25 @@ def choose(decision: Decision, suction_of: Callable[[int], SuctionPoint | None],
             if plan is not None:
                 choice.index, choice.suction, choice.plan = i, option, plan
                 choice.decision = decision
+                return True
+        return False
+
+    for i in decision.ranked():
+        if choice.index is None:
+            choice.index = i  # named in the record when nothing can be planned
+        sp = suction_of(i)
+        if sp is None or sp.quality <= 0.0:
+            continue
+        choice.considered += 1
+        if plan_at(i, sp):
+            return choice
+        if elsewhere is not None and choice.tried < max_plans:
+            other = elsewhere(i, sp)
+            if other is not None and other.quality > 0.0 and plan_at(i, other):
                 return choice
     fallback = decision.next()
     if fallback is not None:
-        other = choose(fallback, suction_of, arm, max_plans, variants)
+        other = choose(fallback, suction_of, arm, max_plans, variants, elsewhere)
         other.tried += choice.tried
         other.considered += choice.considered
         other.motion_plan_s += choice.motion_plan_s
@@ -201,8 +217,14 @@ def run_task(world, segmenter: Segmenter, arm: Arm, spec: TaskSpec,
             # the loop tries something else instead of repeating itself; one that failed
             # MAX_TRIES_PER_OBJECT times is not tried again.
             decision = _demote(decision, lambda i: failed.get(instances[i].label, 0))
+        def elsewhere(i: int, sp: SuctionPoint) -> SuctionPoint | None:
+            radius_px = ELSEWHERE_RADIUS_M * obs.K[0, 0] / float(obs.depth[sp.pixel])
+            return find_suction_point(obs.depth, obs.K, obs.cam_pose, instances[i].visible,
+                                      bin_geo, spec.suction, avoid=(sp.pixel, radius_px))
+
         choice = choose(decision, suction_of, arm,
-                        variants=lambda sp: approach_variants(sp, spec.suction.seal_max_tilt_deg))
+                        variants=lambda sp: approach_variants(sp, spec.suction.seal_max_tilt_deg),
+                        elsewhere=elsewhere)
         decision = choice.decision or decision
         t2, c2 = time.perf_counter(), time.process_time()
         if choice.considered == 0:

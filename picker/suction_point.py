@@ -191,9 +191,12 @@ def largest_cluster(points: np.ndarray, tolerance_m: float, min_size: float = 1,
 
 def find_suction_point(depth: np.ndarray, K: np.ndarray, cam_pose: np.ndarray,
                        visible: np.ndarray, bin_geometry: BinGeometry | None = None,
-                       params: SuctionParams = SuctionParams()) -> SuctionPoint | None:
+                       params: SuctionParams = SuctionParams(),
+                       avoid: tuple[tuple[int, int], float] | None = None) -> SuctionPoint | None:
     """The suction point on the surface seen through `visible`, or None when the mask leaves no
-    usable cluster or no surface point keeps the cup clear of the bin walls."""
+    usable cluster or no surface point keeps the cup clear of the bin walls. With `avoid`
+    ((row, col), radius in px), the point lies farther than that from that pixel: another
+    place on the same surface, when the arm could not reach the first one."""
     visible = np.asarray(visible, bool)
     rows_any, cols_any = np.flatnonzero(visible.any(axis=1)), np.flatnonzero(visible.any(axis=0))
     if rows_any.size == 0:
@@ -232,17 +235,26 @@ def find_suction_point(depth: np.ndarray, K: np.ndarray, cam_pose: np.ndarray,
     centroid = pts.mean(axis=0)
 
     clear = params.cup_radius_m + params.wall_margin_m
-    if bin_geometry is not None:
-        ok = bin_geometry.clearance_xy(pts[:, :2]) >= clear
-        if not ok.any():
-            return None
-        pts, px = pts[ok], px[ok]
+
+    def allowed(world_pts: np.ndarray, crop_px: np.ndarray) -> np.ndarray:
+        """Which places keep the cup clear of the walls and away from the avoided pixel."""
+        ok = np.ones(len(world_pts), bool)
+        if bin_geometry is not None:
+            ok &= bin_geometry.clearance_xy(world_pts[:, :2]) >= clear
+        if avoid is not None:
+            (ar, ac), radius_px = avoid
+            ok &= (crop_px[:, 0] + r0 - ar) ** 2 + (crop_px[:, 1] + c0 - ac) ** 2 > radius_px ** 2
+        return ok
+
+    ok = allowed(pts, px)
+    if not ok.any():
+        return None
+    pts, px = pts[ok], px[ok]
     k = int(np.argmin(np.linalg.norm(pts - centroid, axis=1)))
     # Refine on the full-resolution pixels around the point picked.
     near, near_px = _window_points(d, Kc, cam_pose, member, px[k], fine_stride)
-    if bin_geometry is not None:
-        ok = bin_geometry.clearance_xy(near[:, :2]) >= clear
-        near, near_px = near[ok], near_px[ok]
+    ok = allowed(near, near_px)
+    near, near_px = near[ok], near_px[ok]
     j = int(np.argmin(np.linalg.norm(near - centroid, axis=1)))
     # How far each pixel lies from the edges of the object's seen surface (the mask's border,
     # and steps in depth such as a box's side faces seen edge-on): the lip's circle can only fit
@@ -267,9 +279,8 @@ def find_suction_point(depth: np.ndarray, K: np.ndarray, cam_pose: np.ndarray,
     # next places are the cluster's grid points, nearest to the centroid first, among those
     # where the lip may fit and a coarse height map finds nothing in the way.
     grid_pts, grid_px = points[keep], np.stack([rows[keep], cols[keep]], axis=1)
-    if bin_geometry is not None:
-        ok = bin_geometry.clearance_xy(grid_pts[:, :2]) >= clear
-        grid_pts, grid_px = grid_pts[ok], grid_px[ok]
+    ok = allowed(grid_pts, grid_px)
+    grid_pts, grid_px = grid_pts[ok], grid_px[ok]
     fits = np.array([lip_may_fit(r, c) for r, c in grid_px], bool)
     grid_pts, grid_px = grid_pts[fits], grid_px[fits]
     clear_grid = _clear_from_above(depth, K, cam_pose, grid_pts, grid_px + [r0, c0], params)

@@ -5,7 +5,8 @@ import numpy as np
 import pytest
 import torch
 
-from perception.checkpoint import (CheckpointError, load_model, load_torchvision_resnet,
+from perception.checkpoint import (CheckpointError, load_init_weights, load_model,
+                                   load_torchvision_resnet,
                                    save_checkpoint)
 from perception.data import OcclusionDataset, read_class_names
 from perception.evaluate import main as evaluate_main
@@ -47,6 +48,35 @@ def test_training_mode_returns_the_named_losses(sem_lambda):
     assert (model.semantic_head is None) == (sem_lambda == 0)
     assert any(n.startswith("semantic_head") for n, _ in model.named_parameters()) == \
         (sem_lambda > 0)
+
+
+def test_a_28_pixel_mask_head_grown_from_a_14_pixel_one_starts_as_its_nearest_upsampling():
+    torch.manual_seed(0)
+    small = OcclusionSegmentationModel(ModelConfig(**SMALL)).eval()
+    torch.manual_seed(1)
+    fine = OcclusionSegmentationModel(ModelConfig(**SMALL, mask_size=28)).eval()
+    blob = {"model_config": small.config.to_dict(), "model": small.state_dict()}
+    new = load_init_weights(fine, blob, "small.pt")
+    assert new == ["roi_heads.mask_deconv2.bias", "roi_heads.mask_deconv2.weight"]
+    c5 = fine.roi_heads.cls_score.in_features
+    x5 = torch.randn(3, c5, 7, 7)
+    labels = torch.tensor([1, 4, 5])
+    with torch.no_grad():
+        coarse = small.roi_heads._masks(x5, labels)
+        grown = fine.roi_heads._masks(x5, labels)
+    assert coarse.shape == (3, 3, 14, 14) and grown.shape == (3, 3, 28, 28)
+    want = coarse.repeat_interleave(2, dim=-1).repeat_interleave(2, dim=-2)
+    assert torch.allclose(grown, want, atol=1e-5)
+    # training at 28 x 28 takes its mask loss on 28 x 28 targets
+    f, t = _frame_and_target()
+    losses = fine.train()([f["img"]], [t])
+    assert torch.isfinite(losses["loss_mask"]) and losses["loss_mask"] > 0
+    # any other change of the model is refused, naming the setting
+    wider = OcclusionSegmentationModel(ModelConfig(**{**SMALL, "width": 16}, mask_size=28))
+    with pytest.raises(CheckpointError, match="small.pt: .* differs .* in width"):
+        load_init_weights(wider, blob, "small.pt")
+    with pytest.raises(ValueError, match="mask_size must be 14 or 28"):
+        ModelConfig(**SMALL, mask_size=21)
 
 
 def test_eval_mode_returns_detections_at_the_input_size():

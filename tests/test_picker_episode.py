@@ -96,7 +96,8 @@ def test_an_arm_that_reaches_nothing_gives_up_at_once(world):
     ep = run_task(world, OracleSegmenter(), TeleportArm(world, reachable=False),
                   TaskSpec(max_attempts=10), records.append)
     assert [r["outcome"] for r in records] == ["unreachable"]
-    assert records[0]["candidates_tried"] == 2  # every candidate worth a plan was tried
+    # every candidate worth a plan was tried, at a second place as well
+    assert records[0]["candidates_tried"] == 4
     assert ep["status"] == "unreachable" and ep["left_in_source"] == 3
     assert "frame" in records[0]  # failures keep their decision frame
 
@@ -168,6 +169,31 @@ def test_choose_skips_what_cannot_seal_tries_less_tilted_approaches_then_the_fal
     # Nothing worth a plan anywhere: considered stays 0, the loop gives up.
     c = choose(Decision((0,), "destination_bin", "x"), points.get, arm)
     assert c.considered == 0 and c.plan is None
+
+
+def test_an_unplannable_point_gets_one_more_point_on_the_same_object_before_the_next_one():
+    first, second, there = _sp(0.0), _sp(0.0), _sp(0.0)
+    points = {0: first, 1: second}
+    asked_elsewhere = []
+
+    def elsewhere(i, sp):
+        asked_elsewhere.append((i, sp))
+        return there if i == 0 else None
+
+    d = Decision((0, 1), "destination_bin", "fully_visible")
+    c = choose(d, points.get, ScriptedArm(lambda sp, dest: sp is there), elsewhere=elsewhere)
+    assert c.index == 0 and c.suction is there and c.tried == 2
+    assert asked_elsewhere == [(0, first)]
+    # the other place cannot be planned either: the next candidate, which gets its own try
+    asked_elsewhere.clear()
+    c = choose(d, points.get, ScriptedArm(lambda sp, dest: sp is second), elsewhere=elsewhere)
+    assert c.index == 1 and c.tried == 3 and asked_elsewhere == [(0, first)]
+    # a point that cannot seal is never planned, wherever it lies
+    there_unsealable = _sp(0.0, quality=0.0)
+    c = choose(Decision((0,), "destination_bin", "x"), points.get,
+               ScriptedArm(lambda sp, dest: sp is there_unsealable),
+               elsewhere=lambda i, sp: there_unsealable)
+    assert c.plan is None and c.tried == 1
 
 
 def test_a_deferred_fallback_is_built_only_when_nothing_before_it_can_be_planned():

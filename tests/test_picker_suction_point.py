@@ -269,3 +269,23 @@ def test_approach_variants_add_the_least_tilted_sealing_approach():
     level = SuctionPoint(np.zeros(3), np.array([0, 0, 1.0]), np.array([0, 0, -1.0]), (0, 0),
                          1.0, 0.0, 1.0, 100)
     assert len(approach_variants(level)) == 1  # straight down already
+
+
+def test_a_point_to_avoid_moves_the_suction_point_off_it_onto_the_same_surface():
+    p0 = np.array([0.5, 0.0, 0.05])
+    n = np.array([0.0, 0.0, 1.0])
+    depth, hits = plane_depth(p0, n)
+    mask = (np.abs(hits[..., 0] - 0.5) < 0.06) & (np.abs(hits[..., 1]) < 0.06)
+    first = find_suction_point(depth, K, POSE, mask)
+    assert first is not None and np.linalg.norm(first.position - p0) < 0.004
+    radius_px = 0.04 * K[0, 0] / float(depth[first.pixel])  # 4 cm at the point's depth
+    other = find_suction_point(depth, K, POSE, mask, avoid=(first.pixel, radius_px))
+    assert other is not None and other.quality > 0.5 and other.lip_on
+    dr, dc = np.subtract(other.pixel, first.pixel)
+    assert np.hypot(dr, dc) > radius_px
+    # the nearest place outside the disc: on the plane, about 4 cm from the centre (the
+    # lip need not fit round the disc, which is no edge of the surface)
+    assert abs((other.position - p0) @ n) < 5e-4
+    assert 0.035 < np.linalg.norm(other.position - p0) < 0.05
+    # a disc that covers the whole patch leaves no place
+    assert find_suction_point(depth, K, POSE, mask, avoid=(first.pixel, 10 * radius_px)) is None

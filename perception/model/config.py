@@ -33,7 +33,8 @@ class ModelConfig:
     roi_pos_fraction: float = 0.25
     roi_fg_iou: float = 0.5
     box_std: tuple[float, float, float, float] = (0.1, 0.1, 0.2, 0.2)
-    mask_size: int = 14  # the deconvolution doubles res5's 7 x 7
+    mask_size: int = 14  # 14: one deconvolution doubles res5's 7 x 7 (the paper); 28: a second
+    # one doubles that again, for finer boundaries (a thin occluded strip spans few 14 x 14 bins)
     mask_hidden: int = 128  # the paper: 256
     # inference
     score_thresh: float = 0.05
@@ -58,6 +59,8 @@ class ModelConfig:
         if self.sem_loss_stride not in (1, 2, 4, 8, 16):
             raise ValueError(f"sem_loss_stride must be 1, 2, 4, 8 or 16, "
                              f"got {self.sem_loss_stride}")
+        if self.mask_size not in (14, 28):
+            raise ValueError(f"mask_size must be 14 or 28, got {self.mask_size}")
         if self.n_fg_class < 1:
             raise ValueError(f"n_fg_class must be >= 1, got {self.n_fg_class}")
 

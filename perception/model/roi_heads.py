@@ -29,6 +29,17 @@ def mask_targets(gt_masks: torch.Tensor, gt_index: torch.Tensor, rois: torch.Ten
     return gt_masks[gt_index[:, None, None], yi[:, :, None], xi[:, None, :]].long()
 
 
+def init_nearest_upsampling(deconv: nn.ConvTranspose2d) -> None:
+    """A 2 x 2 stride-2 deconvolution that copies each input channel to the 2 x 2 output pixels
+    it covers (nearest upsampling): a head grown from 14 x 14 to 28 x 28 starts out computing
+    what the 14 x 14 head computed, and training refines it from there."""
+    with torch.no_grad():
+        deconv.weight.zero_()
+        n = min(deconv.in_channels, deconv.out_channels)
+        deconv.weight[torch.arange(n), torch.arange(n)] = 1.0
+        deconv.bias.zero_()
+
+
 def sample_rois(proposals: torch.Tensor, gt_boxes: torch.Tensor, gt_labels: torch.Tensor,
                 config: ModelConfig):
     """Proposals plus the gt boxes, sampled to `roi_batch` with at most `roi_pos_fraction`
@@ -66,6 +77,8 @@ class RoIHeads(nn.Module):
         self.cls_score = nn.Linear(c5, n_fg + 1)
         self.bbox_pred = nn.Linear(c5, 4 * (n_fg + 1))
         self.mask_deconv = nn.ConvTranspose2d(c5, config.mask_hidden, 2, 2)
+        self.mask_deconv2 = (nn.ConvTranspose2d(config.mask_hidden, config.mask_hidden, 2, 2)
+                             if config.mask_size == 28 else None)
         self.mask_logits = nn.Conv2d(config.mask_hidden, N_MASK_CLASSES * n_fg, 1)
         nn.init.normal_(self.cls_score.weight, std=0.01)
         nn.init.normal_(self.bbox_pred.weight, std=0.001)
@@ -73,6 +86,8 @@ class RoIHeads(nn.Module):
             nn.init.zeros_(m.bias)
         nn.init.kaiming_normal_(self.mask_deconv.weight, mode="fan_out", nonlinearity="relu")
         nn.init.kaiming_normal_(self.mask_logits.weight, mode="fan_out", nonlinearity="relu")
+        if self.mask_deconv2 is not None:
+            init_nearest_upsampling(self.mask_deconv2)
 
     def _res5(self, features, boxes, batch_index):
         x = ops.roi_align(features, boxes, batch_index, (self.config.roi_size,) * 2,
@@ -81,7 +96,10 @@ class RoIHeads(nn.Module):
 
     def _masks(self, x5: torch.Tensor, labels: torch.Tensor) -> torch.Tensor:
         """Mask logits (R x 3 x M x M) of each ROI's class."""
-        m = self.mask_logits(F.relu(self.mask_deconv(x5)))
+        m = F.relu(self.mask_deconv(x5))
+        if self.mask_deconv2 is not None:
+            m = F.relu(self.mask_deconv2(m))
+        m = self.mask_logits(m)
         m = m.reshape(len(m), self.config.n_fg_class, N_MASK_CLASSES, *m.shape[-2:])
         return m[torch.arange(len(m)), labels - 1]
 
