@@ -325,6 +325,8 @@ def run_task(world, segmenter: Segmenter, arm: Arm, spec: TaskSpec,
                   target_boxed=target is not None and completed,
                   picks_to_target=picks_to_target,
                   left_in_source=sum(1 for i in pile_ids if final.get(i) == SOURCE_BIN),
+                  left_objects=[name for i, name in zip(pile_ids, record["objects"])
+                                if final.get(i) == SOURCE_BIN],
                   plan_errors=getattr(arm, "plan_errors", 0), tote_swaps=swaps)
     return record
 

@@ -21,6 +21,9 @@ if TYPE_CHECKING:  # the type only: perception's module pulls in the simulator's
 DESTINATION_BIN = "destination_bin"
 CARDBOARD_BOX = "cardboard_box"
 STRATEGIES = ("occlusion", "naive")
+# A hidden target is tried itself, when none of its obstacles can be picked, only while most of
+# it is in view: more hidden than this, lifting it would drag more obstacle than target.
+LAST_RESORT_MAX_OCCLUDED = 0.5
 
 Quality = Callable[[int], float]
 
@@ -131,7 +134,7 @@ def target_picking(instances: Sequence[Instance], graph: OcclusionGraph, target_
     seq = graph.removal_sequence(target)
     # Every obstacle nothing else lies on may go first; the removal sequence's head leads, the
     # others follow when it cannot be picked. Should none of those be pickable, a fully visible
-    # obstacle with a little on it may go; and, last, an obstacle with more on it: into the
+    # obstacle with a little on it may go; then an obstacle with more on it: into the
     # destination bin, what lies on it comes along (a double pick, but no wrong object in the
     # box) or slides off. The graph has no cycles, so the target lies on none of its obstacles
     # and never comes along. Each fallback is ranked only when it is needed.
@@ -143,20 +146,27 @@ def target_picking(instances: Sequence[Instance], graph: OcclusionGraph, target_
     buried = sorted((v for v in obstacles if v not in free and v not in touched),
                     key=lambda v: (graph.occluded_ratio(v), -instances[v].score, v))
 
+    # When no obstacle at all can be picked (none can be sealed on, or reached), the target
+    # itself, if most of it is in view: what lies on it may slide off, or come along into the
+    # box; giving up would leave it in the bin for certain.
+    last_resort = (Decision((target,), CARDBOARD_BOX, "target_under_unpickable", target)
+                   if graph.occluded_ratio(target) <= LAST_RESORT_MAX_OCCLUDED else None)
+
     def buried_ones() -> Decision:
-        return Decision(tuple(buried), DESTINATION_BIN, "obstacle_buried", target)
+        return Decision(tuple(buried), DESTINATION_BIN, "obstacle_buried", target,
+                        fallback=last_resort)
 
     def touched_ones() -> Decision:
         return Decision(tuple(_by_score_then_quality(touched, instances, quality)),
                         DESTINATION_BIN, "obstacle_touched", target,
-                        fallback=buried_ones if buried else None)
+                        fallback=buried_ones if buried else last_resort)
 
     def other_free_ones() -> tuple[int, ...]:
         return tuple(_by_score_then_quality(others, instances, quality))
 
     return Decision((head,), DESTINATION_BIN, "obstacle", target,
                     more=other_free_ones if others else None,
-                    fallback=touched_ones if touched else (buried_ones if buried else None))
+                    fallback=touched_ones if touched else (buried_ones if buried else last_resort))
 
 
 def naive_target_picking(instances: Sequence[Instance], target_label: int) -> Decision:

@@ -241,6 +241,7 @@ def test_an_object_that_failed_twice_is_left_alone(world):
     assert sorted(tried) == ["crayons", "crayons", "expo_eraser", "expo_eraser"]
     # The book stays under the crayons: never a candidate while they lie on it.
     assert ep["status"] == "nothing_pickable" and ep["left_in_source"] == 3
+    assert sorted(ep["left_objects"]) == sorted(ep["objects"])
 
 
 @pytest.mark.parametrize("standing, full", [(True, True), (False, False)])

@@ -181,8 +181,28 @@ def test_obstacles_with_others_on_them_are_the_last_resort_least_buried_first():
     assert sorted(d.ranked()) == [3, 4]
     last = d.next()
     assert last.reason == "obstacle_buried" and last.candidates == (2, 1)
-    assert last.destination == DESTINATION_BIN and last.next() is None
+    assert last.destination == DESTINATION_BIN
+    # the target is 86% hidden: never tried under its obstacles
+    assert g.occluded_ratio(0) > 0.5 and last.next() is None
     assert g.occluded_ratio(2) < g.occluded_ratio(1)
+
+
+def test_a_target_mostly_in_view_is_tried_itself_when_no_obstacle_can_be_picked():
+    # T (0), 10 x 20, with B (1) on a quarter of it: B goes first; should B be unpickable, the
+    # target goes to the box with B on it rather than stay in the bin.
+    inst = paint((20, 30), [(5, 0, 15, 20), (0, 15, 20, 25)])
+    g = OcclusionGraph(inst)
+    assert g.occluded_ratio(0) == pytest.approx(0.25)
+    d = target_picking(inst, g, target_label=1)
+    assert d.candidates == (1,) and d.reason == "obstacle" and d.destination == DESTINATION_BIN
+    last = d.next()
+    assert last.candidates == (0,) and last.destination == CARDBOARD_BOX
+    assert last.reason == "target_under_unpickable" and last.next() is None
+    # with B over more than half of it, the target stays where it is
+    inst = paint((20, 30), [(5, 0, 15, 20), (0, 8, 20, 25)])
+    g = OcclusionGraph(inst)
+    assert g.occluded_ratio(0) > 0.5
+    assert target_picking(inst, g, target_label=1).next() is None
 
 
 def test_random_picking_never_falls_back_to_an_object_with_something_on_it():
