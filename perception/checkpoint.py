@@ -81,22 +81,23 @@ def load_model(path: Path) -> tuple[OcclusionSegmentationModel, list[str], dict]
     return model.eval(), list(blob["class_names"]), blob
 
 
-# Model settings a run started from another checkpoint (--init) may change: the layers they add
-# keep their own initialisation, every other weight is loaded.
-GROWABLE_SETTINGS = ("mask_size",)
+# Model settings a run started from another checkpoint (--init) may change: the input's size
+# (no weight depends on it) and the mask head's (the layer it adds keeps its own
+# initialisation); every other weight is loaded.
+INIT_MAY_CHANGE = ("min_size", "max_size", "mask_size")
 
 
 def load_init_weights(model: OcclusionSegmentationModel, blob: dict, path: Path) -> list[str]:
     """Load a checkpoint's weights into `model` to start a run from them. The two model configs
-    must agree except in GROWABLE_SETTINGS; weights the checkpoint lacks (the layers such a
+    must agree except in INIT_MAY_CHANGE; weights the checkpoint lacks (the layers such a
     change adds) keep their initialisation, and their names are returned. Raises
     CheckpointError naming the setting or weight that does not fit."""
     theirs, ours = dict(blob["model_config"]), model.config.to_dict()
     differ = sorted(k for k in set(theirs) | set(ours) if theirs.get(k) != ours.get(k))
-    fixed = [k for k in differ if k not in GROWABLE_SETTINGS]
+    fixed = [k for k in differ if k not in INIT_MAY_CHANGE]
     if fixed:
         raise CheckpointError(f"{path}: its model config differs from this run's flags in "
-                              f"{', '.join(fixed)} (only {', '.join(GROWABLE_SETTINGS)} may change)")
+                              f"{', '.join(fixed)} (only {', '.join(INIT_MAY_CHANGE)} may change)")
     own = model.state_dict()
     unexpected = sorted(set(blob["model"]) - set(own))
     misfit = sorted(k for k in set(blob["model"]) & set(own)

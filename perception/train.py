@@ -48,7 +48,7 @@ class TrainConfig:
     val_max_frames: int | None = None  # validate on at most this many frames (evenly spread)
     pretrained: str | None = None  # torchvision-layout ResNet state_dict
     init: str | None = None  # a checkpoint of ours to start from: more training for a finished
-    # run, in a new run with its own schedule (the model config may differ in GROWABLE_SETTINGS)
+    # run, in a new run with its own schedule (the configs may differ in INIT_MAY_CHANGE only)
     seed: int = 0
     # bfloat16 autocast of the forward pass (weights, gradients and losses stay float32): 1.5x
     # faster on 2 threads of a CPU with AMX; no gain on CPUs without bfloat16 instructions
@@ -240,7 +240,7 @@ def main(argv=None) -> int:
     p.add_argument("--pretrained", type=Path, help="torchvision-layout ResNet state_dict "
                    "(needs --norm frozen_bn and --width 64)")
     p.add_argument("--init", type=Path, help="start from the weights of this checkpoint (same "
-                   "model flags, except that --set mask_size=28 may grow a 14 x 14 mask head), "
+                   "model flags, except that --set may change min_size, max_size and mask_size), "
                    "e.g. to train the shipped model further")
     p.add_argument("--iters", type=int, default=TrainConfig.iters)
     p.add_argument("--lr", type=float, default=TrainConfig.lr)

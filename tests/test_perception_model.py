@@ -71,7 +71,10 @@ def test_a_28_pixel_mask_head_grown_from_a_14_pixel_one_starts_as_its_nearest_up
     f, t = _frame_and_target()
     losses = fine.train()([f["img"]], [t])
     assert torch.isfinite(losses["loss_mask"]) and losses["loss_mask"] > 0
-    # any other change of the model is refused, naming the setting
+    # the input's size may change too (no weight depends on it); any other change of the model
+    # is refused, naming the setting
+    larger = OcclusionSegmentationModel(ModelConfig(**{**SMALL, "min_size": 240}, mask_size=28))
+    assert load_init_weights(larger, blob, "small.pt") == new
     wider = OcclusionSegmentationModel(ModelConfig(**{**SMALL, "width": 16}, mask_size=28))
     with pytest.raises(CheckpointError, match="small.pt: .* differs .* in width"):
         load_init_weights(wider, blob, "small.pt")
