@@ -27,8 +27,9 @@ MAX_SHIPPED_MB = 50.0  # what a package may carry
 def _init_record(train_config: dict, run_config: dict, metrics_path: Path) -> dict | None:
     """Where the run's weights started (`perception.train --init`): the file and its sha256 (as
     the run recorded it when it began, else as the file is now), and, when that was the model
-    shipped until now, that model's record, so that the shipped model's whole training history
-    stays beside it. Read before `metrics_path` is overwritten."""
+    shipped until now or the run checkpoint it was made from, that model's record, so that the
+    shipped model's whole training history stays beside it. Read before `metrics_path` is
+    overwritten."""
     init = train_config.get("init")
     if not init:
         return None
@@ -37,7 +38,7 @@ def _init_record(train_config: dict, run_config: dict, metrics_path: Path) -> di
     record = {"path": str(init), "sha256": sha}
     if sha is not None and metrics_path.exists():
         previous = json.loads(metrics_path.read_text())
-        if previous.get("sha256") == sha:
+        if sha in (previous.get("sha256"), previous.get("source_sha256")):
             record["shipped_record"] = previous
     return record
 
@@ -66,7 +67,7 @@ def ship(run: Path, test: Path, checkpoint: str = "best.pt", dest: Path = SHIPPE
     t0 = time.time()
     result = evaluate_model(shipped, OcclusionDataset(test), progress=progress)
     record = {"checkpoint": dest.name, "sha256": sha256_of(dest), "size_mb": round(size_mb, 2),
-              "source": str(src), "iter": blob.get("iter"),
+              "source": str(src), "source_sha256": sha256_of(src), "iter": blob.get("iter"),
               "train_config": blob.get("train_config"),
               "val_piles": run_config.get("val_piles"),
               "init": lineage,

@@ -150,6 +150,16 @@ def test_a_model_shipped_from_the_shipped_model_keeps_its_history(toy, tmp_path,
     assert second["init"]["sha256"] == first["sha256"]
     assert second["init"]["shipped_record"] == json.loads(json.dumps(first))
     assert json.loads(metrics.read_text())["init"]["shipped_record"]["source"] == first["source"]
+    # a run started from the run checkpoint that the shipped model was made from (not from the
+    # shipped half-precision copy) keeps the history too
+    train(TrainConfig(data=str(toy / "train"), out=str(tmp_path / "third"), val_fraction=0.0,
+                      iters=1, seed=2, init=str(tmp_path / "second" / "best.pt"),
+                      model=TOY_MODEL_CONFIG), progress=False)
+    third = ship(tmp_path / "third", toy / "test", dest=dest, metrics_path=metrics,
+                 progress=False)
+    assert second["source_sha256"] != second["sha256"]
+    assert third["init"]["sha256"] == second["source_sha256"]
+    assert third["init"]["shipped_record"]["init"]["shipped_record"]["sha256"] == first["sha256"]
 
 
 def test_write_json_is_strict_and_leaves_the_old_file_when_it_fails(tmp_path):
