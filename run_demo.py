@@ -1,6 +1,6 @@
 """The picking demo and its trial statistics.
 
-  python run_demo.py random [--seed S] [--objects N] [--perception oracle|learned]
+  python run_demo.py random [--seed S] [--objects N] [--perception learned|oracle]
                             [--checkpoint PATH] [--strategy occlusion|naive] [--gui] [--out DIR]
   python run_demo.py target --object green_book [same options]
   python run_demo.py stats --task random|target [--object NAME] --episodes K [--seed S]
@@ -43,7 +43,9 @@ def build_parser() -> argparse.ArgumentParser:
         p.add_argument("--seed", type=int, default=0, help="seed of the piles (default 0)")
         p.add_argument("--objects", type=int, default=DEFAULT_N_OBJECTS,
                        help=f"objects per pile (default {DEFAULT_N_OBJECTS})")
-        p.add_argument("--perception", default="oracle", help="oracle | learned (default oracle)")
+        p.add_argument("--perception", default="learned",
+                       help="learned (the shipped model, or --checkpoint's) | oracle (the "
+                            "simulator's truth of what the camera sees); default learned")
         p.add_argument("--checkpoint", default=None,
                        help="another trained model for --perception learned (perception.train's "
                             "RUN/best.pt; default: the model shipped in the package)")

@@ -79,7 +79,7 @@ class TrialConfig:
     seed: int = 0
     n_objects: int = DEFAULT_N_OBJECTS  # objects dropped into the source bin per episode
     strategy: str = "occlusion"
-    perception: str = "oracle"
+    perception: str = "learned"  # the shipped model; "oracle" reads the simulator's truth
     target: str | None = None  # catalog name of the target (target task)
     checkpoint: str | None = None  # the learned perception's model; None: the shipped one
 

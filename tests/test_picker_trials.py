@@ -147,7 +147,7 @@ def test_bad_configurations_are_refused():
 
 
 def test_target_summary_compares_picks_with_obstacles_on_the_same_episodes():
-    cfg = TrialConfig(task="target", episodes=3, target="green_book")
+    cfg = TrialConfig(task="target", episodes=3, target="green_book", perception="oracle")
     attempts = [{"episode": 0, "attempt": 0, "outcome": "success", "plan_ms": 2.0,
                  "motion_s": 5.0, "compute_s": 1.0}] * 4
     episodes = [

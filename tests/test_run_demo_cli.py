@@ -51,7 +51,7 @@ def test_a_folder_holding_another_run_is_refused(tmp_path, capsys):
                                   '"n_objects": 8, "strategy": "naive", "perception": "oracle", '
                                   '"target": null}}')
     assert run_demo.main(["stats", "--task", "random", "--episodes", "1", "--out", str(out),
-                          "--resume"]) == 2
+                          "--perception", "oracle", "--resume"]) == 2
     assert "other settings (strategy)" in capsys.readouterr().err
 
 

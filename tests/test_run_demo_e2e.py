@@ -12,7 +12,7 @@ import run_demo  # noqa: E402
 def test_target_demo_removes_the_obstacle_then_boxes_the_book(tmp_path, capsys):
     # Seed 0 with two objects: robots_everywhere lies on two thirds of the composition book.
     code = run_demo.main(["target", "--object", "green_book", "--objects", "2", "--seed", "0",
-                          "--out", str(tmp_path)])
+                          "--perception", "oracle", "--out", str(tmp_path)])
     out = capsys.readouterr().out
     assert code == 0
     attempts = [json.loads(l) for l in (tmp_path / "attempts.jsonl").read_text().splitlines()]
@@ -28,9 +28,26 @@ def test_target_demo_removes_the_obstacle_then_boxes_the_book(tmp_path, capsys):
     assert summary["picks_per_hour"] > 0 and summary["mean_plan_ms"] > 0
 
 
+def test_the_demo_sees_through_the_shipped_model_by_default(tmp_path, capsys):
+    # The same pile as above, with nothing but the camera's image to go on.
+    code = run_demo.main(["target", "--object", "green_book", "--objects", "2", "--seed", "0",
+                          "--out", str(tmp_path)])
+    assert code == 0
+    from perception.shipped import SHIPPED_CHECKPOINT
+    config = json.loads((tmp_path / "run.json").read_text())["config"]
+    assert config["perception"] == "learned"
+    assert Path(config["checkpoint"]).resolve() == SHIPPED_CHECKPOINT.resolve()
+    attempts = [json.loads(l) for l in (tmp_path / "attempts.jsonl").read_text().splitlines()]
+    assert [(a["object"], a["outcome"]) for a in attempts][-1] == ("composition_book", "success")
+    assert all(a["perception_ms"] > 0 for a in attempts)
+    episode = json.loads((tmp_path / "episodes.jsonl").read_text())
+    assert episode["status"] == "completed"
+
+
 def test_stats_of_two_strategies_on_the_same_seeds_with_a_report(tmp_path, capsys):
     argv = ["stats", "--task", "random", "--objects", "3", "--episodes", "1", "--seed", "1",
-            "--strategy", "occlusion,naive", "--out", str(tmp_path), "--json"]
+            "--strategy", "occlusion,naive", "--perception", "oracle", "--out", str(tmp_path),
+            "--json"]
     assert run_demo.main(argv) == 0
     summaries = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
     assert set(summaries) == {"occlusion", "naive"}

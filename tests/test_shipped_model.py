@@ -21,7 +21,7 @@ from scenes import generate
 
 FRESH_SEED = 7_000_001  # training piles come from seed 0, test piles from seed 1
 FRESH_PILES = 3
-FRESH_MPQ_FLOOR = 0.28
+FRESH_MPQ_FLOOR = 0.31
 
 
 @pytest.fixture(scope="module")
