@@ -84,31 +84,42 @@ def spoiled_frames(truths: list[tuple[np.ndarray, np.ndarray]], spoil: Spoil | N
                {"labels": labels, "masks": masks})
 
 
+def truth_by_pile(data: Path) -> dict[str, list[tuple[np.ndarray, np.ndarray]]]:
+    """{pile: [(labels, masks) of each frame]} of a dataset's ground truth."""
+    dataset = OcclusionDataset(data)
+    by_pile: dict[str, list] = {}
+    for i, ref in enumerate(dataset.refs):
+        _, target, _ = dataset[i]
+        by_pile.setdefault(ref.pile, []).append((target["labels"].numpy(),
+                                                 target["masks"].numpy()))
+    return by_pile
+
+
+def spoiled_metrics(by_pile: dict[str, list], spoil: Spoil | None) -> dict:
+    """The metrics of the truth predicted as its spoiled copy (itself with None), averaged over
+    piles."""
+    per_pile = []
+    for truths in by_pile.values():
+        r = metrics.panoptic_quality(spoiled_frames(truths, spoil))
+        r.pop("pq_per_class")
+        per_pile.append(r)
+    return metrics.mean_over_sequences(per_pile)
+
+
 def bounds(data: Path) -> dict:
     """{row name: metrics averaged over piles} for every row of SPOILS, and the share of the
     instances whose occluded region is thin."""
-    dataset = OcclusionDataset(data)
-    by_pile: dict[str, list] = {}
+    by_pile = truth_by_pile(data)
     n_instances = n_thin = 0
-    for i, ref in enumerate(dataset.refs):
-        _, target, _ = dataset[i]
-        labels, masks = target["labels"].numpy(), target["masks"].numpy()
-        by_pile.setdefault(ref.pile, []).append((labels, masks))
+    for _, masks in (frame for frames in by_pile.values() for frame in frames):
         occ = (masks == OCCLUDED).sum(axis=(1, 2))
         whole = (masks > 0).sum(axis=(1, 2))
         n_instances += len(masks)
         n_thin += int(((occ > 0) & (occ < THIN_OCCLUDED_FRACTION * whole)).sum())
-    rows = {}
-    for name, spoil in SPOILS.items():
-        per_pile = []
-        for truths in by_pile.values():
-            r = metrics.panoptic_quality(spoiled_frames(truths, spoil))
-            r.pop("pq_per_class")
-            per_pile.append(r)
-        rows[name] = metrics.mean_over_sequences(per_pile)
-    return {"data": str(data), "n_frames": len(dataset), "n_piles": len(by_pile),
-            "n_instances": n_instances, "thin_occluded_share": n_thin / max(n_instances, 1),
-            "rows": rows}
+    rows = {name: spoiled_metrics(by_pile, spoil) for name, spoil in SPOILS.items()}
+    return {"data": str(data), "n_frames": sum(len(f) for f in by_pile.values()),
+            "n_piles": len(by_pile), "n_instances": n_instances,
+            "thin_occluded_share": n_thin / max(n_instances, 1), "rows": rows}
 
 
 def main(argv=None) -> int:

@@ -23,7 +23,7 @@ from pathlib import Path
 
 import numpy as np
 
-from perception import metrics
+from perception import bounds
 from perception.checkpoint import load_model
 from perception.cli import apply_threads
 from perception.data import OcclusionDataset, read_class_names
@@ -98,19 +98,7 @@ def run_one(e: Experiment, args) -> dict:
 def ceiling(test: Path) -> dict:
     """The metrics of the test set's ground truth scored against itself: what a perfect model
     would get. The empty-empty rule of the occluded IoU keeps mSQ, and so mPQ, below 1."""
-    dataset = OcclusionDataset(test)
-    by_pile: dict[str, list] = {}
-    for i, ref in enumerate(dataset.refs):
-        _, target, _ = dataset[i]
-        gt = {"labels": target["labels"].numpy(), "masks": target["masks"].numpy()}
-        pred = {**gt, "scores": np.ones(len(gt["labels"]))}
-        by_pile.setdefault(ref.pile, []).append((pred, gt))
-    per_pile = []
-    for frames in by_pile.values():
-        r = metrics.panoptic_quality(frames)
-        r.pop("pq_per_class")
-        per_pile.append(r)
-    return metrics.mean_over_sequences(per_pile)
+    return bounds.spoiled_metrics(bounds.truth_by_pile(test), None)
 
 
 def report(out: Path, test: Path) -> str:

@@ -217,6 +217,7 @@ def run_task(world, segmenter: Segmenter, arm: Arm, spec: TaskSpec,
             # the loop tries something else instead of repeating itself; one that failed
             # MAX_TRIES_PER_OBJECT times is not tried again.
             decision = _demote(decision, lambda i: failed.get(instances[i].label, 0))
+
         def elsewhere(i: int, sp: SuctionPoint) -> SuctionPoint | None:
             radius_px = ELSEWHERE_RADIUS_M * obs.K[0, 0] / float(obs.depth[sp.pixel])
             return find_suction_point(obs.depth, obs.K, obs.cam_pose, instances[i].visible,
