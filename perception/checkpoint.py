@@ -82,9 +82,9 @@ def load_model(path: Path) -> tuple[OcclusionSegmentationModel, list[str], dict]
 
 
 # Model settings a run started from another checkpoint (--init) may change: the input's size
-# (no weight depends on it) and the mask head's (the layer it adds keeps its own
-# initialisation); every other weight is loaded.
-INIT_MAY_CHANGE = ("min_size", "max_size", "mask_size")
+# (no weight depends on it) and the mask head's size and fine level (the layers they add keep
+# their own initialisation); every other weight is loaded.
+INIT_MAY_CHANGE = ("min_size", "max_size", "mask_size", "mask_fine_stride", "mask_fine_hidden")
 
 
 def load_init_weights(model: OcclusionSegmentationModel, blob: dict, path: Path) -> list[str]:
@@ -92,7 +92,9 @@ def load_init_weights(model: OcclusionSegmentationModel, blob: dict, path: Path)
     must agree except in INIT_MAY_CHANGE; weights the checkpoint lacks (the layers such a
     change adds) keep their initialisation, and their names are returned. Raises
     CheckpointError naming the setting or weight that does not fit."""
-    theirs, ours = dict(blob["model_config"]), model.config.to_dict()
+    # settings newer than the checkpoint take their defaults, as when loading it
+    theirs = ModelConfig.from_dict(dict(blob["model_config"])).to_dict()
+    ours = model.config.to_dict()
     differ = sorted(k for k in set(theirs) | set(ours) if theirs.get(k) != ours.get(k))
     fixed = [k for k in differ if k not in INIT_MAY_CHANGE]
     if fixed:

@@ -82,6 +82,45 @@ def test_a_28_pixel_mask_head_grown_from_a_14_pixel_one_starts_as_its_nearest_up
         ModelConfig(**SMALL, mask_size=21)
 
 
+@pytest.mark.parametrize("stride", [4, 8])
+def test_a_fine_backbone_level_added_to_the_mask_head_starts_at_zero_and_then_learns(stride):
+    torch.manual_seed(0)
+    coarse = OcclusionSegmentationModel(ModelConfig(**SMALL, mask_size=28)).eval()
+    torch.manual_seed(1)
+    fine = OcclusionSegmentationModel(
+        ModelConfig(**SMALL, mask_size=28, mask_fine_stride=stride)).eval()
+    blob = {"model_config": coarse.config.to_dict(), "model": coarse.state_dict()}
+    assert load_init_weights(fine, blob, "coarse.pt") == [
+        "roi_heads.mask_fine.fuse.bias", "roi_heads.mask_fine.fuse.weight",
+        "roi_heads.mask_fine.out.bias", "roi_heads.mask_fine.out.weight"]
+    f, t = _frame_and_target()
+    img = torch.from_numpy(f["img"]).permute(2, 0, 1)
+    levels = fine.backbone.levels(img[None].float())
+    H, W = img.shape[-2:]
+    assert {s: tuple(v.shape[-2:]) for s, v in levels.items()} == {
+        s: (-(-H // s), -(-W // s)) for s in (4, 8, 16)}
+    # grown from the checkpoint, it detects and segments exactly as the checkpoint did
+    with torch.no_grad():
+        a, b = coarse([f["img"]])[0], fine([f["img"]])[0]
+    assert torch.equal(a["boxes"], b["boxes"]) and torch.equal(a["masks"], b["masks"])
+    # training reaches the zero-initialised output layer, and once it is not zero the fine
+    # features change the mask logits
+    losses = fine.train()([f["img"]], [t])
+    fine.total_loss(losses).backward()
+    out = fine.roi_heads.mask_fine.out
+    assert out.weight.grad.abs().sum() > 0
+    with torch.no_grad():
+        out.weight.normal_()
+        x5 = torch.randn(2, fine.roi_heads.cls_score.in_features, 7, 7)
+        c_fine = levels[stride].shape[1]
+        labels = torch.tensor([1, 2])
+        m0 = fine.roi_heads._masks(x5, labels, torch.zeros(2, c_fine, 28, 28))
+        m1 = fine.roi_heads._masks(x5, labels, torch.ones(2, c_fine, 28, 28))
+    assert not torch.allclose(m0, m1)
+    with pytest.raises(ValueError, match="mask_fine_stride must be 0, 4 or 8"):
+        ModelConfig(**SMALL, mask_fine_stride=16)
+
+
 def test_eval_mode_returns_detections_at_the_input_size():
     torch.manual_seed(0)
     model = OcclusionSegmentationModel(ModelConfig(**{**SMALL, "min_size": 96, "max_size": 128}))

@@ -135,6 +135,9 @@ def init_weights(module: nn.Module) -> None:
                 nn.init.zeros_(norm.weight)
 
 
+LEVEL_STAGE = {4: 2, 8: 3, 16: 4}  # stride of a backbone level -> its res stage
+
+
 class ResNetC4(nn.Module):
     """conv1, res2, res3, res4 of a ResNet: 3-channel normalised images -> stride-16 features."""
 
@@ -158,6 +161,11 @@ class ResNetC4(nn.Module):
             for p in m.parameters():
                 p.requires_grad_(False)
 
+    def levels(self, x: torch.Tensor) -> dict[int, torch.Tensor]:
+        """Each stage's output by its stride: {4: res2, 8: res3, 16: res4}."""
+        c2 = self.layer1(self.maxpool(self.relu(self.bn1(self.conv1(x)))))
+        c3 = self.layer2(c2)
+        return {4: c2, 8: c3, 16: self.layer3(c3)}
+
     def forward(self, x: torch.Tensor) -> torch.Tensor:
-        x = self.maxpool(self.relu(self.bn1(self.conv1(x))))
-        return self.layer3(self.layer2(self.layer1(x)))
+        return self.levels(x)[self.stride]

@@ -36,6 +36,11 @@ class ModelConfig:
     mask_size: int = 14  # 14: one deconvolution doubles res5's 7 x 7 (the paper); 28: a second
     # one doubles that again, for finer boundaries (a thin occluded strip spans few 14 x 14 bins)
     mask_hidden: int = 128  # the paper: 256
+    # 0: none; 4 or 8: the backbone's res2 (stride 4) or res3 (stride 8) is RoIAligned at the
+    # mask's size and added to the mask head through a residual that starts at zero, so masks
+    # can follow boundaries finer than the 16 px cells of res4
+    mask_fine_stride: int = 0
+    mask_fine_hidden: int = 32
     # inference
     score_thresh: float = 0.05
     nms_thresh: float = 0.3  # per class
@@ -61,6 +66,8 @@ class ModelConfig:
                              f"got {self.sem_loss_stride}")
         if self.mask_size not in (14, 28):
             raise ValueError(f"mask_size must be 14 or 28, got {self.mask_size}")
+        if self.mask_fine_stride not in (0, 4, 8):
+            raise ValueError(f"mask_fine_stride must be 0, 4 or 8, got {self.mask_fine_stride}")
         if self.n_fg_class < 1:
             raise ValueError(f"n_fg_class must be >= 1, got {self.n_fg_class}")
 

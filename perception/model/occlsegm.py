@@ -72,9 +72,10 @@ class OcclusionSegmentationModel(nn.Module):
         images = [as_image_tensor(im) for im in images]
         original_sizes = [tuple(im.shape[-2:]) for im in images]
         batch, sizes, scales, targets = self.transform(images, targets)
-        features = self.backbone(batch)
+        levels = self.backbone.levels(batch)
+        features = levels[self.backbone.stride]
         proposals, losses = self.rpn(features, sizes, targets)
-        detections, roi_losses = self.roi_heads(features, proposals, sizes, targets)
+        detections, roi_losses = self.roi_heads(features, proposals, sizes, targets, levels)
         losses.update(roi_losses)
         sem = None
         if self.semantic_head is not None and (self.training or self.predict_semantic):

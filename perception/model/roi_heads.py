@@ -8,7 +8,7 @@ import torch.nn.functional as F
 from torch import nn
 
 from perception import ops
-from perception.model.backbone import init_weights, make_stage, stage_channels
+from perception.model.backbone import LEVEL_STAGE, init_weights, make_stage, stage_channels
 from perception.model.config import ModelConfig
 
 N_MASK_CLASSES = 3  # 0 background, 1 visible, 2 occluded
@@ -62,6 +62,25 @@ def sample_rois(proposals: torch.Tensor, gt_boxes: torch.Tensor, gt_labels: torc
     return rois[keep], labels, best_gt[keep]
 
 
+class FineMaskFeatures(nn.Module):
+    """Adds a fine backbone level (res2 or res3, RoIAligned at the mask's size) to the mask head's
+    features: m + conv1x1(relu(conv3x3([m, fine]))). The last convolution starts at zero, so a
+    head grown from a checkpoint without it starts out computing what it computed."""
+
+    def __init__(self, config: ModelConfig):
+        super().__init__()
+        c_fine = stage_channels(config, LEVEL_STAGE[config.mask_fine_stride])
+        self.fuse = nn.Conv2d(config.mask_hidden + c_fine, config.mask_fine_hidden, 3, padding=1)
+        self.out = nn.Conv2d(config.mask_fine_hidden, config.mask_hidden, 1)
+        nn.init.kaiming_normal_(self.fuse.weight, mode="fan_out", nonlinearity="relu")
+        nn.init.zeros_(self.fuse.bias)
+        nn.init.zeros_(self.out.weight)
+        nn.init.zeros_(self.out.bias)
+
+    def forward(self, m: torch.Tensor, fine: torch.Tensor) -> torch.Tensor:
+        return F.relu(m + self.out(F.relu(self.fuse(torch.cat([m, fine], dim=1)))))
+
+
 class RoIHeads(nn.Module):
     def __init__(self, config: ModelConfig, in_channels: int, stride: int):
         super().__init__()
@@ -79,6 +98,7 @@ class RoIHeads(nn.Module):
         self.mask_deconv = nn.ConvTranspose2d(c5, config.mask_hidden, 2, 2)
         self.mask_deconv2 = (nn.ConvTranspose2d(config.mask_hidden, config.mask_hidden, 2, 2)
                              if config.mask_size == 28 else None)
+        self.mask_fine = FineMaskFeatures(config) if config.mask_fine_stride else None
         self.mask_logits = nn.Conv2d(config.mask_hidden, N_MASK_CLASSES * n_fg, 1)
         nn.init.normal_(self.cls_score.weight, std=0.01)
         nn.init.normal_(self.bbox_pred.weight, std=0.001)
@@ -94,21 +114,37 @@ class RoIHeads(nn.Module):
                           self.spatial_scale, self.config.sampling_ratio)
         return self.res5(x)
 
-    def _masks(self, x5: torch.Tensor, labels: torch.Tensor) -> torch.Tensor:
-        """Mask logits (R x 3 x M x M) of each ROI's class."""
+    def _masks(self, x5: torch.Tensor, labels: torch.Tensor, fine: torch.Tensor | None = None
+               ) -> torch.Tensor:
+        """Mask logits (R x 3 x M x M) of each ROI's class; `fine`: the ROIs' fine backbone
+        features at M x M (with mask_fine_stride)."""
         m = F.relu(self.mask_deconv(x5))
         if self.mask_deconv2 is not None:
             m = F.relu(self.mask_deconv2(m))
+        if self.mask_fine is not None:
+            m = self.mask_fine(m, fine)
         m = self.mask_logits(m)
         m = m.reshape(len(m), self.config.n_fg_class, N_MASK_CLASSES, *m.shape[-2:])
         return m[torch.arange(len(m)), labels - 1]
 
-    def forward(self, features, proposals, image_sizes, targets=None):
-        if self.training:
-            return [], self._losses(features, proposals, targets)
-        return self._detect(features, proposals, image_sizes), {}
+    def _fine(self, levels, boxes, batch_index):
+        """The fine level RoIAligned at the mask's size (None without mask_fine_stride)."""
+        if self.mask_fine is None:
+            return None
+        stride = self.config.mask_fine_stride
+        return ops.roi_align(levels[stride], boxes, batch_index, (self.config.mask_size,) * 2,
+                             1.0 / stride, self.config.sampling_ratio)
 
-    def _losses(self, features, proposals, targets):
+    def forward(self, features, proposals, image_sizes, targets=None, levels=None):
+        """features: res4; levels: the backbone's levels by stride (needed with
+        mask_fine_stride)."""
+        if self.mask_fine is not None and levels is None:
+            raise ValueError("mask_fine_stride needs the backbone's levels")
+        if self.training:
+            return [], self._losses(features, proposals, targets, levels)
+        return self._detect(features, proposals, image_sizes, levels), {}
+
+    def _losses(self, features, proposals, targets, levels):
         c = self.config
         rois, labels, gt_idx, batch_index, reg_targets, m_targets = [], [], [], [], [], []
         for i, (props, t) in enumerate(zip(proposals, targets)):
@@ -134,14 +170,15 @@ class RoIHeads(nn.Module):
         d = box_deltas[pos, labels[pos]] - reg_targets[pos]
         loss_box = ops.smooth_l1(d, 1.0).sum() / max(len(rois), 1)
         if len(pos):
-            mask_logits = self._masks(x5[pos], labels[pos])
+            fine = self._fine(levels, rois[pos], batch_index[pos])
+            mask_logits = self._masks(x5[pos], labels[pos], fine)
             loss_mask = F.cross_entropy(mask_logits, torch.cat(m_targets))
         else:
             loss_mask = x5.sum() * 0.0
         return {"loss_cls": loss_cls, "loss_box": loss_box, "loss_mask": loss_mask}
 
     @torch.no_grad()
-    def _detect(self, features, proposals, image_sizes):
+    def _detect(self, features, proposals, image_sizes, levels):
         c = self.config
         n_fg = c.n_fg_class
         out = []
@@ -162,8 +199,10 @@ class RoIHeads(nn.Module):
             keep = ops.batched_nms(boxes, scores, labels, self.nms_thresh, self.max_detections)
             boxes, scores, labels = boxes[keep], scores[keep], labels[keep]
             if len(boxes):
-                x5 = self._res5(features, boxes, torch.full((len(boxes),), i, dtype=torch.long))
-                mask_probs = F.softmax(self._masks(x5, labels), dim=1)
+                bi = torch.full((len(boxes),), i, dtype=torch.long)
+                x5 = self._res5(features, boxes, bi)
+                fine = self._fine(levels, boxes, bi)
+                mask_probs = F.softmax(self._masks(x5, labels, fine), dim=1)
             else:
                 mask_probs = torch.zeros((0, N_MASK_CLASSES, c.mask_size, c.mask_size))
             out.append({"boxes": boxes, "scores": scores, "labels": labels,
