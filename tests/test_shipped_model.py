@@ -2,7 +2,7 @@
 from a seed far from those of the training and test sets, and scored with the paper's mPQ. A
 broken checkpoint, or a broken link anywhere from the simulator's frames to the model's masks,
 fails this test. The floor sits well under the figure measured on the 60-pile test set
-(perception/weights/test_metrics.json, mPQ 41.0; 34.5 on these three piles), since three piles
+(perception/weights/test_metrics.json, mPQ 43.9; 40.5 on these three piles), since three piles
 vary more, and well above what an untrained or broken model scores (0) or the first model shipped
 (24.2 on the test set)."""
 import json
@@ -21,7 +21,7 @@ from scenes import generate
 
 FRESH_SEED = 7_000_001  # training piles come from seed 0, test piles from seed 1
 FRESH_PILES = 3
-FRESH_MPQ_FLOOR = 0.31
+FRESH_MPQ_FLOOR = 0.34
 
 
 @pytest.fixture(scope="module")
@@ -57,7 +57,7 @@ def test_the_shipped_model_segments_fresh_piles(fresh_piles):
 
 def test_the_learned_segmenter_defaults_to_the_shipped_model(fresh_piles):
     # At the robot's score threshold (0.5) this model finds about four objects per frame, nearly
-    # always ones that are there (measured on these piles: 37 of 37 frames, 155 of 155 right).
+    # always ones that are there (measured on these piles: 37 of 37 frames, 158 of 158 right).
     segmenter = LearnedSegmenter()
     assert segmenter.checkpoint == SHIPPED_CHECKPOINT
     dataset = OcclusionDataset(fresh_piles)
