@@ -75,7 +75,7 @@ class OcclusionSegmentationModel(nn.Module):
         levels = self.backbone.levels(batch)
         features = levels[self.backbone.stride]
         proposals, losses = self.rpn(features, sizes, targets)
-        detections, roi_losses = self.roi_heads(features, proposals, sizes, targets, levels)
+        detections, roi_losses = self.roi_heads(levels, proposals, sizes, targets)
         losses.update(roi_losses)
         sem = None
         if self.semantic_head is not None and (self.training or self.predict_semantic):

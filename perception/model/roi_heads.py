@@ -85,6 +85,7 @@ class RoIHeads(nn.Module):
     def __init__(self, config: ModelConfig, in_channels: int, stride: int):
         super().__init__()
         self.config = config
+        self.stride = stride  # of the level the box head pools (res4)
         self.spatial_scale = 1.0 / stride
         self.score_thresh = config.score_thresh
         self.nms_thresh = config.nms_thresh
@@ -135,11 +136,10 @@ class RoIHeads(nn.Module):
         return ops.roi_align(levels[stride], boxes, batch_index, (self.config.mask_size,) * 2,
                              1.0 / stride, self.config.sampling_ratio)
 
-    def forward(self, features, proposals, image_sizes, targets=None, levels=None):
-        """features: res4; levels: the backbone's levels by stride (needed with
-        mask_fine_stride)."""
-        if self.mask_fine is not None and levels is None:
-            raise ValueError("mask_fine_stride needs the backbone's levels")
+    def forward(self, levels, proposals, image_sizes, targets=None):
+        """levels: the backbone's outputs by stride; the box head pools res4, the mask head's
+        fine level (with mask_fine_stride) is another of them."""
+        features = levels[self.stride]
         if self.training:
             return [], self._losses(features, proposals, targets, levels)
         return self._detect(features, proposals, image_sizes, levels), {}
