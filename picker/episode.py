@@ -24,12 +24,12 @@ from picker.outcomes import (SOURCE_BIN, AttemptFacts, Outcome, Verdict, above_r
 from picker.report import pack_frame
 from picker.strategies import CARDBOARD_BOX, DESTINATION_BIN, Decision, decide
 from picker.suction_point import (BinGeometry, SuctionParams, SuctionPoint, approach_variants,
-                                  find_suction_point)
+                                  find_suction_point, project_point)
 from picker.trials import TrialConfig, UsageError, pile_pool, target_spec
 
 MAX_PLANS = 6  # motion plans asked for in one decision before the attempt is unreachable
 ELSEWHERE_RADIUS_M = 0.04  # a second suction point on an object lies at least this far from a
-# first one the arm could not plan at
+# first one the arm could not plan at, or from where the cup last failed to seal on it
 MAX_FAILURES_IN_A_ROW = 5  # an episode that fails this often in a row is stuck
 MAX_TRIES_PER_OBJECT = 2  # failed attempts on one object after which it is left alone
 ATTEMPTS_PER_OBJECT = 3  # an episode ends after this many attempts per object of its pile
@@ -175,6 +175,9 @@ def run_task(world, segmenter: Segmenter, arm: Arm, spec: TaskSpec,
                     "target_instance": target_id}
     successes, failures_in_a_row, picks_to_target, n_attempts = 0, 0, None, 0
     failed: dict[int, int] = {}  # label -> failed attempts on it in this episode
+    # label -> where the cup last touched it without sealing (world, m): the lip met an edge or
+    # a gap there, and would again; a retry goes elsewhere on the object when it can
+    unsealed_at: dict[int, np.ndarray] = {}
     delivered: dict[int, str] = {}  # objects taken away with a full tote -> their container
     swaps = 0
 
@@ -203,8 +206,16 @@ def run_task(world, segmenter: Segmenter, arm: Arm, spec: TaskSpec,
 
         def suction_of(i: int) -> SuctionPoint | None:
             if i not in cache:
-                cache[i] = find_suction_point(obs.depth, obs.K, obs.cam_pose,
-                                              instances[i].visible, bin_geo, spec.suction)
+                avoid = None
+                if instances[i].label in unsealed_at:
+                    seen = project_point(unsealed_at[instances[i].label], obs.K, obs.cam_pose)
+                    if seen is not None:
+                        avoid = (seen[0], ELSEWHERE_RADIUS_M * obs.K[0, 0] / seen[1])
+                sp = None if avoid is None else find_suction_point(
+                    obs.depth, obs.K, obs.cam_pose, instances[i].visible, bin_geo, spec.suction,
+                    avoid=avoid)
+                cache[i] = sp or find_suction_point(obs.depth, obs.K, obs.cam_pose,
+                                                    instances[i].visible, bin_geo, spec.suction)
             return cache[i]
 
         def quality(i: int) -> float:
@@ -255,6 +266,8 @@ def run_task(world, segmenter: Segmenter, arm: Arm, spec: TaskSpec,
         failures_in_a_row = 0 if ok else failures_in_a_row + 1
         if not ok and chosen is not None:
             failed[chosen.label] = failed.get(chosen.label, 0) + 1
+            if result is not None and result.sealed is None and choice.suction is not None:
+                unsealed_at[chosen.label] = choice.suction.position
         truth_of = {t.instance_id: t for t in obs.truth}
         rec = {
             "attempt": attempt,

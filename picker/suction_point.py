@@ -152,6 +152,17 @@ def _pixel_points(depth: np.ndarray, K: np.ndarray, cam_pose: np.ndarray, rows: 
     return cam @ cam_pose[:3, :3].T + cam_pose[:3, 3]
 
 
+def project_point(point: np.ndarray, K: np.ndarray, cam_pose: np.ndarray
+                  ) -> tuple[tuple[int, int], float] | None:
+    """((row, col), depth in m) of the pixel a world point falls on, the inverse of
+    `_pixel_points`; None for a point behind the camera."""
+    R, t = cam_pose[:3, :3], cam_pose[:3, 3]
+    x, y, z = R.T @ (np.asarray(point, float) - t)
+    if z <= 1e-6:
+        return None
+    return (int(round(K[1, 1] * y / z + K[1, 2])), int(round(K[0, 0] * x / z + K[0, 2]))), float(z)
+
+
 def _block_samples(mask: np.ndarray, stride: int) -> tuple[np.ndarray, np.ndarray]:
     """One pixel of the mask in every stride × stride block that holds any (a thin sliver keeps
     its samples, unlike a regular grid of pixels), as a boolean image, and the number of mask

@@ -244,6 +244,37 @@ def test_an_object_that_failed_twice_is_left_alone(world):
     assert sorted(ep["left_objects"]) == sorted(ep["objects"])
 
 
+def test_a_retry_on_an_object_that_did_not_seal_goes_elsewhere_on_it(world):
+    # The lip failed to seal where it touched (an edge, a gap): the same place would fail again.
+    arm = TeleportArm(world)
+    arm.execute = lambda plan: PickResult(None, False, 2.0, "no seal")
+    records = []
+    run_task(world, OracleSegmenter(), arm, TaskSpec(max_attempts=20), records.append)
+    for name in ("crayons", "expo_eraser"):
+        first, second = [np.array(r["suction"]["position"]) for r in records
+                         if r["object"] == name]
+        # ELSEWHERE_RADIUS_M away in the image, about as far on these near-level tops
+        assert np.linalg.norm(first - second) > 0.035, name
+
+
+def test_a_retry_after_a_lost_seal_may_go_to_the_same_place(world):
+    # Sealed, then lost on the way (held down, too heavy): the place was not what failed.
+    arm = TeleportArm(world)
+
+    def seal_then_drop(plan):
+        p = np.asarray(plan[0].position)
+        hit = pb.rayTest((p + [0, 0, 0.05]).tolist(), (p - [0, 0, 0.01]).tolist(),
+                         physicsClientId=world.client)[0][0]
+        sealed = next(o.instance_id for o in world.objects if o.body_id == hit)
+        return PickResult(sealed, False, 2.0, "sealed@descend, dropped@lift")
+
+    arm.execute = seal_then_drop
+    records = []
+    run_task(world, OracleSegmenter(), arm, TaskSpec(max_attempts=20), records.append)
+    eraser = [np.array(r["suction"]["position"]) for r in records if r["object"] == "expo_eraser"]
+    assert len(eraser) == 2 and np.linalg.norm(eraser[0] - eraser[1]) < 0.005
+
+
 @pytest.mark.parametrize("standing, full", [(True, True), (False, False)])
 def test_a_tote_is_full_when_an_object_rises_over_its_rim(standing, full):
     # The epsom salts box (18 x 12 x 6 cm) in the middle of the destination (rim 12 cm): standing

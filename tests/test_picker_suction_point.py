@@ -4,7 +4,8 @@ import numpy as np
 import pytest
 
 from picker.suction_point import (BinGeometry, SuctionParams, approach_direction,
-                                  approach_variants, find_suction_point, largest_cluster)
+                                  approach_variants, find_suction_point, largest_cluster,
+                                  project_point)
 from scenes.camera import Camera
 
 CAM = Camera()
@@ -289,3 +290,12 @@ def test_a_point_to_avoid_moves_the_suction_point_off_it_onto_the_same_surface()
     assert 0.035 < np.linalg.norm(other.position - p0) < 0.05
     # a disc that covers the whole patch leaves no place
     assert find_suction_point(depth, K, POSE, mask, avoid=(first.pixel, 10 * radius_px)) is None
+
+
+def test_a_world_point_projects_back_onto_the_pixel_whose_ray_it_lies_on():
+    depth, points = plane_depth((0.5, 0.0, 0.05), unit((0.2, -0.1, 1.0)))
+    for r, c in [(0, 0), (240, 320), (17, 601), (479, 639)]:
+        pixel, z = project_point(points[r, c], K, POSE)
+        assert pixel == (r, c) and z == pytest.approx(depth[r, c], rel=1e-5)
+    behind = ORIGIN - 0.1 * POSE[:3, 2]  # 10 cm behind the camera, along its optical axis
+    assert project_point(behind, K, POSE) is None
