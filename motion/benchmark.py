@@ -7,6 +7,9 @@
     ik_free_yaw_success_rate                 top-down poses over the source bin's floor, 2 cm inside
         its walls, any yaw, with the cell's collision checks on
     ruckig_mean_us, ruckig_p99_us            7-DoF state-to-state trajectories from random states
+    line_success_rate, line_pieced           tilted descent lines into the source bin (5-40° from
+        vertical, any azimuth, from a pre-pick 3 cm over the rim that IK reaches from home):
+        the share whose joint path is fitted, and how many of those needed several pieces
     tracking_max_mm                          the tool tip against its planned path, over full
         pick-and-place motions (and the way home) in pybullet
 
@@ -138,6 +141,43 @@ def bench_ruckig(n: int, seed: int) -> dict:
             "ruckig_failures": failures}
 
 
+def bench_lines(n: int, seed: int) -> dict:
+    from motion.executor import _pose
+    from motion.robot import Robot
+    from motion.trajectory import Line, PlanningError
+    from scenes.cell import CellLayout
+
+    robot = Robot()
+    box = CellLayout().source_bin
+    lo, hi = box.inner_bounds(margin=0.05)
+    rng = np.random.default_rng(seed)
+    fitted = pieced = tried = 0
+    times, reasons = [], {}
+    while tried < n:
+        p = np.array([*rng.uniform(lo, hi), rng.uniform(box.floor_z + 0.02, box.floor_z + 0.11)])
+        tilt, azimuth = math.radians(rng.uniform(5.0, 40.0)), rng.uniform(0.0, 2.0 * math.pi)
+        a = np.array([math.sin(tilt) * math.cos(azimuth), math.sin(tilt) * math.sin(azimuth),
+                      -math.cos(tilt)])
+        p_pre = p - max(0.06, (box.rim_z + 0.03 - p[2]) / -a[2]) * a
+        q_pre = robot.ik(_pose(p_pre, a), robot.home, free_yaw=True)
+        if q_pre is None:
+            continue  # a pre-pick out of reach is the IK's figure, not the line's
+        tried += 1
+        t0 = time.perf_counter()
+        try:
+            line = Line(robot, q_pre, p + 0.01 * a)
+        except PlanningError as err:
+            reason = str(err).split(" at ")[0].split(" within")[0]
+            reasons[reason] = reasons.get(reason, 0) + 1
+            continue
+        times.append(time.perf_counter() - t0)
+        fitted += 1
+        pieced += len(line.pieces) > 1
+    return {"line_success_rate": fitted / n, "line_pieced": pieced, "lines": n,
+            "line_mean_ms": float(np.mean(times) * 1e3) if times else float("nan"),
+            "line_failures": reasons}
+
+
 def bench_tracking(n_picks: int, seed: int) -> dict:
     """Boxes of random size and mass at random places in the source bin, each picked and placed
     in the destination bin, then the way home."""
@@ -211,14 +251,16 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--ik-poses", type=int, default=10_000)
     parser.add_argument("--free-yaw-poses", type=int, default=2_000)
     parser.add_argument("--ruckig-segments", type=int, default=10_000)
+    parser.add_argument("--lines", type=int, default=300)
     parser.add_argument("--picks", type=int, default=8)
     args = parser.parse_args(argv)
-    for name in ("ik_poses", "free_yaw_poses", "ruckig_segments", "picks"):
+    for name in ("ik_poses", "free_yaw_poses", "ruckig_segments", "lines", "picks"):
         if getattr(args, name) < 1:
             parser.error(f"--{name.replace('_', '-')} must be at least 1")
     figures: dict = {"seed": args.seed, "load_average_1min": os.getloadavg()[0]}
     stages = [(bench_ik, args.ik_poses), (bench_free_yaw, args.free_yaw_poses),
-              (bench_ruckig, args.ruckig_segments), (bench_tracking, args.picks)]
+              (bench_ruckig, args.ruckig_segments), (bench_lines, args.lines),
+              (bench_tracking, args.picks)]
     for bench, n in stages:
         figures.update(bench(n, args.seed))
         if not args.json:

@@ -5,7 +5,8 @@ A joint segment is one ruckig state-to-state trajectory of the seven joints. A C
 first a geometric path: the line is sampled every centimetre, each sample is solved by IK from
 the previous one (so the arm stays on one branch), and each joint is fitted by a Chebyshev
 polynomial in the arc length s, checked against the line to a few hundredths of a millimetre
-(every 1.25 mm) and against the cell for collisions (every 5 mm).
+(every 1.25 mm) and against the cell for collisions (every 5 mm). Near a singularity, where no
+single polynomial follows the line, the path is pieced from several, blended smoothly.
 The line is then timed by a one-dimensional ruckig profile s(t) whose limits are derived from the
 joint limits through the chain rule:
 
@@ -121,15 +122,88 @@ class JointSegment(Segment):
         return np.asarray(p), np.asarray(v), np.asarray(a)
 
 
+def smootherstep(t: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """The blend w(t) = 35t⁴ − 84t⁵ + 70t⁶ − 20t⁷ on [0, 1] and its first three derivatives in t:
+    0 at t = 0 and 1 at t = 1, the derivatives zero at both, so that a blend of two paths keeps
+    three continuous derivatives."""
+    t = np.clip(t, 0.0, 1.0)
+    t2 = t * t
+    w = t2 * t2 * (35.0 - 84.0 * t + 70.0 * t2 - 20.0 * t2 * t)
+    w1 = 140.0 * t2 * t * (1.0 - t) ** 3
+    w2 = 420.0 * t2 * (1.0 - t) ** 2 * (1.0 - 2.0 * t)
+    w3 = 840.0 * t * (1.0 - t) * (1.0 - 5.0 * t + 5.0 * t2)
+    return w, w1, w2, w3
+
+
+@dataclass(frozen=True)
+class _Piece:
+    """One Chebyshev polynomial of the joint path, fitted over lo ≤ s ≤ hi."""
+
+    lo: float
+    hi: float
+    coef: np.ndarray  # (degree + 1) × nq, in x = 2 (s − lo) / (hi − lo) − 1
+
+    def derivatives(self, s: np.ndarray) -> list[np.ndarray]:
+        """[q, q', q'', q'''] in s at the arc lengths s (each len(s) × nq)."""
+        scale = 2.0 / (self.hi - self.lo)
+        x = scale * (np.asarray(s) - self.lo) - 1.0
+        out, c = [], self.coef
+        for k in range(4):
+            out.append(cheb.chebval(x, c).T * scale ** k if len(c) else
+                       np.zeros((len(x), self.coef.shape[1])))
+            c = cheb.chebder(c, 1) if len(c) > 1 else c[:0]
+        return out
+
+
+def _blend(pieces: list[_Piece], length: float, s: np.ndarray) -> list[np.ndarray]:
+    """[q, q', q'', q'''] of the path of `pieces` (equal shares of [0, length]) at the arc
+    lengths s: each piece over its share, and across the overlap about each knot the blend
+    q = A + w (B − A) from the piece before (A) to the one after (B), differentiated by the
+    product rule."""
+    if len(pieces) == 1:
+        return pieces[0].derivatives(s)
+    share = length / len(pieces)
+    overlap = 0.25 * share  # less than half a share: the blends never meet
+    owner = np.clip((s // share).astype(int), 0, len(pieces) - 1)
+    out = [np.empty((len(s), pieces[0].coef.shape[1])) for _ in range(4)]
+    for k, piece in enumerate(pieces):
+        idx = np.flatnonzero(owner == k)
+        if idx.size:
+            for d, value in enumerate(piece.derivatives(s[idx])):
+                out[d][idx] = value
+    for k in range(1, len(pieces)):
+        knot = k * share
+        idx = np.flatnonzero(np.abs(s - knot) < overlap)
+        if idx.size == 0:
+            continue
+        sb = s[idx]
+        A, B = pieces[k - 1].derivatives(sb), pieces[k].derivatives(sb)
+        D = [b - a for a, b in zip(A, B)]
+        c = 1.0 / (2.0 * overlap)  # dt/ds
+        w0, w1, w2, w3 = (w[:, None] * c ** d for d, w in
+                          enumerate(smootherstep((sb - knot + overlap) * c)))
+        out[0][idx] = A[0] + w0 * D[0]
+        out[1][idx] = A[1] + w1 * D[0] + w0 * D[1]
+        out[2][idx] = A[2] + w2 * D[0] + 2 * w1 * D[1] + w0 * D[2]
+        out[3][idx] = A[3] + w3 * D[0] + 3 * w2 * D[1] + 3 * w1 * D[2] + w0 * D[3]
+    return out
+
+
 class Line:
     """The joint path of a straight line of the tool tip at constant orientation, as Chebyshev
-    polynomials of the arc length s ∈ [0, length] (m)."""
+    polynomials of the arc length s ∈ [0, length] (m).
+
+    One polynomial where one of degree ≤ `max_degree` follows the line. Where none does (a path
+    near a singularity, where some joints turn fast and unevenly), the line is solved again four
+    times as densely and split into 2, 4 ... `max_pieces` polynomials that overlap by a quarter
+    of their share each side; across each overlap the path blends from one to the next by
+    `smootherstep`, so that q(s) keeps three continuous derivatives."""
 
     def __init__(self, robot: Robot, q_start: np.ndarray, p_end: np.ndarray,
                  spacing: float = 0.01, tolerance: float = 5e-5, angle_tolerance: float = 5e-5,
                  max_degree: int = 15, check_spacing: float = 0.00125,
                  collision_spacing: float = 0.005, min_samples: int = 6,
-                 collision_free_length: float | None = None):
+                 collision_free_length: float | None = None, max_pieces: int = 8):
         """The line is solved by IK every `spacing` (at least `min_samples` times); the fitted
         path is checked against the line every `check_spacing` and, over its first
         `collision_free_length` metres (all of it when None; beyond, the cup is meant to touch
@@ -142,24 +216,63 @@ class Line:
         self.length = float(np.linalg.norm(delta))
         if self.length < 1e-4:
             raise PlanningError(f"line: {self.length * 1e3:.3f} mm is too short to be a line")
-        self.direction = delta / self.length if self.length > 0 else np.zeros(3)
+        self.direction = delta / self.length
+        self._robot, self._q_start = robot, np.asarray(q_start, dtype=float)
+        self._free_length = collision_free_length
+        self._tolerance, self._angle_tolerance = tolerance, angle_tolerance
         n = max(int(np.ceil(self.length / spacing)), min_samples)
         s = np.linspace(0.0, self.length, n + 1)
+        qs = self._solve(s)
+        per_sample = max(int(np.ceil(self.length / n / check_spacing)), 1)
+        s_dense = np.linspace(0.0, self.length, per_sample * n + 1)
+        self.pieces = self._fit(s, qs, s_dense, 1, max_degree)
+        n_pieces = 2
+        if self.pieces is None and n_pieces <= max_pieces:
+            s = np.linspace(0.0, self.length, 4 * n + 1)
+            qs = self._solve(s)
+        while self.pieces is None and n_pieces <= max_pieces:
+            self.pieces = self._fit(s, qs, s_dense, n_pieces, max_degree)
+            n_pieces *= 2
+        if self.pieces is None:
+            raise PlanningError(f"line: no polynomial of degree ≤ {max_degree} follows the line "
+                                f"within {tolerance * 1e3:.2f} mm and {angle_tolerance} rad, "
+                                f"in up to {max_pieces} pieces")
+        q_dense, d1, d2, d3 = self._evaluate(s_dense)
+        # the path the arm will follow, checked against the cell where it must be clear
+        every = max(int(round(collision_spacing / (self.length / (len(s_dense) - 1)))), 1)
+        on = np.union1d(np.arange(0, len(s_dense), every), [len(s_dense) - 1])
+        if collision_free_length is not None:
+            on = on[s_dense[on] <= collision_free_length + 1e-9]
+        hit = robot.first_collision(q_dense[on]) if on.size else None
+        if hit is not None:
+            raise PlanningError(f"line: the arm would hit the cell at {s_dense[on[hit]]:.3f} m "
+                                f"of {self.length:.3f} m")
+        self.degree = max(len(p.coef) - 1 for p in self.pieces)
+        self.bound1 = np.abs(d1).max(axis=0)
+        self.bound2 = np.abs(d2).max(axis=0)
+        self.bound3 = np.abs(d3).max(axis=0)
+        self.q_samples = qs
+        self.s_samples = s
+
+    # Building the path ---------------------------------------------------------------------------
+    def _solve(self, s: np.ndarray) -> np.ndarray:
+        """Joint vectors at the arc lengths s, each solved from the one before: Newton steps
+        while they converge; a sample they leave unsolved goes to the full IK (clear of the
+        obstacles where the path must be, as the fitted path is checked after)."""
+        robot, T0 = self._robot, self.start_pose
         targets = []
         for si in s:
             T = T0.copy()
             T[:3, 3] = self.p0 + self.direction * si
             targets.append(T)
-        # Each sample is solved from the one before: Newton steps while they converge; a sample
-        # they leave unsolved goes to the full IK (clear of the obstacles where the path must
-        # be, as the fitted path is checked below).
-        qs = [np.asarray(q_start, dtype=float)]
+        n = len(s) - 1
+        qs = [self._q_start]
         while len(qs) <= n:
             qs.extend(robot.track(targets[len(qs):], qs[-1]))
             k = len(qs)
             if k > n:
                 break
-            check = collision_free_length is None or s[k] <= collision_free_length + 1e-9
+            check = self._free_length is None or s[k] <= self._free_length + 1e-9
             q = robot.ik(targets[k], qs[-1], check_collision=check)
             if q is None:
                 tip = np.round(targets[k][:3, 3], 3)
@@ -167,63 +280,59 @@ class Line:
                                     f"{self.length:.3f} m (tip at {tip})")
             qs.append(q)
         qs = np.array(qs)
-        step = self.length / n
         joint_step = np.abs(np.diff(qs, axis=0)).max(axis=1)
-        jumps = np.flatnonzero(joint_step > BRANCH_JUMP_RAD_PER_M * step)
+        jumps = np.flatnonzero(joint_step > BRANCH_JUMP_RAD_PER_M * self.length / n)
         if jumps.size:
             raise PlanningError(f"line: the arm would jump between IK branches at "
                                 f"{s[jumps[0] + 1]:.3f} m")
-        x = self._x(s)
-        per_sample = max(int(np.ceil(step / check_spacing)), 1)
-        dense = np.linspace(-1.0, 1.0, per_sample * n + 1)
-        s_dense = (dense + 1.0) / 2.0 * self.length
-        expected = self.p0 + np.outer(s_dense, self.direction)
-        for degree in range(3, min(max_degree, n) + 1):
-            coef = cheb.chebfit(x, qs, degree)
-            q_dense = cheb.chebval(dense, coef).T
-            if (np.any(q_dense < robot.q_min) or np.any(q_dense > robot.q_max)):
-                continue
-            # the fitted path, checked against the line
-            p_fit, R_fit = robot.fk_many(q_dense)
-            err = float(np.linalg.norm(p_fit - expected, axis=1).max())
-            turn = float(np.abs(R_fit - T0[:3, :3]).max())
-            if err <= tolerance and turn <= angle_tolerance:
-                break
-        else:
-            raise PlanningError(f"line: no polynomial of degree ≤ {max_degree} follows the line "
-                                f"within {tolerance * 1e3:.2f} mm and {angle_tolerance} rad")
-        # the path the arm will follow, checked against the cell where it must be clear
-        every = max(int(round(collision_spacing / (self.length / (per_sample * n)))), 1)
-        on = np.union1d(np.arange(0, len(dense), every), [len(dense) - 1])
-        if collision_free_length is not None:
-            on = on[s_dense[on] <= collision_free_length + 1e-9]
-        hit = robot.first_collision(q_dense[on]) if on.size else None
-        if hit is not None:
-            raise PlanningError(f"line: the arm would hit the cell at {s_dense[on[hit]]:.3f} m "
-                                f"of {self.length:.3f} m")
-        self.degree = degree
-        self.fit_error = float(err)
-        self.coef = coef  # (degree + 1) × nq, in x = 2 s / length − 1
-        scale = 2.0 / self.length
-        self.d1 = cheb.chebder(coef, 1) * scale
-        self.d2 = cheb.chebder(coef, 2) * scale ** 2
-        self.d3 = cheb.chebder(coef, 3) * scale ** 3 if degree >= 3 else np.zeros((1, robot.nq))
-        self.bound1 = np.abs(cheb.chebval(dense, self.d1)).max(axis=1)
-        self.bound2 = np.abs(cheb.chebval(dense, self.d2)).max(axis=1)
-        self.bound3 = np.abs(cheb.chebval(dense, self.d3)).max(axis=1)
-        self.q_samples = qs
-        self.s_samples = s
+        return qs
 
-    def _x(self, s):
-        return 2.0 * np.asarray(s) / self.length - 1.0
+    def _follows(self, q: np.ndarray, s: np.ndarray) -> bool:
+        """Do the joint vectors q, at the arc lengths s, keep the tip on the line at the start's
+        orientation, within the tolerances and the joint limits?"""
+        robot = self._robot
+        if np.any(q < robot.q_min) or np.any(q > robot.q_max):
+            return False
+        p_fit, R_fit = robot.fk_many(q)
+        err = float(np.linalg.norm(p_fit - (self.p0 + np.outer(s, self.direction)), axis=1).max())
+        turn = float(np.abs(R_fit - self.start_pose[:3, :3]).max())
+        return err <= self._tolerance and turn <= self._angle_tolerance
+
+    def _fit(self, s: np.ndarray, qs: np.ndarray, s_dense: np.ndarray, n_pieces: int,
+             max_degree: int) -> list[_Piece] | None:
+        """`n_pieces` polynomials through the samples (s, qs), each of the lowest degree that
+        follows the line over its span, checked on s_dense; None when one cannot, or when their
+        blend does not."""
+        share = self.length / n_pieces
+        overlap = 0.25 * share if n_pieces > 1 else 0.0
+        pieces = []
+        for k in range(n_pieces):
+            lo, hi = max(k * share - overlap, 0.0), min((k + 1) * share + overlap, self.length)
+            inside = (s >= lo - 1e-12) & (s <= hi + 1e-12)
+            check = s_dense[(s_dense >= lo - 1e-12) & (s_dense <= hi + 1e-12)]
+            x = 2.0 * (s[inside] - lo) / (hi - lo) - 1.0
+            for degree in range(3, min(max_degree, int(inside.sum()) - 1) + 1):
+                piece = _Piece(lo, hi, cheb.chebfit(x, qs[inside], degree))
+                if self._follows(piece.derivatives(check)[0], check):
+                    pieces.append(piece)
+                    break
+            else:
+                return None
+        if n_pieces > 1 and not self._follows(_blend(pieces, self.length, s_dense)[0], s_dense):
+            return None
+        return pieces
+
+    # The path --------------------------------------------------------------------------------
+    def _evaluate(self, s) -> list[np.ndarray]:
+        """[q, q', q'', q'''] in s at the arc lengths s (each len(s) × nq)."""
+        return _blend(self.pieces, self.length, np.atleast_1d(np.asarray(s, dtype=float)))
 
     def q(self, s: float) -> np.ndarray:
-        return cheb.chebval(self._x(s), self.coef)
+        return self._evaluate(s)[0][0]
 
     def derivatives(self, s: float) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-        x = self._x(s)
-        return (cheb.chebval(x, self.coef), cheb.chebval(x, self.d1), cheb.chebval(x, self.d2),
-                cheb.chebval(x, self.d3))
+        q, d1, d2, d3 = self._evaluate(s)
+        return q[0], d1[0], d2[0], d3[0]
 
     def joint_state(self, s: float, sd: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(q, q̇, q̈) at arc length s moving at ṡ = sd with s̈ = 0: how a joint segment must

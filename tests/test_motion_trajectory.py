@@ -7,7 +7,7 @@ import pytest
 from motion.collision import obstacles_from_pybullet
 from motion.robot import Robot
 from motion.trajectory import (CartesianLimits, JointLimits, JointSegment, Line, LineSegment,
-                               PlanningError)
+                               PlanningError, smootherstep)
 from scenes.cell import Cell, CellLayout
 
 DT = 1e-3  # s, sampling step of the checks
@@ -168,3 +168,51 @@ def test_line_into_the_bin_floor_collides_unless_only_its_start_must_be_clear():
     for s in np.arange(0.0, 0.27, 0.005):
         assert not cell_robot.in_collision(line.q(s))
     assert cell_robot.in_collision(line.q(line.length))
+
+
+# A tilted descent whose joint path passes near a singularity (q4 near its limit, the wrist near
+# q6 = pi; q1 and q3 counter-rotate): no single polynomial of degree <= 15 follows it.
+NEAR_SINGULAR_Q = [0.0059, -0.4017, 0.0224, -2.8858, 0.0005, 2.82, 0.7854]
+NEAR_SINGULAR_END = [0.4752, 0.0099, 0.0307]
+
+
+def test_smootherstep_runs_from_0_to_1_with_three_derivatives_zero_at_both_ends():
+    w = smootherstep(np.array([0.0, 1.0]))
+    assert np.allclose(w[0], [0.0, 1.0]) and np.allclose(np.array(w[1:]), 0.0)
+    t = np.linspace(0.05, 0.95, 19)
+    h = 1e-5
+    for k in range(3):  # each derivative against a central difference of the one before
+        numeric = (smootherstep(t + h)[k] - smootherstep(t - h)[k]) / (2 * h)
+        assert np.allclose(smootherstep(t)[k + 1], numeric, atol=1e-5)
+    assert smootherstep(np.array([0.5]))[0][0] == pytest.approx(0.5)
+
+
+def test_a_line_near_a_singularity_is_fitted_in_blended_pieces_with_smooth_derivatives(robot):
+    q0, end = np.array(NEAR_SINGULAR_Q), np.array(NEAR_SINGULAR_END)
+    with pytest.raises(PlanningError, match="no polynomial"):
+        Line(robot, q0, end, max_pieces=1)  # one polynomial only, as before
+    line = Line(robot, q0, end)
+    assert len(line.pieces) > 1
+    assert np.allclose(line.q(0.0), q0, atol=1e-4)
+    R0 = robot.fk(q0)[:3, :3]
+    s = np.linspace(0.0, line.length, 997)  # off the grids the fit was checked on
+    for si in s:
+        T = robot.fk(line.q(si))
+        assert np.linalg.norm(T[:3, 3] - line.point(si)) < 5e-5
+        assert np.abs(T[:3, :3] - R0).max() < 5e-5
+    # The first three derivatives against central differences of the one before, across the
+    # blends at the knots as well, where a mismatch of two pieces would show as a step.
+    h = 1e-6
+    inner = s[2:-2]
+    for k in range(3):
+        ahead = np.array([line.derivatives(si + h)[k] for si in inner])
+        behind = np.array([line.derivatives(si - h)[k] for si in inner])
+        exact = np.array([line.derivatives(si)[k + 1] for si in inner])
+        assert np.abs((ahead - behind) / (2 * h) - exact).max() < 1e-4 * np.abs(exact).max(), k
+    # the bounds cover the path's derivatives, so a timed line keeps the joint limits
+    d1 = np.array([line.derivatives(si)[1] for si in s])
+    assert np.all(np.abs(d1) <= line.bound1 * 1.001 + 1e-9)
+    limits = JointLimits.of(robot)
+    seg = LineSegment.plan("down", line, 0.0, line.length,
+                           line.s_limits(limits, CartesianLimits()))
+    assert_within(seg, limits)
