@@ -87,7 +87,8 @@ class DlsSolver:
                 # tilt error: the rotation taking the current z axis onto the target's, expressed
                 # in the current x and y axes (the yaw row is dropped).
                 z, z_t = R[:, 2], R_t[:, 2]
-                axis = np.cross(z, z_t)
+                axis = np.array([z[1] * z_t[2] - z[2] * z_t[1], z[2] * z_t[0] - z[0] * z_t[2],
+                                 z[0] * z_t[1] - z[1] * z_t[0]])  # z × z_t; np.cross is slow
                 sin_a = np.sqrt(axis @ axis)
                 angle = np.arctan2(sin_a, z @ z_t)
                 w = axis * (angle / sin_a) if sin_a > 1e-12 else (

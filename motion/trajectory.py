@@ -135,24 +135,24 @@ def smootherstep(t: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.
     return w, w1, w2, w3
 
 
-@dataclass(frozen=True)
 class _Piece:
     """One Chebyshev polynomial of the joint path, fitted over lo ≤ s ≤ hi."""
 
-    lo: float
-    hi: float
-    coef: np.ndarray  # (degree + 1) × nq, in x = 2 (s − lo) / (hi − lo) − 1
+    def __init__(self, lo: float, hi: float, coef: np.ndarray):
+        self.lo, self.hi = lo, hi
+        self.coef = coef  # (degree + 1) × nq, in x = 2 (s − lo) / (hi − lo) − 1
+        self._scale = 2.0 / (hi - lo)  # dx/ds
+        # the coefficients of q and of its first three derivatives in s
+        self._terms = [coef]
+        for _ in range(3):
+            prev = self._terms[-1]
+            self._terms.append(cheb.chebder(prev, 1) * self._scale if len(prev) > 1
+                               else np.zeros((1, coef.shape[1])))
 
     def derivatives(self, s: np.ndarray) -> list[np.ndarray]:
         """[q, q', q'', q'''] in s at the arc lengths s (each len(s) × nq)."""
-        scale = 2.0 / (self.hi - self.lo)
-        x = scale * (np.asarray(s) - self.lo) - 1.0
-        out, c = [], self.coef
-        for k in range(4):
-            out.append(cheb.chebval(x, c).T * scale ** k if len(c) else
-                       np.zeros((len(x), self.coef.shape[1])))
-            c = cheb.chebder(c, 1) if len(c) > 1 else c[:0]
-        return out
+        x = self._scale * (np.asarray(s) - self.lo) - 1.0
+        return [cheb.chebval(x, c).T for c in self._terms]
 
 
 def _blend(pieces: list[_Piece], length: float, s: np.ndarray) -> list[np.ndarray]:
@@ -240,7 +240,9 @@ class Line:
         q_dense, d1, d2, d3 = self._evaluate(s_dense)
         # the path the arm will follow, checked against the cell where it must be clear
         every = max(int(round(collision_spacing / (self.length / (len(s_dense) - 1)))), 1)
-        on = np.union1d(np.arange(0, len(s_dense), every), [len(s_dense) - 1])
+        on = np.arange(0, len(s_dense), every)
+        if on[-1] != len(s_dense) - 1:
+            on = np.append(on, len(s_dense) - 1)
         if collision_free_length is not None:
             on = on[s_dense[on] <= collision_free_length + 1e-9]
         hit = robot.first_collision(q_dense[on]) if on.size else None
