@@ -133,6 +133,8 @@ def main(argv=None) -> int:
                    help="detection score threshold (default: the checkpoint's, 0.05)")
     p.add_argument("--proposals", type=int, default=None,
                    help="RPN proposals per frame (default: the checkpoint's, 64)")
+    p.add_argument("--flip-masks", action="store_true",
+                   help="average each mask with the one predicted on the mirrored image")
     p.add_argument("--threads", type=int, default=None, help="torch CPU threads")
     args = p.parse_args(argv)
     apply_threads(p, args.threads)
@@ -149,7 +151,8 @@ def main(argv=None) -> int:
         return 2
     if args.proposals is not None and args.proposals < 1:
         p.error("--proposals must be >= 1")
-    model.set_inference(score_thresh=args.score_thresh, proposals=args.proposals)
+    model.set_inference(score_thresh=args.score_thresh, proposals=args.proposals,
+                        flip_masks=args.flip_masks)
     if args.save_predictions is not None:
         args.save_predictions.mkdir(parents=True, exist_ok=True)
         (args.save_predictions / "class_names.txt").write_text("\n".join(class_names) + "\n")
@@ -161,6 +164,7 @@ def main(argv=None) -> int:
         return 2
     result["checkpoint"] = str(args.checkpoint)
     result["data"] = str(args.data)
+    result["flip_masks"] = args.flip_masks
     if args.json:
         print(json.dumps(json_safe(result)))
     else:

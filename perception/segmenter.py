@@ -16,6 +16,9 @@ ROBOT_SCORE_THRESH = 0.5
 ROBOT_NMS_THRESH = 0.3  # per class, on boxes
 MASK_NMS_THRESH = 0.3  # on visible masks, across classes
 MIN_VISIBLE_RATIO = 0.1  # visible / (visible + occluded) must exceed this
+# Masks averaged with those of the mirrored image: on the shipped model's 30 validation piles,
+# mPQ +0.97 ± 0.23 (better on 27), for a second pass of the backbone and the mask head.
+ROBOT_FLIP_MASKS = True
 
 
 def box_region(box, size: tuple[int, int]) -> tuple[slice, slice]:
@@ -65,18 +68,23 @@ class LearnedSegmenter:
     processes on a small machine, one thread each avoids oversubscription, which slows every
     call many times over.
 
+    With `flip_masks`, each mask is averaged with the one the model predicts on the mirrored
+    image (a second pass of the backbone and the mask head).
+
     Without a checkpoint, the model shipped in the package is used. A missing, truncated or
     foreign checkpoint raises perception.checkpoint.CheckpointError with
     a one-line message naming the file."""
 
     def __init__(self, checkpoint: Path | str | None = None, score_thresh: float = ROBOT_SCORE_THRESH,
                  nms_thresh: float = ROBOT_NMS_THRESH, mask_nms_thresh: float = MASK_NMS_THRESH,
-                 min_visible_ratio: float = MIN_VISIBLE_RATIO, threads: int | None = None):
+                 min_visible_ratio: float = MIN_VISIBLE_RATIO, threads: int | None = None,
+                 flip_masks: bool = ROBOT_FLIP_MASKS):
         if threads is not None:  # process-wide: one per worker process when several run at once
             torch.set_num_threads(threads)
         self.checkpoint = Path(checkpoint) if checkpoint else SHIPPED_CHECKPOINT
         self.model, self.class_names, _ = load_model(self.checkpoint)
-        self.model.set_inference(score_thresh=score_thresh, nms_thresh=nms_thresh)
+        self.model.set_inference(score_thresh=score_thresh, nms_thresh=nms_thresh,
+                                 flip_masks=flip_masks)
         self.model.predict_semantic = False  # the planner needs the instances only
         self.mask_nms_thresh = mask_nms_thresh
         self.min_visible_ratio = min_visible_ratio

@@ -142,6 +142,37 @@ def test_eval_mode_returns_detections_at_the_input_size():
                 assert xs.min() >= box[1].floor() and xs.max() < box[3].ceil()
 
 
+@pytest.mark.parametrize("fine_stride", [0, 4])
+def test_mirrored_masks_on_a_mirror_symmetric_image_mirror_with_their_boxes(fine_stride):
+    # On an image that is its own mirror (over the whole padded width), the averaged mask of a
+    # box, mirrored, must be the averaged mask of the mirrored box: it holds for any weights
+    # only when boxes and features are mirrored consistently. A box centred on the axis gets
+    # a mirror-symmetric mask.
+    torch.manual_seed(0)
+    model = OcclusionSegmentationModel(ModelConfig(**SMALL, mask_size=28,
+                                                   mask_fine_stride=fine_stride)).eval()
+    with torch.no_grad():  # weights that do use the fine level, when there is one
+        if fine_stride:
+            model.roi_heads.mask_fine.out.weight.normal_()
+    half = torch.rand(3, 192, 128)
+    batch = torch.cat([half, half.flip(-1)], dim=-1)[None]  # 192 x 256: a multiple of 16
+    boxes = torch.tensor([[20.0, 30.0, 120.0, 100.0], [20.0, 156.0, 120.0, 226.0],
+                          [50.0, 88.0, 150.0, 168.0]])  # a box, its mirror, one on the axis
+    labels = torch.tensor([2, 2, 4])
+    levels = model.backbone.levels(batch)
+    plain = model.roi_heads.mask_probs(levels, boxes, labels)
+    assert not torch.allclose(plain[0], plain[1].flip(-1), atol=1e-3)  # not symmetric alone
+    dets = [{"boxes": boxes, "labels": labels, "mask_probs": plain.clone()},
+            {"boxes": boxes[:0], "labels": labels[:0], "mask_probs": plain[:0]}]
+    model._add_mirrored_masks(torch.cat([batch, batch]), dets)
+    averaged = dets[0]["mask_probs"]
+    assert torch.allclose(averaged[0], averaged[1].flip(-1), atol=1e-5)
+    assert torch.allclose(averaged[2], averaged[2].flip(-1), atol=1e-5)
+    assert torch.allclose(averaged[0], 0.5 * (plain[0] + plain[1].flip(-1)), atol=1e-5)
+    assert torch.allclose(averaged.sum(1), torch.ones(3, 28, 28), atol=1e-5)  # still a softmax
+    assert len(dets[1]["mask_probs"]) == 0
+
+
 def test_checkpoint_round_trip(tmp_path):
     torch.manual_seed(1)
     model = OcclusionSegmentationModel(ModelConfig(**SMALL)).eval()
@@ -258,6 +289,8 @@ def test_learned_segmenter_filters_like_the_robot(tmp_path):
     save_checkpoint(tmp_path / "m.pt", OcclusionSegmentationModel(ModelConfig(**SMALL)), names)
     seg = LearnedSegmenter(tmp_path / "m.pt")
     assert seg.model.roi_heads.score_thresh == 0.5 and seg.model.roi_heads.nms_thresh == 0.3
+    assert seg.model.flip_masks  # the robot averages masks with the mirrored image's
+    assert not LearnedSegmenter(tmp_path / "m.pt", flip_masks=False).model.flip_masks
     H, W = 20, 30
     masks = torch.zeros((4, H, W), dtype=torch.uint8)
     masks[0, 2:10, 2:10] = 1  # fully visible

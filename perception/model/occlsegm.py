@@ -47,6 +47,9 @@ class OcclusionSegmentationModel(nn.Module):
         self.roi_heads = RoIHeads(config, c4, self.backbone.stride)
         self.semantic_head = SemanticHead(config) if config.semantic else None
         self.predict_semantic = True  # eval: also return the semantic maps (costs time)
+        # eval: average each detection's mask with the one predicted on the mirrored image
+        # (test-time augmentation: a second pass of the backbone and the mask head)
+        self.flip_masks = False
 
     def total_loss(self, losses: dict[str, torch.Tensor]) -> torch.Tensor:
         """l = l_ins + lambda * l_sem."""
@@ -56,9 +59,12 @@ class OcclusionSegmentationModel(nn.Module):
         return total
 
     def set_inference(self, score_thresh: float | None = None, nms_thresh: float | None = None,
-                      max_detections: int | None = None, proposals: int | None = None) -> None:
+                      max_detections: int | None = None, proposals: int | None = None,
+                      flip_masks: bool | None = None) -> None:
         """Override the evaluation settings (the robot uses a higher score threshold; a mAP
         evaluation may want more proposals than the fast default)."""
+        if flip_masks is not None:
+            self.flip_masks = flip_masks
         if proposals is not None:
             self.rpn.post_nms_test = proposals
         h = self.roi_heads
@@ -77,6 +83,8 @@ class OcclusionSegmentationModel(nn.Module):
         proposals, losses = self.rpn(features, sizes, targets)
         detections, roi_losses = self.roi_heads(levels, proposals, sizes, targets)
         losses.update(roi_losses)
+        if not self.training and self.flip_masks:
+            self._add_mirrored_masks(batch, detections)
         sem = None
         if self.semantic_head is not None and (self.training or self.predict_semantic):
             hp, wp = batch.shape[-2:]
@@ -87,6 +95,21 @@ class OcclusionSegmentationModel(nn.Module):
         if self.training:
             return losses
         return self._postprocess(detections, sem, sizes, scales, original_sizes)
+
+    @torch.no_grad()
+    def _add_mirrored_masks(self, batch: torch.Tensor, detections: list[dict]) -> None:
+        """Each detection's mask probabilities averaged with those of its box mirrored in the
+        mirrored batch, mirrored back. The whole padded width is mirrored, so that the feature
+        grids of every level mirror exactly (the width is a multiple of every stride)."""
+        wp = batch.shape[-1]
+        levels = self.backbone.levels(batch.flip(-1))
+        for i, det in enumerate(detections):
+            b = det["boxes"]
+            if len(b) == 0:
+                continue
+            mirrored = torch.stack([b[:, 0], wp - b[:, 3], b[:, 2], wp - b[:, 1]], dim=1)
+            probs = self.roi_heads.mask_probs(levels, mirrored, det["labels"], i).flip(-1)
+            det["mask_probs"] = 0.5 * (det["mask_probs"] + probs)
 
     @torch.no_grad()
     def _postprocess(self, detections, sem, sizes, scales, original_sizes):

@@ -198,14 +198,19 @@ class RoIHeads(nn.Module):
             boxes, scores, labels = boxes[keep], scores[keep], labels[keep]
             keep = ops.batched_nms(boxes, scores, labels, self.nms_thresh, self.max_detections)
             boxes, scores, labels = boxes[keep], scores[keep], labels[keep]
-            if len(boxes):
-                bi = torch.full((len(boxes),), i, dtype=torch.long)
-                x5 = self._res5(features, boxes, bi)
-                fine = self._fine(levels, boxes, bi)
-                mask_probs = F.softmax(self._masks(x5, labels, fine), dim=1)
-            else:
-                mask_probs = torch.zeros((0, N_MASK_CLASSES, c.mask_size, c.mask_size))
             out.append({"boxes": boxes, "scores": scores, "labels": labels,
-                        "mask_probs": mask_probs})
+                        "mask_probs": self.mask_probs(levels, boxes, labels, i)})
         return out
+
+    @torch.no_grad()
+    def mask_probs(self, levels, boxes: torch.Tensor, labels: torch.Tensor, image: int = 0
+                   ) -> torch.Tensor:
+        """Softmax mask probabilities (R x 3 x M x M) of boxes of the given classes in image
+        `image` of the levels' batch."""
+        c = self.config
+        if len(boxes) == 0:
+            return torch.zeros((0, N_MASK_CLASSES, c.mask_size, c.mask_size))
+        bi = torch.full((len(boxes),), image, dtype=torch.long)
+        x5 = self._res5(levels[self.stride], boxes, bi)
+        return F.softmax(self._masks(x5, labels, self._fine(levels, boxes, bi)), dim=1)
 
