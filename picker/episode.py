@@ -31,6 +31,10 @@ MAX_PLANS = 6  # motion plans asked for in one decision before the attempt is un
 ELSEWHERE_RADIUS_M = 0.04  # a second suction point on an object lies at least this far from a
 # first one the arm could not plan at, or from where the cup last failed to seal on it
 MAX_FAILURES_IN_A_ROW = 5  # an episode that fails this often in a row is stuck
+# Suction quality below which a point is tried only after the decision's other candidates: a
+# rough or partly filled surface under the cup. In learned random picking (8 runs of 30 piles,
+# before this rule) the cup failed to seal at 7 of 14 such points, and at 8 of 1,492 others.
+LOW_SEAL_QUALITY = 0.35
 MAX_TRIES_PER_OBJECT = 2  # failed attempts on one object after which it is left alone
 ATTEMPTS_PER_OBJECT = 3  # an episode ends after this many attempts per object of its pile
 FRAMES_OF_FIRST_EPISODES = 3  # decision frames kept: first attempt of these episodes, failures
@@ -94,7 +98,9 @@ def choose(decision: Decision, suction_of: Callable[[int], SuctionPoint | None],
     whose suction point the planner expects not to seal (quality 0: too oblique, something in
     the cup's way, the lip over an edge) is never tried. When the arm can plan no approach at a
     candidate's point, `elsewhere(i, point)` may offer one more point on the same object, away
-    from it (a wall or the arm's own reach may be what is in the way there). `considered` of the
+    from it (a wall or the arm's own reach may be what is in the way there). A candidate whose
+    point is unlikely to seal (quality below LOW_SEAL_QUALITY) waits until the decision's other
+    candidates have been tried. `considered` of the
     result is 0 when no candidate was worth a plan: the loop then gives up rather than make an
     attempt it expects to fail. When nothing here can be planned, the decision's fallback is
     tried."""
@@ -115,19 +121,31 @@ def choose(decision: Decision, suction_of: Callable[[int], SuctionPoint | None],
                 return True
         return False
 
+    def plan_candidate(i: int, sp: SuctionPoint) -> bool:
+        choice.considered += 1
+        if plan_at(i, sp):
+            return True
+        if elsewhere is not None and choice.tried < max_plans:
+            other = elsewhere(i, sp)
+            if other is not None and other.quality > 0.0 and plan_at(i, other):
+                return True
+        return False
+
+    unlikely: list[tuple[int, SuctionPoint]] = []
     for i in decision.ranked():
         if choice.index is None:
             choice.index = i  # named in the record when nothing can be planned
         sp = suction_of(i)
         if sp is None or sp.quality <= 0.0:
             continue
-        choice.considered += 1
-        if plan_at(i, sp):
+        if sp.quality < LOW_SEAL_QUALITY:
+            unlikely.append((i, sp))
+            continue
+        if plan_candidate(i, sp):
             return choice
-        if elsewhere is not None and choice.tried < max_plans:
-            other = elsewhere(i, sp)
-            if other is not None and other.quality > 0.0 and plan_at(i, other):
-                return choice
+    for i, sp in unlikely:
+        if plan_candidate(i, sp):
+            return choice
     fallback = decision.next()
     if fallback is not None:
         other = choose(fallback, suction_of, arm, max_plans, variants, elsewhere)

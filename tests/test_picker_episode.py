@@ -5,7 +5,7 @@ import pybullet as pb
 import pytest
 
 from perception.oracle import OracleSegmenter
-from picker.episode import PickResult, TaskSpec, _demote, choose, run_task
+from picker.episode import LOW_SEAL_QUALITY, PickResult, TaskSpec, _demote, choose, run_task
 from picker.strategies import Decision
 from picker.suction_point import SuctionPoint, approach_variants
 from scenes.catalog import resolve
@@ -169,6 +169,23 @@ def test_choose_skips_what_cannot_seal_tries_less_tilted_approaches_then_the_fal
     # Nothing worth a plan anywhere: considered stays 0, the loop gives up.
     c = choose(Decision((0,), "destination_bin", "x"), points.get, arm)
     assert c.considered == 0 and c.plan is None
+
+
+def test_a_point_unlikely_to_seal_waits_for_the_other_candidates_then_gets_its_turn():
+    rough = _sp(0.0, quality=LOW_SEAL_QUALITY - 0.01)
+    points = {0: rough, 1: _sp(0.0, quality=LOW_SEAL_QUALITY), 2: _sp(0.0)}
+    d = Decision((0, 1), "destination_bin", "fully_visible", more=lambda: (2,))
+    arm = ScriptedArm(lambda sp, dest: True)
+    c = choose(d, points.get, arm)
+    assert c.index == 1 and [sp for sp, _ in arm.asked] == [points[1]]
+    # when none of the others can be planned, the rough one is tried, before the fallback
+    fallback = Decision((2,), "cardboard_box", "target", 2)
+    d = Decision((0, 1), "destination_bin", "fully_visible", more=lambda: (2,),
+                 fallback=fallback)
+    arm = ScriptedArm(lambda sp, dest: sp is rough or dest == "cardboard_box")
+    c = choose(d, points.get, arm)
+    assert c.index == 0 and c.decision is d and c.considered == 3
+    assert [sp for sp, _ in arm.asked] == [points[1], points[2], rough]
 
 
 def test_an_unplannable_point_gets_one_more_point_on_the_same_object_before_the_next_one():
