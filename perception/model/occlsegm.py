@@ -99,8 +99,9 @@ class OcclusionSegmentationModel(nn.Module):
     @torch.no_grad()
     def _add_mirrored_masks(self, batch: torch.Tensor, detections: list[dict]) -> None:
         """Each detection's mask probabilities averaged with those of its box mirrored in the
-        mirrored batch, mirrored back. The whole padded width is mirrored, so that the feature
-        grids of every level mirror exactly (the width is a multiple of every stride)."""
+        mirrored batch, mirrored back. The whole padded width is mirrored: it is a multiple of
+        every level's stride, so that cell j of a level covers the mirror image of what cell
+        n − 1 − j covers."""
         wp = batch.shape[-1]
         levels = self.backbone.levels(batch.flip(-1))
         for i, det in enumerate(detections):
