@@ -226,13 +226,13 @@ class Line:
         per_sample = max(int(np.ceil(self.length / n / check_spacing)), 1)
         s_dense = np.linspace(0.0, self.length, per_sample * n + 1)
         self.pieces = self._fit(s, qs, s_dense, 1, max_degree)
-        n_pieces = 2
-        if self.pieces is None and n_pieces <= max_pieces:
-            s = np.linspace(0.0, self.length, 4 * n + 1)
+        if self.pieces is None and max_pieces > 1:
+            s = np.linspace(0.0, self.length, 4 * n + 1)  # pieces need samples of their own
             qs = self._solve(s)
-        while self.pieces is None and n_pieces <= max_pieces:
-            self.pieces = self._fit(s, qs, s_dense, n_pieces, max_degree)
-            n_pieces *= 2
+            n_pieces = 2
+            while self.pieces is None and n_pieces <= max_pieces:
+                self.pieces = self._fit(s, qs, s_dense, n_pieces, max_degree)
+                n_pieces *= 2
         if self.pieces is None:
             raise PlanningError(f"line: no polynomial of degree ≤ {max_degree} follows the line "
                                 f"within {tolerance * 1e3:.2f} mm and {angle_tolerance} rad, "
