@@ -100,10 +100,9 @@ def choose(decision: Decision, suction_of: Callable[[int], SuctionPoint | None],
     candidate's point, `elsewhere(i, point)` may offer one more point on the same object, away
     from it (a wall or the arm's own reach may be what is in the way there). A candidate whose
     point is unlikely to seal (quality below LOW_SEAL_QUALITY) waits until the decision's other
-    candidates have been tried. `considered` of the
-    result is 0 when no candidate was worth a plan: the loop then gives up rather than make an
-    attempt it expects to fail. When nothing here can be planned, the decision's fallback is
-    tried."""
+    candidates have been tried. `considered` of the result is 0 when no candidate was worth a
+    plan: the loop then gives up rather than make an attempt it expects to fail. When nothing
+    here can be planned, the decision's fallback is tried."""
     choice = _Choice()
 
     def plan_at(i: int, sp: SuctionPoint) -> bool:
@@ -222,16 +221,18 @@ def run_task(world, segmenter: Segmenter, arm: Arm, spec: TaskSpec,
         graph = OcclusionGraph(instances)
         cache: dict[int, SuctionPoint | None] = {}
 
+        def point_away(i: int, pixel: tuple[int, int], depth_m: float) -> SuctionPoint | None:
+            """A suction point on instance i at least ELSEWHERE_RADIUS_M from `pixel`."""
+            radius_px = ELSEWHERE_RADIUS_M * obs.K[0, 0] / depth_m
+            return find_suction_point(obs.depth, obs.K, obs.cam_pose, instances[i].visible,
+                                      bin_geo, spec.suction, avoid=(pixel, radius_px))
+
         def suction_of(i: int) -> SuctionPoint | None:
             if i not in cache:
-                avoid = None
-                if instances[i].label in unsealed_at:
-                    seen = project_point(unsealed_at[instances[i].label], obs.K, obs.cam_pose)
-                    if seen is not None:
-                        avoid = (seen[0], ELSEWHERE_RADIUS_M * obs.K[0, 0] / seen[1])
-                sp = None if avoid is None else find_suction_point(
-                    obs.depth, obs.K, obs.cam_pose, instances[i].visible, bin_geo, spec.suction,
-                    avoid=avoid)
+                failed_place = unsealed_at.get(instances[i].label)
+                seen = (None if failed_place is None
+                        else project_point(failed_place, obs.K, obs.cam_pose))
+                sp = None if seen is None else point_away(i, *seen)
                 cache[i] = sp or find_suction_point(obs.depth, obs.K, obs.cam_pose,
                                                     instances[i].visible, bin_geo, spec.suction)
             return cache[i]
@@ -248,9 +249,7 @@ def run_task(world, segmenter: Segmenter, arm: Arm, spec: TaskSpec,
             decision = _demote(decision, lambda i: failed.get(instances[i].label, 0))
 
         def elsewhere(i: int, sp: SuctionPoint) -> SuctionPoint | None:
-            radius_px = ELSEWHERE_RADIUS_M * obs.K[0, 0] / float(obs.depth[sp.pixel])
-            return find_suction_point(obs.depth, obs.K, obs.cam_pose, instances[i].visible,
-                                      bin_geo, spec.suction, avoid=(sp.pixel, radius_px))
+            return point_away(i, sp.pixel, float(obs.depth[sp.pixel]))
 
         choice = choose(decision, suction_of, arm,
                         variants=lambda sp: approach_variants(sp, spec.suction.seal_max_tilt_deg),
