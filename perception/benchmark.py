@@ -131,9 +131,10 @@ def main(argv=None) -> int:
         print(json.dumps(result))
     else:
         c = result["model_config"]
+        masks = "mirrored (the robot's)" if result["flip_masks"] else "not mirrored"
         print(f"model: ResNet-{c['depth']} C4, width {c['width']}, input {c['min_size']}x"
               f"{c['max_size']}, {args.threads} threads, load average "
-              f"{result['load_average_1min']:.1f}")
+              f"{result['load_average_1min']:.1f}; masks {masks}")
         print(f"segment: {result['segment_ms_mean']:.1f} ms mean, "
               f"{result['segment_ms_median']:.1f} median, {result['segment_ms_max']:.1f} max per "
               f"{result['frame_size'][1]}x{result['frame_size'][0]} frame "
