@@ -59,6 +59,12 @@ class ArmSettings:
     release_time: float = 0.25  # s of dwell after the vacuum is off
     collision_check_dt: float = 0.02  # s between collision checks along joint segments
     lift_threshold: float = 0.02  # m a body must rise during the lift to count as lifted
+    # The sideways stroke of a push: brisk, so that a squat object tips over rather than slides
+    # (a soap bar stood on edge slid along the bin's floor at 0.1 m/s, and tipped at 0.3)
+    push_line: CartesianLimits = CartesianLimits(0.3, 2.0, 40.0)
+    push_clearance: float = 0.05  # m above the rim (or the stroke, when higher) where a push's
+    # descent starts
+    move_threshold: float = 0.01  # m a body's base must move during a push to count as moved
 
 
 @dataclass
@@ -107,6 +113,36 @@ class MotionRecord:
     duration_s: float
     tracking_max_mm: float
     held: int | None
+
+
+@dataclass
+class PushRecord:
+    """What happened when a push plan was executed (from the simulator)."""
+
+    stages: list[StageRecord]
+    stopped_by: str  # "travel" (the stroke ran its length), "descent" (something was in the way
+    # of the way down: no push was made), or "arm" (a part other than the cup struck something
+    # during the stroke)
+    pushed_m: float  # length of the stroke run
+    moved: tuple[int, ...]  # bodies whose base moved by more than `move_threshold`
+    motion_time_s: float
+
+
+@dataclass
+class PushPlan:
+    """A planned push: from above `start`, straight down to it with the vacuum off, then
+    sideways to `end` (the stroke, at the push speed), then straight up. Every segment is
+    checked against the cell; what the cup meets inside the bin is the point of the push."""
+
+    start: np.ndarray  # tip position where the stroke begins
+    end: np.ndarray
+    q_start: np.ndarray
+    to_above: JointSegment
+    down_line: Line
+    stroke_line: Line
+    down: LineSegment
+    stroke: LineSegment
+    planning_time_s: float
 
 
 @dataclass
@@ -378,6 +414,81 @@ class Arm:
         if hit is not None:
             raise PlanningError(f"{seg.name}: the arm would hit the cell at t = {ts[hit]:.2f} s")
 
+    def plan_push(self, start, end) -> PushPlan | None:
+        """Plan a push from the arm's present configuration: the cup, pointing down, goes down
+        to `start` and moves horizontally to `end` (both tip positions, m, at one height); None
+        when some part is unreachable or would hit the cell (the reason in `last_plan_error`)."""
+        p0, p1 = _vector(start, "start"), _vector(end, "end")
+        if abs(p1[2] - p0[2]) > 1e-6:
+            raise ValueError("a push's stroke is horizontal: start and end need the same height")
+        if float(np.linalg.norm(p1 - p0)) < 1e-3:
+            raise ValueError("a push's stroke must be at least 1 mm long")
+        t0 = time.perf_counter()
+        s, robot = self.settings, self.robot
+        free, stroke_limits = s.free_line.scaled(s.speed), s.push_line.scaled(s.speed)
+        try:
+            z_above = max(self._rim_below(p0), p0[2]) + s.push_clearance
+            q_above = robot.ik(_pose(np.array([p0[0], p0[1], z_above]), DOWN), self.q,
+                               free_yaw=True)
+            if q_above is None:
+                raise PlanningError(f"push: above the start {np.round(p0, 3)} is unreachable")
+            down_line = Line(robot, q_above, p0)
+            stroke_line = Line(robot, down_line.q(down_line.length), p1)
+            to_above, _, _ = self._joint_segment("approach", (self.q, 0.0), (q_above, 0.0),
+                                                 self.limits)
+            down = LineSegment.plan("descend", down_line, 0.0, down_line.length,
+                                    down_line.s_limits(self.limits, free))
+            stroke = LineSegment.plan("push", stroke_line, 0.0, stroke_line.length,
+                                      stroke_line.s_limits(self.limits, stroke_limits))
+        except PlanningError as err:
+            self.last_plan_error = str(err)
+            return None
+        self.last_plan_error = ""
+        return PushPlan(p0, p1, self.q, to_above, down_line, stroke_line, down, stroke,
+                        time.perf_counter() - t0)
+
+    def execute_push(self, plan: PushPlan) -> PushRecord:
+        """Run a push plan (it must start where the arm is), ending straight above where the
+        stroke stopped. The descent stops at anything it touches, and then no stroke is made; the
+        stroke stops when a part of the arm other than the cup strikes something."""
+        if np.abs(self.q - plan.q_start).max() > 1e-3:
+            raise ValueError("the plan starts elsewhere than the arm is: plan again from here")
+        s = self.settings
+        self.gripper.release()
+        before = self._body_positions()
+        stages = [self._run_stage(plan.to_above)]
+        stopped_by, pushed = "travel", 0.0
+        for seg, line, cup_stops in ((plan.down, plan.down_line, True),
+                                     (plan.stroke, plan.stroke_line, False)):
+            stage, hit = self._run(seg, stop_on_contact=True, cup_stops=cup_stops)
+            if hit is not None:
+                s_c, v_c, a_c = seg.s_state(hit[0])
+                brake = LineSegment.stop(seg.name, line, s_c, v_c, a_c,
+                                         line.s_limits(self.limits, s.brake_line))
+                _merge(stage, self._run_stage(brake))
+                stopped_by = "descent" if cup_stops else "arm"
+            stages.append(stage)
+            if hit is not None:
+                if seg is plan.stroke:
+                    pushed = float(np.linalg.norm(self.robot.fk(self.q_planned)[:3, 3]
+                                                  - plan.start))
+                break
+            pushed = plan.stroke_line.length if seg is plan.stroke else 0.0
+        stages.append(self._run_stage(HoldSegment("settle", self.q_planned, s.release_time)))
+        # straight up to where the descent began
+        p = self.robot.fk(self.q_planned)[:3, 3]
+        z_up = plan.down_line.p0[2]
+        if z_up - p[2] > 1e-3:
+            up_line = Line(self.robot, self.q_planned, np.array([p[0], p[1], z_up]))
+            stages.append(self._run_stage(LineSegment.plan(
+                "retreat", up_line, 0.0, up_line.length,
+                up_line.s_limits(self.limits, s.free_line.scaled(s.speed)))))
+        after = self._body_positions()
+        moved = tuple(b for b, pos in after.items()
+                      if b in before and np.linalg.norm(pos - before[b]) > s.move_threshold)
+        return PushRecord(stages=stages, stopped_by=stopped_by, pushed_m=pushed, moved=moved,
+                          motion_time_s=float(sum(st.duration_s for st in stages)))
+
     def plan_to(self, q_goal, name: str = "move") -> JointSegment | None:
         """A checked joint segment from the present configuration to q_goal, or None."""
         try:
@@ -519,10 +630,12 @@ class Arm:
     def _run_stage(self, seg: Segment) -> StageRecord:
         return self._run(seg)[0]
 
-    def _run(self, seg: Segment, stop_on_contact: bool = False
-             ) -> tuple[StageRecord, tuple[float, int] | None]:
+    def _run(self, seg: Segment, stop_on_contact: bool = False, cup_stops: bool = True
+             ) -> tuple[StageRecord, tuple[float, int, bool] | None]:
         """Step the simulator along a segment: (its record, None). With stop_on_contact it stops
-        at the cup's first contact and returns (record, (time in the segment, body touched)).
+        at the cup's first contact (unless not `cup_stops`: a push) or when another part of the
+        arm strikes something, and returns (record, (time in the segment, body touched, by the
+        cup)).
 
         Samples lie on the simulator's clock: a segment that ends between two steps hands the
         remainder to the next one, so that segments joined at speed run on without a stutter."""
@@ -545,7 +658,7 @@ class Arm:
             if stop_on_contact:
                 # the cup's contact ends the guarded descent; so does any other part of the arm
                 # striking something (a collision reflex, as the real arm's)
-                touching = self.gripper.contacts()
+                touching = self.gripper.contacts() if cup_stops else None
                 if touching:
                     hit = (t, touching[0][0], True)
                     break
@@ -569,13 +682,17 @@ class Arm:
 
     def _body_heights(self) -> dict[int, float]:
         """Base heights of the dynamic bodies of the client (not the arm)."""
+        return {b: float(p[2]) for b, p in self._body_positions().items()}
+
+    def _body_positions(self) -> dict[int, np.ndarray]:
+        """Base positions of the dynamic bodies of the client (not the arm)."""
         out = {}
         for i in range(pb.getNumBodies(physicsClientId=self.client)):
             b = pb.getBodyUniqueId(i, physicsClientId=self.client)
             if b == self.body.body_id or pb.getDynamicsInfo(b, -1,
                                                             physicsClientId=self.client)[0] <= 0:
                 continue
-            out[b] = pb.getBasePositionAndOrientation(b, physicsClientId=self.client)[0][2]
+            out[b] = np.array(pb.getBasePositionAndOrientation(b, physicsClientId=self.client)[0])
         return out
 
 

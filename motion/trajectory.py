@@ -142,34 +142,38 @@ class _Piece:
         self.lo, self.hi = lo, hi
         self.coef = coef  # (degree + 1) × nq, in x = 2 (s − lo) / (hi − lo) − 1
         self._scale = 2.0 / (hi - lo)  # dx/ds
-        # the coefficients of q and of its first three derivatives in s
-        self._terms = [coef]
-        for _ in range(3):
+        self._terms = [coef]  # the coefficients of q and of its derivatives in s, when asked for
+
+    def _term(self, order: int) -> np.ndarray:
+        while len(self._terms) <= order:  # most fits are tried and dropped: derive on demand
             prev = self._terms[-1]
             self._terms.append(cheb.chebder(prev, 1) * self._scale if len(prev) > 1
-                               else np.zeros((1, coef.shape[1])))
+                               else np.zeros((1, self.coef.shape[1])))
+        return self._terms[order]
 
-    def derivatives(self, s: np.ndarray) -> list[np.ndarray]:
-        """[q, q', q'', q'''] in s at the arc lengths s (each len(s) × nq)."""
+    def derivatives(self, s: np.ndarray, order: int = 3) -> list[np.ndarray]:
+        """[q, q', ...] in s, up to the `order`-th derivative, at the arc lengths s (each
+        len(s) × nq)."""
         x = self._scale * (np.asarray(s) - self.lo) - 1.0
-        return [cheb.chebval(x, c).T for c in self._terms]
+        return [cheb.chebval(x, self._term(d)).T for d in range(order + 1)]
 
 
-def _blend(pieces: list[_Piece], length: float, s: np.ndarray) -> list[np.ndarray]:
-    """[q, q', q'', q'''] of the path of `pieces` (equal shares of [0, length]) at the arc
-    lengths s: each piece over its share, and across the overlap about each knot the blend
-    q = A + w (B − A) from the piece before (A) to the one after (B), differentiated by the
-    product rule."""
+def _blend(pieces: list[_Piece], length: float, s: np.ndarray,
+           order: int = 3) -> list[np.ndarray]:
+    """[q, q', ...] up to the `order`-th derivative (at most the third) of the path of `pieces`
+    (equal shares of [0, length]) at the arc lengths s: each piece over its share, and across
+    the overlap about each knot the blend q = A + w (B − A) from the piece before (A) to the one
+    after (B), differentiated by the product rule."""
     if len(pieces) == 1:
-        return pieces[0].derivatives(s)
+        return pieces[0].derivatives(s, order)
     share = length / len(pieces)
     overlap = 0.25 * share  # less than half a share: the blends never meet
     owner = np.clip((s // share).astype(int), 0, len(pieces) - 1)
-    out = [np.empty((len(s), pieces[0].coef.shape[1])) for _ in range(4)]
+    out = [np.empty((len(s), pieces[0].coef.shape[1])) for _ in range(order + 1)]
     for k, piece in enumerate(pieces):
         idx = np.flatnonzero(owner == k)
         if idx.size:
-            for d, value in enumerate(piece.derivatives(s[idx])):
+            for d, value in enumerate(piece.derivatives(s[idx], order)):
                 out[d][idx] = value
     for k in range(1, len(pieces)):
         knot = k * share
@@ -177,15 +181,17 @@ def _blend(pieces: list[_Piece], length: float, s: np.ndarray) -> list[np.ndarra
         if idx.size == 0:
             continue
         sb = s[idx]
-        A, B = pieces[k - 1].derivatives(sb), pieces[k].derivatives(sb)
+        A, B = pieces[k - 1].derivatives(sb, order), pieces[k].derivatives(sb, order)
         D = [b - a for a, b in zip(A, B)]
         c = 1.0 / (2.0 * overlap)  # dt/ds
-        w0, w1, w2, w3 = (w[:, None] * c ** d for d, w in
-                          enumerate(smootherstep((sb - knot + overlap) * c)))
-        out[0][idx] = A[0] + w0 * D[0]
-        out[1][idx] = A[1] + w1 * D[0] + w0 * D[1]
-        out[2][idx] = A[2] + w2 * D[0] + 2 * w1 * D[1] + w0 * D[2]
-        out[3][idx] = A[3] + w3 * D[0] + 3 * w2 * D[1] + 3 * w1 * D[2] + w0 * D[3]
+        w = [wd[:, None] * c ** d for d, wd in enumerate(smootherstep((sb - knot + overlap) * c))]
+        # Leibniz: the d-th derivative of w·D is Σ_k C(d, k) w^(d−k) D^(k)
+        binomial = ((1,), (1, 1), (1, 2, 1), (1, 3, 3, 1))
+        for d in range(order + 1):
+            value = A[d]
+            for j, b in enumerate(binomial[d]):
+                value = value + b * w[d - j] * D[j]
+            out[d][idx] = value
     return out
 
 
@@ -315,12 +321,12 @@ class Line:
             x = 2.0 * (s[inside] - lo) / (hi - lo) - 1.0
             for degree in range(3, min(max_degree, int(inside.sum()) - 1) + 1):
                 piece = _Piece(lo, hi, cheb.chebfit(x, qs[inside], degree))
-                if self._follows(piece.derivatives(check)[0], check):
+                if self._follows(piece.derivatives(check, 0)[0], check):
                     pieces.append(piece)
                     break
             else:
                 return None
-        if n_pieces > 1 and not self._follows(_blend(pieces, self.length, s_dense)[0], s_dense):
+        if n_pieces > 1 and not self._follows(_blend(pieces, self.length, s_dense, 0)[0], s_dense):
             return None
         return pieces
 

@@ -13,7 +13,8 @@ from ruckig import RuckigError
 
 from motion import Arm as PandaArm
 from motion import ArmSettings, PickPlan, PlanningError, SuctionSettings
-from picker.episode import PickResult
+from picker.episode import PickResult, PushResult
+from picker.push import Push, PushParams
 from picker.suction_point import STEEP_MAX_TILT_DEG, SuctionParams
 
 
@@ -27,6 +28,11 @@ def suction_params(settings: SuctionSettings | None = None,
     params = SuctionParams(cup_radius_m=s.cup_radius_m, seal_max_tilt_deg=s.max_tilt_deg,
                            lip_radius_m=s.cup_radius_m, lip_gap_m=s.lip_gap_m)
     return replace(params, steep_max_tilt_deg=STEEP_MAX_TILT_DEG) if steep else params
+
+
+def push_params(settings: SuctionSettings | None = None) -> PushParams:
+    """Pushes sized for the arm's cup."""
+    return PushParams(cup_radius_m=(settings or SuctionSettings()).cup_radius_m)
 
 
 class MotionArm:
@@ -91,3 +97,24 @@ class MotionArm:
         return PickResult(sealed=inst(rec.sealed_body) if rec.sealed_body is not None else None,
                           held_after_lift=held is not None and held == rec.sealed_body,
                           motion_s=motion_s, detail=detail)
+
+    def push(self, stroke: Push) -> PushResult | None:
+        """Plan and run a push, then go home; None when it cannot be planned."""
+        try:
+            plan = self.arm.plan_push(stroke.start, stroke.end)
+        except (PlanningError, RuckigError) as err:
+            self.plan_errors += 1
+            self.last_plan_error = f"{type(err).__name__}: {str(err).strip()}"
+            return None
+        if plan is None:
+            self.last_plan_error = self.arm.last_plan_error
+            return None
+        try:
+            rec = self.arm.execute_push(plan)
+            motion_s = rec.motion_time_s + self.arm.go_home().duration_s
+        except PlanningError as err:
+            self.arm.reset()  # as after a failed pick: home, vacuum off
+            return PushResult(stopped_by=f"error: {err}", pushed_m=0.0, moved=(), motion_s=0.0)
+        moved = tuple(sorted(self._instance_of[b] for b in rec.moved if b in self._instance_of))
+        return PushResult(stopped_by=rec.stopped_by, pushed_m=rec.pushed_m, moved=moved,
+                          motion_s=motion_s)

@@ -21,6 +21,7 @@ from picker.filters import filter_instances
 from picker.occlusion import OcclusionGraph
 from picker.outcomes import (SOURCE_BIN, AttemptFacts, Outcome, Verdict, above_rim, classify,
                              container_of, containers, match_instance, truth_obstacles)
+from picker.push import Push, PushParams, plan_topple
 from picker.report import pack_frame
 from picker.strategies import CARDBOARD_BOX, DESTINATION_BIN, Decision, decide
 from picker.suction_point import (BinGeometry, SuctionParams, SuctionPoint, approach_variants,
@@ -36,9 +37,21 @@ MAX_FAILURES_IN_A_ROW = 5  # an episode that fails this often in a row is stuck
 # before this rule) the cup failed to seal at 7 of 14 such points, and at 8 of 1,492 others.
 LOW_SEAL_QUALITY = 0.35
 MAX_TRIES_PER_OBJECT = 2  # failed attempts on one object after which it is left alone
+MAX_PUSHES = 3  # pushes in one episode, made when nothing seen can be sealed on
+MAX_PUSHES_PER_OBJECT = 1  # pushes at one object in one episode
 ATTEMPTS_PER_OBJECT = 3  # an episode ends after this many attempts per object of its pile
 FRAMES_OF_FIRST_EPISODES = 3  # decision frames kept: first attempt of these episodes, failures
 TOTE_FULL_ABOVE_RIM_M = 0.03  # m; an object in a destination rising higher over its rim fills the tote
+
+
+@dataclass(frozen=True)
+class PushResult:
+    """The simulator's account of one executed push."""
+
+    stopped_by: str  # "travel", "descent" (the way down was not free: no stroke), or "arm"
+    pushed_m: float  # length of the stroke run
+    moved: tuple[int, ...]  # instance ids of the objects the push moved
+    motion_s: float
 
 
 @dataclass(frozen=True)
@@ -62,6 +75,9 @@ class Arm(Protocol):
     def execute(self, plan: Any) -> PickResult:
         ...
 
+    # Optional: `push(stroke: Push) -> PushResult | None` plans and runs a push (None when it
+    # cannot be planned). An arm without it never pushes.
+
 
 @dataclass(frozen=True)
 class TaskSpec:
@@ -75,6 +91,11 @@ class TaskSpec:
     # than a pile has; without this, later objects would spill over its walls.
     swap_full_totes: bool = True
     suction: SuctionParams = field(default_factory=SuctionParams)
+    # When nothing can be sealed on with `suction`, the decision is tried again with this
+    # (a wider cone of approaches for steep surfaces); None: not tried.
+    steep_suction: SuctionParams | None = None
+    max_pushes: int = MAX_PUSHES
+    push: PushParams = field(default_factory=PushParams)
 
 
 @dataclass
@@ -201,10 +222,16 @@ def run_task(world, segmenter: Segmenter, arm: Arm, spec: TaskSpec,
     def where() -> dict[int, str | None]:
         return {**delivered, **containers(world)}
 
+    pushes: list[dict] = []  # the pushes made, in order
+    pushed: dict[int, int] = {}  # label -> pushes at it in this episode
+    push = getattr(arm, "push", None) if spec.max_pushes > 0 else None
     status = "max_attempts"
-    for attempt in range(spec.max_attempts):
+    looks = 0
+    while n_attempts < spec.max_attempts:
+        attempt = n_attempts
         obs = world.observe()
-        if attempt == 0 and target is not None:
+        looks += 1
+        if looks == 1 and target is not None:
             record["min_obstacles"] = len(truth_obstacles(obs.truth, target_id))
             t = next((t for t in obs.truth if t.instance_id == target_id), None)
             record["target_start_occluded_ratio"] = None if t is None else t.occluded_ratio
@@ -219,23 +246,32 @@ def run_task(world, segmenter: Segmenter, arm: Arm, spec: TaskSpec,
             status = "bin_empty" if target is None else "target_not_found"
             break
         graph = OcclusionGraph(instances)
-        cache: dict[int, SuctionPoint | None] = {}
 
-        def point_away(i: int, pixel: tuple[int, int], depth_m: float) -> SuctionPoint | None:
+        def point_away(i: int, pixel: tuple[int, int], depth_m: float,
+                       params: SuctionParams = spec.suction) -> SuctionPoint | None:
             """A suction point on instance i at least ELSEWHERE_RADIUS_M from `pixel`."""
             radius_px = ELSEWHERE_RADIUS_M * obs.K[0, 0] / depth_m
             return find_suction_point(obs.depth, obs.K, obs.cam_pose, instances[i].visible,
-                                      bin_geo, spec.suction, avoid=(pixel, radius_px))
+                                      bin_geo, params, avoid=(pixel, radius_px))
 
-        def suction_of(i: int) -> SuctionPoint | None:
-            if i not in cache:
-                failed_place = unsealed_at.get(instances[i].label)
-                seen = (None if failed_place is None
-                        else project_point(failed_place, obs.K, obs.cam_pose))
-                sp = None if seen is None else point_away(i, *seen)
-                cache[i] = sp or find_suction_point(obs.depth, obs.K, obs.cam_pose,
-                                                    instances[i].visible, bin_geo, spec.suction)
-            return cache[i]
+        def suction_points(params: SuctionParams) -> Callable[[int], SuctionPoint | None]:
+            """Instance index -> its suction point (searched once), away from where the cup
+            last failed to seal on it when the object offers a place there that can seal."""
+            cache: dict[int, SuctionPoint | None] = {}
+
+            def suction_of(i: int) -> SuctionPoint | None:
+                if i not in cache:
+                    failed_place = unsealed_at.get(instances[i].label)
+                    seen = (None if failed_place is None
+                            else project_point(failed_place, obs.K, obs.cam_pose))
+                    sp = None if seen is None else point_away(i, *seen, params)
+                    cache[i] = (sp if sp is not None and sp.quality > 0.0 else
+                                find_suction_point(obs.depth, obs.K, obs.cam_pose,
+                                                   instances[i].visible, bin_geo, params))
+                return cache[i]
+            return suction_of
+
+        suction_of = suction_points(spec.suction)
 
         def quality(i: int) -> float:
             sp = suction_of(i)
@@ -254,12 +290,32 @@ def run_task(world, segmenter: Segmenter, arm: Arm, spec: TaskSpec,
         choice = choose(decision, suction_of, arm,
                         variants=lambda sp: approach_variants(sp, spec.suction.seal_max_tilt_deg),
                         elsewhere=elsewhere)
+        steep_cone = False
+        if choice.considered == 0 and spec.steep_suction is not None:
+            # Nothing can be sealed on within the usual cone of approaches: the objects left lean
+            # steeply. The same decision, with the tool tilted further, is taken when the arm can
+            # plan it; if not, this stays a frame with nothing to pick, not an attempt.
+            steep = spec.steep_suction
+            tilted = choose(decision, suction_points(steep), arm,
+                            variants=lambda sp: approach_variants(sp, steep.seal_max_tilt_deg),
+                            elsewhere=lambda i, sp: point_away(
+                                i, sp.pixel, float(obs.depth[sp.pixel]), steep))
+            if tilted.plan is not None:
+                choice, steep_cone = tilted, True
         decision = choice.decision or decision
         t2, c2 = time.perf_counter(), time.process_time()
         if choice.considered == 0:
-            # Nothing seen can be sealed on: no attempt is worth making.
-            status = "nothing_pickable"
-            break
+            # Nothing seen can be sealed on: no attempt is worth making. An object stood on edge
+            # or leaning may be pushed over onto a face the cup can seal on, and the loop looks
+            # again; otherwise the episode ends.
+            made = None
+            if push is not None and len(pushes) < spec.max_pushes:
+                made = _push_over(push, decision, instances, graph, obs, bin_geo, spec, pushed)
+            if made is None:
+                status = "nothing_pickable"
+                break
+            pushes.append(made)
+            continue
 
         before = where()
         chosen = instances[choice.index] if choice.index is not None else None
@@ -301,6 +357,7 @@ def run_task(world, segmenter: Segmenter, arm: Arm, spec: TaskSpec,
             "n_fully_visible": len(graph.fully_visible()),
             "broken_edges": len(graph.broken_edges),
             "candidates_tried": choice.tried,
+            "steep_cone": steep_cone,  # planned on the wider cone, as nothing else could be
             "suction": None if choice.suction is None else {
                 "position": _vec(choice.suction.position), "normal": _vec(choice.suction.normal),
                 "approach": _vec(choice.suction.approach),
@@ -358,8 +415,37 @@ def run_task(world, segmenter: Segmenter, arm: Arm, spec: TaskSpec,
                   left_in_source=sum(1 for i in pile_ids if final.get(i) == SOURCE_BIN),
                   left_objects=[name for i, name in zip(pile_ids, record["objects"])
                                 if final.get(i) == SOURCE_BIN],
-                  plan_errors=getattr(arm, "plan_errors", 0), tote_swaps=swaps)
+                  plan_errors=getattr(arm, "plan_errors", 0), tote_swaps=swaps,
+                  pushes=pushes)
     return record
+
+
+def _push_over(push: Callable[[Push], "PushResult | None"], decision: Decision,
+               instances: list, graph: OcclusionGraph, obs, bin_geo: BinGeometry,
+               spec: TaskSpec, pushed: dict[int, int]) -> dict | None:
+    """Push over the first object that may topple: the decision's candidates in its order,
+    then the other objects nothing seen lies on, by score; each at most MAX_PUSHES_PER_OBJECT
+    times an episode. The push's record, or None when no stroke could be planned."""
+    ranked = list(dict.fromkeys(decision.ranked()))
+    rest = sorted((i for i in range(len(instances)) if i not in ranked and not graph.occluders(i)),
+                  key=lambda i: (-instances[i].score, i))
+    for i in ranked + rest:
+        inst = instances[i]
+        if pushed.get(inst.label, 0) >= MAX_PUSHES_PER_OBJECT:
+            continue
+        for stroke in plan_topple(inst.visible, obs.depth, obs.K, obs.cam_pose, bin_geo,
+                                  spec.push):
+            result = push(stroke)
+            if result is None:
+                continue
+            pushed[inst.label] = pushed.get(inst.label, 0) + 1
+            return {"object": inst.name, "label": inst.label,
+                    "instance_id": match_instance(inst.visible, obs.truth),
+                    "start": _vec(stroke.start), "direction": _vec(stroke.direction),
+                    "height_m": round(stroke.height_m, 4), "stopped_by": result.stopped_by,
+                    "pushed_m": round(result.pushed_m, 4), "moved": list(result.moved),
+                    "motion_s": round(result.motion_s, 4)}
+    return None
 
 
 def _swap_full_totes(world, delivered: dict[int, str]) -> int:
@@ -432,12 +518,15 @@ def run_episode(config: TrialConfig, index: int, seed: int, emit: Callable[[dict
                     "target_boxed": False, "attempts": 0,
                     "detail": f"{target.name} is not in the scene: it fell out of the source bin "
                               f"while the pile was dropped; try another --seed"}
-        from picker.arm import MotionArm, suction_params  # the arm, where an episode runs
+        from picker.arm import MotionArm, push_params, suction_params  # where an episode runs
         arm = MotionArm(world)
         spec = TaskSpec(strategy=config.strategy, target_label=target.id if target else None,
                         max_attempts=ATTEMPTS_PER_OBJECT * len(pile) + 2,
                         keep_frames=index < FRAMES_OF_FIRST_EPISODES,
                         # digging out a target, a steep approach is worth its risk: the
-                        # alternative is to give the target up; clearing a bin, it is not tried
-                        suction=suction_params(steep=target is not None))
+                        # alternative is to give the target up; clearing a bin, it is tried
+                        # only when nothing else can be sealed on
+                        suction=suction_params(steep=target is not None),
+                        steep_suction=None if target is not None else suction_params(steep=True),
+                        push=push_params())
         return {**record, **run_task(world, segmenter, arm, spec, emit)}

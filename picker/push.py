@@ -1,0 +1,106 @@
+"""Where to push an object the cup cannot seal on, so that it falls over onto a face it can.
+
+An object stood on edge or leaning steeply (a soap bar on its side, a book against a wall) shows
+the camera no surface the cup can seal on: its top is too narrow for the lip and its broad faces
+too steep. Pushed sideways near its top, across its thin side, it topples onto a broad face. The
+push is planned from the depth image and the object's visible mask only:
+
+- the object's top: its highest seen points (within `TOP_BAND_M` of the highest);
+- the directions tried: across the footprint's thin side first (its minor axis, from the
+  visible points' horizontal spread), each way, then along it; each way first the one with more
+  room to the bin's walls;
+- the stroke starts behind the top, far enough for the cup to clear it, `below_top_m` under the
+  top, where the depth image shows nothing within the cup's radius above the stroke's height,
+  and runs `beyond_m` past the top's middle; both ends keep the cup clear of the walls.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from picker.suction_point import BinGeometry, CUP_RADIUS_M, _pixel_points
+
+TOP_BAND_M = 0.01  # seen points this close below the highest are the object's top
+MIN_HEIGHT_M = 0.04  # objects lower than this above the bin's floor are not pushed over
+BELOW_TOP_M = 0.006  # the stroke's height under the top: near it, for the longest lever
+MIN_STROKE_Z_M = 0.02  # the stroke's lowest height above the floor (the cup's rim off it)
+BEHIND_MARGIN_M = 0.01  # gap between the cup and the top's edge where the stroke starts
+BEYOND_M = 0.04  # how far past the top's middle the stroke runs
+FREE_MARGIN_M = 0.01  # around the cup, what the depth image shows must lie below the stroke...
+FREE_BELOW_M = 0.01  # ...by this much, where the cup goes down
+SCENE_STRIDE_PX = 2  # the scene's point cloud is read on every other pixel
+
+
+@dataclass(frozen=True)
+class PushParams:
+    cup_radius_m: float = CUP_RADIUS_M
+    wall_margin_m: float = 0.005
+    min_height_m: float = MIN_HEIGHT_M
+    below_top_m: float = BELOW_TOP_M
+    beyond_m: float = BEYOND_M
+
+
+@dataclass(frozen=True)
+class Push:
+    start: np.ndarray  # (3,) world, m: the cup's tip where the stroke begins
+    end: np.ndarray  # (3,) where it ends, at the same height
+    direction: np.ndarray  # (3,) horizontal unit vector of the stroke
+    top: np.ndarray  # (3,) middle of the object's seen top
+    height_m: float  # of the top above the bin's floor
+
+
+def _directions(xy: np.ndarray, centre: np.ndarray, bin_geometry: BinGeometry) -> list[np.ndarray]:
+    """Horizontal unit vectors to push along: the footprint's minor axis both ways, then its
+    major axis both ways; of each pair, first the way with more room to the walls."""
+    spread = np.cov((xy - xy.mean(axis=0)).T) if len(xy) > 2 else np.eye(2)
+    _, axes = np.linalg.eigh(spread)  # ascending: minor axis first
+    lo, hi = np.asarray(bin_geometry.lo_xy), np.asarray(bin_geometry.hi_xy)
+
+    def room(d: np.ndarray) -> float:
+        with np.errstate(divide="ignore"):
+            t = np.where(d > 0, (hi - centre) / d, np.where(d < 0, (lo - centre) / d, np.inf))
+        return float(t.min())
+
+    out = []
+    for k in (0, 1):
+        pair = [axes[:, k], -axes[:, k]]
+        out += sorted(pair, key=lambda d: -room(d))
+    return out
+
+
+def plan_topple(visible: np.ndarray, depth: np.ndarray, K: np.ndarray, cam_pose: np.ndarray,
+                bin_geometry: BinGeometry, params: PushParams = PushParams()) -> list[Push]:
+    """Pushes that may topple the object seen through `visible`, best first; empty when it is too
+    low to topple or no stroke has room."""
+    rows, cols = np.nonzero(np.asarray(visible, bool))
+    ok = np.isfinite(depth[rows, cols]) & (depth[rows, cols] > 0)
+    if np.count_nonzero(ok) < 10:
+        return []
+    pts = _pixel_points(depth, K, cam_pose, rows[ok], cols[ok])
+    z_top = float(pts[:, 2].max())
+    height = z_top - bin_geometry.floor_z
+    if height < params.min_height_m:
+        return []
+    top_pts = pts[pts[:, 2] >= z_top - TOP_BAND_M]
+    centre = top_pts[:, :2].mean(axis=0)
+    z_stroke = max(z_top - params.below_top_m, bin_geometry.floor_z + MIN_STROKE_Z_M)
+    grid = np.indices(depth.shape)[:, ::SCENE_STRIDE_PX, ::SCENE_STRIDE_PX].reshape(2, -1)
+    scene = _pixel_points(depth, K, cam_pose, grid[0], grid[1])
+    scene = scene[np.isfinite(scene).all(axis=1)]
+    reach = params.cup_radius_m + FREE_MARGIN_M
+    wall = params.cup_radius_m + params.wall_margin_m
+    pushes = []
+    for d in _directions(pts[:, :2], centre, bin_geometry):
+        behind = float(np.max((centre - top_pts[:, :2]) @ d))  # the top's extent behind its middle
+        start_xy = centre - (max(behind, 0.0) + params.cup_radius_m + BEHIND_MARGIN_M) * d
+        end_xy = centre + params.beyond_m * d
+        if bin_geometry.clearance_xy(np.stack([start_xy, end_xy])).min() < wall:
+            continue
+        near = np.linalg.norm(scene[:, :2] - start_xy, axis=1) <= reach
+        if near.any() and scene[near, 2].max() > z_stroke - FREE_BELOW_M:
+            continue  # the way down is not free: the object itself, or a neighbour
+        d3 = np.array([d[0], d[1], 0.0])
+        pushes.append(Push(start=np.array([*start_xy, z_stroke]), end=np.array([*end_xy, z_stroke]),
+                           direction=d3, top=np.array([*centre, z_top]), height_m=height))
+    return pushes

@@ -1,0 +1,162 @@
+"""Pushing over an object the cup cannot seal on: the stroke's geometry from the depth image,
+the arm's push in the simulator, and the task loop's use of it."""
+import numpy as np
+import pybullet as pb
+import pytest
+
+from perception.oracle import OracleSegmenter
+from picker.arm import MotionArm, push_params, suction_params
+from picker.episode import PickResult, PushResult, TaskSpec, run_task
+from picker.push import PushParams, plan_topple
+from picker.suction_point import BinGeometry, find_suction_point
+from scenes.catalog import resolve
+from scenes.world import World
+
+# The soap bar (9.5 × 6 × 3.5 cm) stood on its long edge: 6 cm tall, a top 3.5 cm wide that the
+# cup's 3.8 cm lip cannot seal on, and vertical sides.
+ON_EDGE = tuple(pb.getQuaternionFromEuler((np.pi / 2, 0.0, 0.0)))
+SOAP_XY = (0.50, 0.0)
+
+
+@pytest.fixture()
+def soap_on_edge():
+    w = World()
+    w.add_object(resolve("irish_spring_soap"), (*SOAP_XY, w.layout.source_bin.floor_z + 0.031),
+                 ON_EDGE)
+    w.settle()
+    yield w
+    w.close()
+
+
+def _soap_point(world):
+    obs = world.observe()
+    geo = BinGeometry.from_container(world.layout.source_bin)
+    vis = obs.truth[0].visible
+    return obs, geo, find_suction_point(obs.depth, obs.K, obs.cam_pose, vis, geo, suction_params())
+
+
+def test_the_soap_on_edge_offers_no_seal_and_strokes_across_its_thin_side(soap_on_edge):
+    w = soap_on_edge
+    assert w.top_z(0) == pytest.approx(w.layout.source_bin.floor_z + 0.06, abs=0.004)
+    obs, geo, sp = _soap_point(w)
+    assert sp is not None and sp.quality == 0.0  # the premise: nothing to seal on
+    strokes = plan_topple(obs.truth[0].visible, obs.depth, obs.K, obs.cam_pose, geo, push_params())
+    assert strokes
+    best = strokes[0]
+    # Across the thin side (the bar's 3.5 cm lies along the world's y axis once stood on edge).
+    assert abs(best.direction[1]) > 0.9 and best.direction[2] == 0.0
+    top_z = w.layout.source_bin.floor_z + 0.06
+    assert best.top[2] == pytest.approx(top_z, abs=0.004)
+    assert best.start[2] == pytest.approx(best.top[2] - PushParams().below_top_m)
+    assert best.end[2] == best.start[2]
+    # It starts behind the bar with the cup clear of it (half the bar, the cup's radius and a
+    # margin from the bar's middle) and ends past the middle.
+    along = (best.start[:2] - np.asarray(SOAP_XY)) @ best.direction[:2]
+    assert along < -(0.0175 + 0.019)
+    assert (best.end[:2] - np.asarray(SOAP_XY)) @ best.direction[:2] > 0.02
+
+
+def test_a_flat_object_is_not_pushed():
+    w = World()
+    try:
+        w.add_object(resolve("irish_spring_soap"), (*SOAP_XY, w.layout.source_bin.floor_z + 0.02))
+        w.settle()
+        obs = w.observe()
+        geo = BinGeometry.from_container(w.layout.source_bin)
+        assert plan_topple(obs.truth[0].visible, obs.depth, obs.K, obs.cam_pose, geo) == []
+    finally:
+        w.close()
+
+
+def test_the_arm_pushes_the_soap_over_onto_a_face_it_can_seal_on(soap_on_edge):
+    w = soap_on_edge
+    obs, geo, _ = _soap_point(w)
+    stroke = plan_topple(obs.truth[0].visible, obs.depth, obs.K, obs.cam_pose, geo,
+                         push_params())[0]
+    arm = MotionArm(w)
+    result = arm.push(stroke)
+    w.settle()
+    assert result is not None and result.stopped_by == "travel"
+    assert result.moved == (0,) and result.motion_s > 1.0
+    assert result.pushed_m == pytest.approx(float(np.linalg.norm(stroke.end - stroke.start)),
+                                            abs=1e-4)  # the line starts where IK put the tip
+    # Toppled onto a broad face: 3.5 cm tall now, inside the bin, and the cup can seal on it.
+    assert w.top_z(0) == pytest.approx(w.layout.source_bin.floor_z + 0.035, abs=0.004)
+    assert w.container_of(0) == "source_bin"
+    _, _, sp = _soap_point(w)
+    assert sp is not None and sp.quality > 0.5
+    assert np.abs(arm.arm.q - arm.arm.robot.home).max() < 1e-3  # back home, out of view
+
+
+class FlatteningArm:
+    """A stand-in arm that can pick nothing on edge, and whose push lays the object flat."""
+
+    def __init__(self, world, can_push=True):
+        self.world, self.pushes, self.picked = world, [], []
+        if not can_push:
+            self.push = None
+
+    def plan(self, suction, destination):
+        return suction, destination
+
+    def execute(self, plan):
+        obj = self.world.objects[0]
+        box = next(c for c in self.world.layout.containers if c.name == plan[1])
+        pb.resetBasePositionAndOrientation(obj.body_id, (*box.center_xy, 0.06), (0, 0, 0, 1),
+                                           physicsClientId=self.world.client)
+        self.picked.append(obj.spec.name)
+        return PickResult(obj.instance_id, True, 4.0)
+
+    def push(self, stroke):
+        self.pushes.append(stroke)
+        obj = self.world.objects[0]
+        pb.resetBasePositionAndOrientation(
+            obj.body_id, (*SOAP_XY, self.world.layout.source_bin.floor_z + 0.02), (0, 0, 0, 1),
+            physicsClientId=self.world.client)
+        return PushResult("travel", 0.08, (obj.instance_id,), 3.0)
+
+
+def test_the_loop_pushes_when_nothing_can_be_sealed_on_then_picks(soap_on_edge):
+    arm, records = FlatteningArm(soap_on_edge), []
+    spec = TaskSpec(max_attempts=5, suction=suction_params(), push=push_params())
+    ep = run_task(soap_on_edge, OracleSegmenter(), arm, spec, records.append)
+    assert len(arm.pushes) == 1 and arm.picked == ["irish_spring_soap"]
+    assert [r["outcome"] for r in records] == ["success"]  # the push is not an attempt
+    assert records[0]["attempt"] == 0
+    assert ep["status"] == "completed" and ep["attempts"] == 1
+    (push,) = ep["pushes"]
+    assert push["object"] == "irish_spring_soap" and push["instance_id"] == 0
+    assert push["moved"] == [0] and push["stopped_by"] == "travel"
+
+
+def test_without_pushes_the_loop_ends_with_nothing_pickable(soap_on_edge):
+    for arm, spec in ((FlatteningArm(soap_on_edge, can_push=False), TaskSpec()),
+                      (FlatteningArm(soap_on_edge), TaskSpec(max_pushes=0))):
+        spec = TaskSpec(max_attempts=5, suction=suction_params(), max_pushes=spec.max_pushes)
+        ep = run_task(soap_on_edge, OracleSegmenter(), arm, spec, lambda r: None)
+        assert ep["status"] == "nothing_pickable" and ep["attempts"] == 0
+        assert ep["pushes"] == [] and ep["left_in_source"] == 1
+
+
+def test_a_steep_face_is_tried_on_the_wider_cone_only_when_nothing_else_can_be():
+    # A DVD case leaning 60°, held there (static): beyond the usual cone's reach (30° of tilt +
+    # the seal's 20°) but within the wider one's (45° + 20°).
+    w = World()
+    try:
+        w.add_object(resolve("robots_dvd"), (*SOAP_XY, w.layout.source_bin.floor_z + 0.09),
+                     pb.getQuaternionFromEuler((np.radians(60.0), 0.0, 0.0)))
+        pb.changeDynamics(w.objects[0].body_id, -1, mass=0.0, physicsClientId=w.client)
+        arm = FlatteningArm(w, can_push=False)
+        ep = run_task(w, OracleSegmenter(), arm,
+                      TaskSpec(max_attempts=5, suction=suction_params()), lambda r: None)
+        assert ep["status"] == "nothing_pickable" and arm.picked == []
+        records = []
+        spec = TaskSpec(max_attempts=5, suction=suction_params(),
+                        steep_suction=suction_params(steep=True))
+        ep = run_task(w, OracleSegmenter(), arm, spec, records.append)
+        assert arm.picked == ["robots_dvd"] and ep["status"] == "completed"
+        assert records[0]["steep_cone"]
+        approach = np.asarray(records[0]["suction"]["approach"])
+        assert np.degrees(np.arccos(-approach[2])) > 30.0  # tilted beyond the usual cone
+    finally:
+        w.close()
