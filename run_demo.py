@@ -101,6 +101,10 @@ def _print_summary(s: dict) -> None:
     print(f"episodes completed {s['episodes_completed']}/{s['episodes']}; picks per hour "
           f"{'–' if pph is None else f'{pph:.0f}'}; mean plan time "
           f"{'–' if plan is None else f'{plan:.1f} ms'}")
+    if s.get("objects"):
+        print(f"objects left in the source bin {s['objects_left']}/{s['objects']}; pushes "
+              f"{s['pushes']} ({s['pushes_moved']} moved something); attempts on the wider cone "
+              f"{s['steep_cone_attempts']} ({s['steep_cone_successes']} successes)")
     if s["task"] == "target":
         print(f"target in the box in {pct(s['target_success_rate'])} of episodes; mean picks to "
               f"target {s['mean_picks_to_target']}, mean minimal obstacles {s['mean_min_obstacles']}")
@@ -132,6 +136,9 @@ def demo(args) -> int:
             print(ep["traceback"], file=sys.stderr)
         print(f"episode {ep['status']}: {ep.get('successes', 0)} of {ep.get('n_objects', 0)} "
               f"objects picked, {ep.get('left_in_source', '–')} left in the source bin")
+        for push in ep.get("pushes", []):
+            print(f"  pushed {push['object']} over ({push['stopped_by']}, "
+                  f"{100 * push['pushed_m']:.0f} cm; moved {len(push['moved'])} object(s))")
         _print_summary(summary)
         if args.out:
             print(f"records in {out}")

@@ -34,6 +34,13 @@ follows run only while something is held. The record says:
   sealed / sealed_body, held_after_lift, lifted (bodies that rose with the tool: the held one and
   any dragged along), released (what was let go at the place), tracking_max_mm, and
   `record.held` (stage name -> body held at its end).
+`Arm.plan_push(start, end) -> PushPlan | None` plans a push: the cup, pointing down and with the
+vacuum off, goes down from above `start` to it (stopping, with no stroke made, at anything it
+touches on the way), strokes horizontally to `end` at `ArmSettings.push_line` (0.3 m/s: brisk
+enough that a squat object tips over rather than slides), and goes back up.
+`Arm.execute_push(plan) -> PushRecord` runs it: stages, stopped_by ("travel", "descent" or "arm":
+another part of the arm struck something during the stroke), pushed_m, moved (bodies whose base
+moved more than 1 cm), motion_time_s.
 `Arm.go_home() -> MotionRecord(duration_s, tracking_max_mm, held)`; `Arm.reset(q=None)`
 teleports the arm home between episodes; `Arm.q`, `Arm.tip_position()`.
 
@@ -55,15 +62,15 @@ The pieces
     collision    the arm against the cell's static bodies (Pinocchio + coal)
     trajectory   ruckig joint segments, Cartesian lines timed by ruckig
     suction      SuctionGripper: activate(), release(), grasped, step()
-    executor     Arm, PickPlan, PickRecord
+    executor     Arm, PickPlan, PickRecord, PushPlan, PushRecord
     benchmark    python -m motion.benchmark [--json]
 """
 from motion.executor import (DOWN, Arm, ArmSettings, MotionRecord, PickPlan, PickRecord,
-                             StageRecord, place_above)
+                             PushPlan, PushRecord, StageRecord, place_above)
 from motion.robot import Robot
 from motion.suction import SuctionEvent, SuctionGripper, SuctionSettings
 from motion.trajectory import CartesianLimits, JointLimits, PlanningError
 
 __all__ = ["DOWN", "Arm", "ArmSettings", "CartesianLimits", "JointLimits", "MotionRecord",
-           "PickPlan", "PickRecord", "PlanningError", "Robot", "StageRecord", "SuctionEvent",
-           "SuctionGripper", "SuctionSettings", "place_above"]
+           "PickPlan", "PickRecord", "PlanningError", "PushPlan", "PushRecord", "Robot",
+           "StageRecord", "SuctionEvent", "SuctionGripper", "SuctionSettings", "place_above"]

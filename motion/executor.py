@@ -15,6 +15,15 @@ and a place position:
     release    vacuum off, holds still for `release_time`
     retreat    straight back up to the transfer height
 
+A push (for an object the cup cannot seal on, to tip it over onto a face it can):
+
+    approach   joint segment to above the stroke's start
+    descend    straight down to the start, vacuum off; stops at anything touched (no stroke then)
+    push       straight and horizontal to the stroke's end at the push speed; stops when a part
+               of the arm other than the cup strikes something
+    settle     holds still while what was pushed comes to rest
+    retreat    straight back up
+
 Joint segments are ruckig trajectories; straight lines are Cartesian paths timed by ruckig
 (`motion.trajectory`). Each simulation step sends the trajectory's joint positions to pybullet's
 position motors, whose effort is limited to the Panda's joint torques. The suction cup is

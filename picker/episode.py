@@ -308,12 +308,16 @@ def run_task(world, segmenter: Segmenter, arm: Arm, spec: TaskSpec,
             # Nothing seen can be sealed on: no attempt is worth making. An object stood on edge
             # or leaning may be pushed over onto a face the cup can seal on, and the loop looks
             # again; otherwise the episode ends.
-            made = None
+            made, before = None, where()
             if push is not None and len(pushes) < spec.max_pushes:
                 made = _push_over(push, decision, instances, graph, obs, bin_geo, spec, pushed)
             if made is None:
                 status = "nothing_pickable"
                 break
+            world.settle()
+            after = where()  # the truth, for the record only: what the push put out of the bin
+            made["left_source"] = sorted(i for i in pile_ids if before.get(i) == SOURCE_BIN
+                                         and after.get(i) != SOURCE_BIN)
             pushes.append(made)
             continue
 

@@ -389,11 +389,17 @@ def summarize(config: TrialConfig, attempts: list[dict], episodes: list[dict]) -
     n_att = len(attempts)
     outcomes = [a["outcome"] for a in attempts]
     successes = outcomes.count(Outcome.SUCCESS.value)
-    cycle_s = sum(a.get("motion_s", 0.0) + a.get("compute_s", 0.0) for a in attempts)
-    cpu_cycle_s = sum(a.get("motion_s", 0.0) + a.get("compute_cpu_s", a.get("compute_s", 0.0))
-                      for a in attempts)
+    pushes = [p for e in episodes for p in e.get("pushes", [])]
+    push_s = sum(p.get("motion_s", 0.0) for p in pushes)  # the arm's time spent pushing
+    cycle_s = push_s + sum(a.get("motion_s", 0.0) + a.get("compute_s", 0.0) for a in attempts)
+    cpu_cycle_s = push_s + sum(a.get("motion_s", 0.0)
+                               + a.get("compute_cpu_s", a.get("compute_s", 0.0))
+                               for a in attempts)
     plan_ms = [a.get("plan_ms") for a in attempts]
     completed = sum(1 for e in episodes if e.get("completed"))
+    n_objects = sum(e.get("n_objects", 0) for e in episodes)
+    n_left = sum(e.get("left_in_source", 0) for e in episodes)
+    steep = [a for a in attempts if a.get("steep_cone")]
     summary = {
         "task": config.task, "perception": config.perception, "strategy": config.strategy,
         "seed": config.seed, "n_objects": config.n_objects, "target": config.target,
@@ -405,6 +411,14 @@ def summarize(config: TrialConfig, attempts: list[dict], episodes: list[dict]) -
         "delivered_above_rim": sum(1 for a in attempts if a.get("above_rim")),
         "tote_swaps": sum(e.get("tote_swaps", 0) for e in episodes),
         "episodes_completed": completed, "completion_rate": _rate(completed, len(episodes)),
+        # how much of the piles stayed in the source bin when the episodes ended
+        "objects": n_objects, "objects_left": n_left, "left_rate": _rate(n_left, n_objects),
+        # pushes made when nothing could be sealed on (not attempts), and those that moved
+        # something; attempts planned on the wider cone of approaches, and their successes
+        "pushes": len(pushes), "pushes_moved": sum(1 for p in pushes if p.get("moved")),
+        "pushed_out_of_bin": sum(len(p.get("left_source", [])) for p in pushes),
+        "steep_cone_attempts": len(steep), "steep_cone_successes": sum(
+            1 for a in steep if a["outcome"] == Outcome.SUCCESS.value),
         "errors": sum(1 for e in episodes if e.get("status") == "error"),
         # candidates dropped because the arm's planner raised instead of answering None
         "motion_plan_errors": sum(e.get("plan_errors", 0) for e in episodes),

@@ -127,6 +127,7 @@ def test_the_loop_pushes_when_nothing_can_be_sealed_on_then_picks(soap_on_edge):
     (push,) = ep["pushes"]
     assert push["object"] == "irish_spring_soap" and push["instance_id"] == 0
     assert push["moved"] == [0] and push["stopped_by"] == "travel"
+    assert push["left_source"] == []  # laid flat inside the bin
 
 
 def test_without_pushes_the_loop_ends_with_nothing_pickable(soap_on_edge):

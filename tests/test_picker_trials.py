@@ -188,3 +188,26 @@ def test_floors_follow_the_perception():
                                   perception=perception), attempts, boxed)
         assert s["floors"]["target_success_rate"]["met"] is met
         assert ("mean_picks_to_target" in s["floors"]) is (perception == "oracle")
+
+
+def test_summary_counts_what_stayed_in_the_bin_and_the_pushes():
+    """Objects left over the piles, pushes (their motion in the cycle time) and the attempts
+    planned on the wider cone, against counts made by hand."""
+    cfg = TrialConfig(task="random", episodes=2, perception="oracle")
+    attempts = [{"episode": 0, "attempt": 0, "outcome": "success", "motion_s": 5.0,
+                 "compute_s": 1.0, "steep_cone": True},
+                {"episode": 0, "attempt": 1, "outcome": "grasp_failed", "motion_s": 5.0,
+                 "compute_s": 1.0, "steep_cone": True},
+                {"episode": 1, "attempt": 0, "outcome": "success", "motion_s": 5.0,
+                 "compute_s": 1.0, "steep_cone": False}]
+    episodes = [{"episode": 0, "n_objects": 8, "left_in_source": 3,
+                 "pushes": [{"moved": [2], "motion_s": 3.0, "left_source": [2]},
+                            {"moved": [], "motion_s": 2.0, "left_source": []}]},
+                {"episode": 1, "n_objects": 6, "left_in_source": 0, "pushes": []}]
+    s = summarize(cfg, attempts, episodes)
+    assert (s["objects"], s["objects_left"]) == (14, 3)
+    assert s["left_rate"] == pytest.approx(3 / 14)
+    assert (s["pushes"], s["pushes_moved"], s["pushed_out_of_bin"]) == (2, 1, 1)
+    assert (s["steep_cone_attempts"], s["steep_cone_successes"]) == (2, 1)
+    assert s["cycle_s"] == pytest.approx(18.0 + 5.0)  # three attempts and two pushes
+    assert s["picks_per_hour"] == pytest.approx(3600 * 2 / 23)
