@@ -3,7 +3,9 @@
 An object stood on edge or leaning steeply (a soap bar on its side, a book against a wall) shows
 the camera no surface the cup can seal on: its top is too narrow for the lip and its broad faces
 too steep. Pushed sideways near its top, across its thin side, it topples onto a broad face. The
-push is planned from the depth image and the object's visible mask only:
+push is planned from the depth image and the object's visible mask only, for objects at least
+`min_height_m` tall whose top lies below the bin's rim (a top above the walls could be tipped
+over them: in trials, a leaning toothbrush pack pushed 7 cm above the rim fell out of the bin):
 
 - the object's top: its highest seen points (within `TOP_BAND_M` of the highest);
 - the directions tried: across the footprint's thin side first (its minor axis, from the
@@ -11,7 +13,9 @@ push is planned from the depth image and the object's visible mask only:
   room to the bin's walls;
 - the stroke starts behind the top, far enough for the cup to clear it, `below_top_m` under the
   top, where the depth image shows nothing within the cup's radius above the stroke's height,
-  and runs `beyond_m` past the top's middle; both ends keep the cup clear of the walls.
+  and runs `beyond_m` past the top's middle; both ends keep the cup clear of the walls. Where a
+  wall is too near (a top leaning against it), the stroke's line is shifted sideways, up to the
+  cup's radius less `TOP_OVERLAP_M`, so that the cup still meets the top.
 """
 from __future__ import annotations
 
@@ -25,11 +29,14 @@ TOP_BAND_M = 0.01  # seen points this close below the highest are the object's t
 MIN_HEIGHT_M = 0.04  # objects lower than this above the bin's floor are not pushed over
 BELOW_TOP_M = 0.006  # the stroke's height under the top: near it, for the longest lever
 MIN_STROKE_Z_M = 0.02  # the stroke's lowest height above the floor (the cup's rim off it)
+BELOW_RIM_M = 0.01  # strokes run at least this far below the bin's rim
 BEHIND_MARGIN_M = 0.01  # gap between the cup and the top's edge where the stroke starts
 BEYOND_M = 0.04  # how far past the top's middle the stroke runs
 FREE_MARGIN_M = 0.01  # around the cup, what the depth image shows must lie below the stroke...
 FREE_BELOW_M = 0.01  # ...by this much, where the cup goes down
 SCENE_STRIDE_PX = 2  # the scene's point cloud is read on every other pixel
+TOP_OVERLAP_M = 0.005  # a stroke shifted sideways still meets the top this far inside the cup...
+MIN_TOP_MET = 10  # ...at this many of the top's seen points at least
 
 
 @dataclass(frozen=True)
@@ -82,6 +89,8 @@ def plan_topple(visible: np.ndarray, depth: np.ndarray, K: np.ndarray, cam_pose:
     height = z_top - bin_geometry.floor_z
     if height < params.min_height_m:
         return []
+    if z_top - params.below_top_m > bin_geometry.rim_z - BELOW_RIM_M:
+        return []  # a top above the walls could be tipped over them, out of the bin
     top_pts = pts[pts[:, 2] >= z_top - TOP_BAND_M]
     centre = top_pts[:, :2].mean(axis=0)
     z_stroke = max(z_top - params.below_top_m, bin_geometry.floor_z + MIN_STROKE_Z_M)
@@ -90,17 +99,29 @@ def plan_topple(visible: np.ndarray, depth: np.ndarray, K: np.ndarray, cam_pose:
     scene = scene[np.isfinite(scene).all(axis=1)]
     reach = params.cup_radius_m + FREE_MARGIN_M
     wall = params.cup_radius_m + params.wall_margin_m
+    # A top against a wall leaves no room for the cup on its line: the line may be shifted
+    # sideways, away from the wall, as long as the cup still meets the top.
+    max_shift = params.cup_radius_m - TOP_OVERLAP_M
+    shifts = (0.0, 0.5 * max_shift, -0.5 * max_shift, max_shift, -max_shift)
     pushes = []
     for d in _directions(pts[:, :2], centre, bin_geometry):
+        side = np.array([-d[1], d[0]])
         behind = float(np.max((centre - top_pts[:, :2]) @ d))  # the top's extent behind its middle
-        start_xy = centre - (max(behind, 0.0) + params.cup_radius_m + BEHIND_MARGIN_M) * d
-        end_xy = centre + params.beyond_m * d
-        if bin_geometry.clearance_xy(np.stack([start_xy, end_xy])).min() < wall:
-            continue
-        near = np.linalg.norm(scene[:, :2] - start_xy, axis=1) <= reach
-        if near.any() and scene[near, 2].max() > z_stroke - FREE_BELOW_M:
-            continue  # the way down is not free: the object itself, or a neighbour
-        d3 = np.array([d[0], d[1], 0.0])
-        pushes.append(Push(start=np.array([*start_xy, z_stroke]), end=np.array([*end_xy, z_stroke]),
-                           direction=d3, top=np.array([*centre, z_top]), height_m=height))
+        for shift in shifts:
+            through = centre + shift * side
+            met = np.abs((top_pts[:, :2] - through) @ side) <= max_shift
+            if np.count_nonzero(met) < MIN_TOP_MET:
+                continue
+            start_xy = through - (max(behind, 0.0) + params.cup_radius_m + BEHIND_MARGIN_M) * d
+            end_xy = through + params.beyond_m * d
+            if bin_geometry.clearance_xy(np.stack([start_xy, end_xy])).min() < wall:
+                continue
+            near = np.linalg.norm(scene[:, :2] - start_xy, axis=1) <= reach
+            if near.any() and scene[near, 2].max() > z_stroke - FREE_BELOW_M:
+                continue  # the way down is not free: the object itself, or a neighbour
+            pushes.append(Push(start=np.array([*start_xy, z_stroke]),
+                               end=np.array([*end_xy, z_stroke]),
+                               direction=np.array([d[0], d[1], 0.0]),
+                               top=np.array([*centre, z_top]), height_m=height))
+            break  # one stroke a direction: the least shifted
     return pushes
