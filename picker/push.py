@@ -4,8 +4,7 @@ An object stood on edge or leaning steeply (a soap bar on its side, a book again
 the camera no surface the cup can seal on: its top is too narrow for the lip and its broad faces
 too steep. Pushed sideways near its top, across its thin side, it topples onto a broad face. The
 push is planned from the depth image and the object's visible mask only, for objects at least
-`min_height_m` tall whose top lies below the bin's rim (a top above the walls could be tipped
-over them: in trials, a leaning toothbrush pack pushed 7 cm above the rim fell out of the bin):
+`min_height_m` tall:
 
 - the object's top: its highest seen points (within `TOP_BAND_M` of the highest);
 - the directions tried: across the footprint's thin side first (its minor axis, from the
@@ -15,7 +14,9 @@ over them: in trials, a leaning toothbrush pack pushed 7 cm above the rim fell o
   top, where the depth image shows nothing within the cup's radius above the stroke's height,
   and runs `beyond_m` past the top's middle; both ends keep the cup clear of the walls. Where a
   wall is too near (a top leaning against it), the stroke's line is shifted sideways, up to the
-  cup's radius less `TOP_OVERLAP_M`, so that the cup still meets the top.
+  cup's radius less `TOP_OVERLAP_M`, so that the cup still meets the top; but not for a stroke
+  above the rim (`BELOW_RIM_M`): in trials, a toothbrush pack leaning on a wall, pushed along it
+  7 cm above the rim, fell out of the bin.
 """
 from __future__ import annotations
 
@@ -29,7 +30,7 @@ TOP_BAND_M = 0.01  # seen points this close below the highest are the object's t
 MIN_HEIGHT_M = 0.04  # objects lower than this above the bin's floor are not pushed over
 BELOW_TOP_M = 0.006  # the stroke's height under the top: near it, for the longest lever
 MIN_STROKE_Z_M = 0.02  # the stroke's lowest height above the floor (the cup's rim off it)
-BELOW_RIM_M = 0.01  # strokes run at least this far below the bin's rim
+BELOW_RIM_M = 0.01  # only strokes at least this far below the bin's rim are shifted sideways
 BEHIND_MARGIN_M = 0.01  # gap between the cup and the top's edge where the stroke starts
 BEYOND_M = 0.04  # how far past the top's middle the stroke runs
 FREE_MARGIN_M = 0.01  # around the cup, what the depth image shows must lie below the stroke...
@@ -89,8 +90,6 @@ def plan_topple(visible: np.ndarray, depth: np.ndarray, K: np.ndarray, cam_pose:
     height = z_top - bin_geometry.floor_z
     if height < params.min_height_m:
         return []
-    if z_top - params.below_top_m > bin_geometry.rim_z - BELOW_RIM_M:
-        return []  # a top above the walls could be tipped over them, out of the bin
     top_pts = pts[pts[:, 2] >= z_top - TOP_BAND_M]
     centre = top_pts[:, :2].mean(axis=0)
     z_stroke = max(z_top - params.below_top_m, bin_geometry.floor_z + MIN_STROKE_Z_M)
@@ -100,9 +99,11 @@ def plan_topple(visible: np.ndarray, depth: np.ndarray, K: np.ndarray, cam_pose:
     reach = params.cup_radius_m + FREE_MARGIN_M
     wall = params.cup_radius_m + params.wall_margin_m
     # A top against a wall leaves no room for the cup on its line: the line may be shifted
-    # sideways, away from the wall, as long as the cup still meets the top.
+    # sideways, away from the wall, as long as the cup still meets the top; not above the rim,
+    # where a top pushed along the wall it leans on can be tipped over it.
     max_shift = params.cup_radius_m - TOP_OVERLAP_M
-    shifts = (0.0, 0.5 * max_shift, -0.5 * max_shift, max_shift, -max_shift)
+    shifts = ((0.0,) if z_stroke > bin_geometry.rim_z - BELOW_RIM_M else
+              (0.0, 0.5 * max_shift, -0.5 * max_shift, max_shift, -max_shift))
     pushes = []
     for d in _directions(pts[:, :2], centre, bin_geometry):
         side = np.array([-d[1], d[0]])

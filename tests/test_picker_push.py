@@ -163,40 +163,28 @@ def test_a_steep_face_is_tried_on_the_wider_cone_only_when_nothing_else_can_be()
         w.close()
 
 
-def test_a_top_above_the_rim_is_not_pushed():
-    # The same bar on edge, raised on a static block so that its top stands above the rim:
-    # tipped from there it could go over the wall.
-    w = World()
-    try:
-        rim = w.layout.source_bin.rim_z
-        block = pb.createMultiBody(0.0, pb.createCollisionShape(
-            pb.GEOM_BOX, halfExtents=[0.05, 0.05, (rim - 0.02) / 2], physicsClientId=w.client),
-            basePosition=[*SOAP_XY, (rim - 0.02) / 2], physicsClientId=w.client)
-        assert block >= 0
-        w.add_object(resolve("irish_spring_soap"), (*SOAP_XY, rim - 0.02 + 0.031), ON_EDGE)
-        pb.changeDynamics(w.objects[0].body_id, -1, mass=0.0, physicsClientId=w.client)
-        obs = w.observe()
-        geo = BinGeometry.from_container(w.layout.source_bin)
-        assert w.top_z(0) > rim
-        assert plan_topple(obs.truth[0].visible, obs.depth, obs.K, obs.cam_pose, geo,
-                           push_params()) == []
-    finally:
-        w.close()
+def _bar_against_the_wall(w, raised_m=0.0):
+    """The bar on edge along the +y wall, 1 mm from it, on a static block `raised_m` tall."""
+    geo = BinGeometry.from_container(w.layout.source_bin)
+    y = geo.hi_xy[1] - 0.0175 - 0.001
+    if raised_m > 0:
+        pb.createMultiBody(0.0, pb.createCollisionShape(
+            pb.GEOM_BOX, halfExtents=[0.05, 0.02, raised_m / 2], physicsClientId=w.client),
+            basePosition=[0.5, y, geo.floor_z + raised_m / 2], physicsClientId=w.client)
+    w.add_object(resolve("irish_spring_soap"), (0.5, y, geo.floor_z + raised_m + 0.031), ON_EDGE)
+    pb.changeDynamics(w.objects[0].body_id, -1, mass=0.0, physicsClientId=w.client)
+    obs = w.observe()
+    return geo, plan_topple(obs.truth[0].visible, obs.depth, obs.K, obs.cam_pose, geo,
+                            push_params())
 
 
 def test_a_top_against_a_wall_is_met_by_a_stroke_shifted_away_from_it():
-    # The bar on edge along the +y wall, 1 mm from it: no stroke across it has room (the cup
-    # would have to go down between the bar and the wall, or push it into the wall), and one
-    # along it through the top's middle would bring the cup within 1.9 cm of the wall.
+    # No stroke across the bar has room (the cup would have to go down between the bar and the
+    # wall, or push it into the wall), and one along it through the top's middle would bring the
+    # cup within 1.9 cm of the wall.
     w = World()
     try:
-        geo = BinGeometry.from_container(w.layout.source_bin)
-        y = geo.hi_xy[1] - 0.0175 - 0.001
-        w.add_object(resolve("irish_spring_soap"), (0.5, y, geo.floor_z + 0.031), ON_EDGE)
-        w.settle()
-        obs = w.observe()
-        strokes = plan_topple(obs.truth[0].visible, obs.depth, obs.K, obs.cam_pose, geo,
-                              push_params())
+        geo, strokes = _bar_against_the_wall(w)
         assert strokes
         wall = push_params().cup_radius_m + push_params().wall_margin_m
         for s in strokes:
@@ -204,5 +192,19 @@ def test_a_top_against_a_wall_is_met_by_a_stroke_shifted_away_from_it():
             assert s.start[1] < s.top[1] - 0.005  # the line shifted away from the wall...
             assert s.top[1] - s.start[1] <= push_params().cup_radius_m  # ...the cup still on the top
             assert geo.clearance_xy(np.stack([s.start[:2], s.end[:2]])).min() >= wall - 1e-9
+    finally:
+        w.close()
+
+
+def test_a_top_against_a_wall_above_the_rim_is_not_pushed_along_it():
+    # The same bar raised so that its top stands above the rim: pushed along the wall from
+    # there, it could go over it.
+    w = World()
+    try:
+        rim = w.layout.source_bin.rim_z
+        floor = w.layout.source_bin.floor_z
+        geo, strokes = _bar_against_the_wall(w, raised_m=rim - floor - 0.02)
+        assert w.top_z(0) > rim
+        assert strokes == []
     finally:
         w.close()
