@@ -498,11 +498,13 @@ PILE_DRAWS = 3  # piles drawn for a target task before the target is reported mi
 
 
 def run_episode(config: TrialConfig, index: int, seed: int, emit: Callable[[dict], None],
-                gui: bool = False, redraw_missing_target: bool = True) -> dict:
+                gui: bool = False, redraw_missing_target: bool = True,
+                max_attempts: int | None = None) -> dict:
     """One episode of a trial run: a fresh world, a pile from `seed`, the task loop. A target
     that fell out of the bin while the pile was dropped makes the pile be drawn again from the
     same generator (so the seed still fixes the episode), up to PILE_DRAWS piles; without
-    `redraw_missing_target` (the demo, whose user chose the scene) it is reported at once."""
+    `redraw_missing_target` (the demo, whose user chose the scene) it is reported at once.
+    `max_attempts` cuts the episode short (the plan-time benchmark needs only the first)."""
     from scenes.world import World  # the simulator loads only where an episode runs
 
     rng = np.random.default_rng(seed)
@@ -525,7 +527,8 @@ def run_episode(config: TrialConfig, index: int, seed: int, emit: Callable[[dict
         from picker.arm import MotionArm, push_params, suction_params  # where an episode runs
         arm = MotionArm(world)
         spec = TaskSpec(strategy=config.strategy, target_label=target.id if target else None,
-                        max_attempts=ATTEMPTS_PER_OBJECT * len(pile) + 2,
+                        max_attempts=(ATTEMPTS_PER_OBJECT * len(pile) + 2
+                                      if max_attempts is None else max_attempts),
                         keep_frames=index < FRAMES_OF_FIRST_EPISODES,
                         # digging out a target, a steep approach is worth its risk: the
                         # alternative is to give the target up; clearing a bin, it is tried
