@@ -43,8 +43,9 @@ def affine_matrix(size: tuple[int, int], scale: float, rotate_deg: float, shear_
 
 
 def warp_frame(frame: dict, matrix: np.ndarray) -> dict:
-    """The image warped bilinearly, the masks by nearest neighbour, borders 0; instances left
-    without pixels are dropped and boxes recomputed."""
+    """The image warped bilinearly, the masks and the depth image (if any) by nearest neighbour
+    (a depth blended across an edge would be a surface that is not there), borders 0 (no depth);
+    instances left without pixels are dropped and boxes recomputed."""
     h, w = frame["img"].shape[:2]
     out = dict(frame)
     out["img"] = cv2.warpAffine(frame["img"], matrix, (w, h), flags=cv2.INTER_LINEAR,
@@ -52,6 +53,9 @@ def warp_frame(frame: dict, matrix: np.ndarray) -> dict:
     masks = [cv2.warpAffine(m, matrix, (w, h), flags=cv2.INTER_NEAREST,
                             borderMode=cv2.BORDER_CONSTANT, borderValue=0) for m in frame["masks"]]
     out["masks"] = np.stack(masks) if masks else frame["masks"]
+    if "depth" in frame:
+        out["depth"] = cv2.warpAffine(frame["depth"], matrix, (w, h), flags=cv2.INTER_NEAREST,
+                                      borderMode=cv2.BORDER_CONSTANT, borderValue=0)
     return clean_instances(out, drop_invisible=False)
 
 

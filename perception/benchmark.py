@@ -23,7 +23,7 @@ import numpy as np
 import torch
 
 from perception.checkpoint import CheckpointError, save_checkpoint
-from perception.data import OcclusionDataset, clean_instances, to_target
+from perception.data import OcclusionDataset, clean_instances, model_image, to_target
 from perception.model import ModelConfig, OcclusionSegmentationModel
 from perception.segmenter import LearnedSegmenter
 from perception.synthetic import toy_frame
@@ -47,12 +47,12 @@ def _frames(data: Path | None, n: int, seed: int) -> list[dict]:
 
 def bench_segment(segmenter: LearnedSegmenter, frames: list[dict], repeats: int) -> dict:
     for f in frames[:2]:
-        segmenter.segment(ImageFrame(f["img"]))  # warm-up
+        segmenter.segment(ImageFrame(f["img"], f.get("depth")))  # warm-up
     times, counts = [], []
     for _ in range(repeats):
         for f in frames:
             t = time.perf_counter()
-            counts.append(len(segmenter.segment(ImageFrame(f["img"]))))
+            counts.append(len(segmenter.segment(ImageFrame(f["img"], f.get("depth")))))
             times.append(1e3 * (time.perf_counter() - t))
     return {"segment_ms_mean": statistics.fmean(times),
             "segment_ms_median": statistics.median(times),
@@ -68,7 +68,8 @@ def bench_train(config: ModelConfig, frames: list[dict], iters: int) -> dict:
     for i in range(iters + 2):
         f = frames[i % len(frames)]
         t = time.perf_counter()
-        loss = model.total_loss(model([f["img"]], [to_target(f)]))
+        image = model_image(f["img"], f.get("depth"), config.rgbd)
+        loss = model.total_loss(model([image], [to_target(f)]))
         opt.zero_grad()
         loss.backward()
         opt.step()

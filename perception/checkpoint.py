@@ -82,16 +82,21 @@ def load_model(path: Path) -> tuple[OcclusionSegmentationModel, list[str], dict]
 
 
 # Model settings a run started from another checkpoint (--init) may change: the input's size
-# (no weight depends on it) and the mask head's size and fine level (the layers they add keep
-# their own initialisation); every other weight is loaded.
-INIT_MAY_CHANGE = ("min_size", "max_size", "mask_size", "mask_fine_stride", "mask_fine_hidden")
+# (no weight depends on it), the mask head's size and fine level (the layers they add keep
+# their own initialisation) and a depth channel added to an RGB input (its weights in conv1
+# start at zero); every other weight is loaded.
+INIT_MAY_CHANGE = ("min_size", "max_size", "mask_size", "mask_fine_stride", "mask_fine_hidden",
+                   "rgbd")
+STEM = "backbone.conv1.weight"  # the one weight that reads the input's channels
 
 
 def load_init_weights(model: OcclusionSegmentationModel, blob: dict, path: Path) -> list[str]:
     """Load a checkpoint's weights into `model` to start a run from them. The two model configs
     must agree except in INIT_MAY_CHANGE; weights the checkpoint lacks (the layers such a
-    change adds) keep their initialisation, and their names are returned. Raises
-    CheckpointError naming the setting or weight that does not fit."""
+    change adds) keep their initialisation, and their names are returned. An RGB checkpoint
+    loaded into an RGB-D model gets zero weights on the depth channel, so that the model starts
+    as the checkpoint ended. Raises CheckpointError naming the setting or weight that does not
+    fit."""
     # settings newer than the checkpoint take their defaults, as when loading it
     theirs = ModelConfig.from_dict(dict(blob["model_config"])).to_dict()
     ours = model.config.to_dict()
@@ -101,14 +106,20 @@ def load_init_weights(model: OcclusionSegmentationModel, blob: dict, path: Path)
         raise CheckpointError(f"{path}: its model config differs from this run's flags in "
                               f"{', '.join(fixed)} (only {', '.join(INIT_MAY_CHANGE)} may change)")
     own = model.state_dict()
-    unexpected = sorted(set(blob["model"]) - set(own))
-    misfit = sorted(k for k in set(blob["model"]) & set(own)
-                    if blob["model"][k].shape != own[k].shape)
+    weights = dict(blob["model"])
+    if model.config.rgbd and not theirs.get("rgbd") and STEM in weights:
+        stem = torch.zeros_like(own[STEM])
+        stem[:, :3] = weights[STEM]
+        weights[STEM] = stem
+    elif theirs.get("rgbd") and not model.config.rgbd:
+        raise CheckpointError(f"{path}: an RGB-D checkpoint cannot start an RGB model")
+    unexpected = sorted(set(weights) - set(own))
+    misfit = sorted(k for k in set(weights) & set(own) if weights[k].shape != own[k].shape)
     if unexpected or misfit:
         what = unexpected or misfit
         raise CheckpointError(f"{path}: weights do not fit this model ({', '.join(what[:4])})")
-    model.load_state_dict(blob["model"], strict=False)
-    return sorted(set(own) - set(blob["model"]))
+    model.load_state_dict(weights, strict=False)
+    return sorted(set(own) - set(weights))
 
 
 def load_torchvision_resnet(model: OcclusionSegmentationModel, path: Path) -> None:

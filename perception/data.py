@@ -13,6 +13,7 @@ from perception.types import mask_bbox
 
 VISIBLE, OCCLUDED = 1, 2  # values of the dataset's instance masks; 0 is background
 FRAME_KEYS = ("img", "labels", "bboxes", "masks")
+OPTIONAL_KEYS = ("depth",)  # read when present: RGB-D models need it
 
 
 def read_class_names(root: Path) -> list[str]:
@@ -44,6 +45,18 @@ def semantic_targets(labels: torch.Tensor, masks: torch.Tensor, n_fg: int
     return vis, occ
 
 
+def model_image(rgb: np.ndarray, depth: np.ndarray | None, rgbd: bool) -> np.ndarray:
+    """What a model reads of a frame: the H x W x 3 uint8 RGB image, or for an RGB-D model
+    (`rgbd`) an H x W x 4 float32 array of R, G, B (0..255) and the depth (m)."""
+    if not rgbd:
+        return rgb
+    if depth is None:
+        raise ValueError("this model reads RGB-D images: the frame has no depth image")
+    if depth.shape != rgb.shape[:2]:
+        raise ValueError(f"depth {depth.shape} does not match the image {rgb.shape[:2]}")
+    return np.dstack([rgb.astype(np.float32), depth.astype(np.float32)])
+
+
 def boxes_of(masks: np.ndarray) -> np.ndarray:
     """Whole-mask boxes (y1, x1, y2, x2) of instance masks, N x 4 float32."""
     return np.array([mask_bbox(m > 0) for m in masks], dtype=np.float32).reshape(-1, 4)
@@ -68,7 +81,7 @@ def load_frame(path: Path) -> dict:
             missing = [k for k in FRAME_KEYS if k not in z.files]
             if missing:
                 raise ValueError(f"{path}: missing {', '.join(missing)} (needs {FRAME_KEYS})")
-            frame = {k: z[k] for k in FRAME_KEYS}
+            frame = {k: z[k] for k in FRAME_KEYS + OPTIONAL_KEYS if k in z.files}
     except (OSError, zipfile.BadZipFile, EOFError) as e:
         raise ValueError(f"{path}: not a readable npz frame ({e})") from e
     masks = frame["masks"]
@@ -119,18 +132,19 @@ def to_target(frame: dict) -> dict:
 
 
 class OcclusionDataset(torch.utils.data.Dataset):
-    """Frames of the given piles; item = (H x W x 3 uint8 image, target dict, FrameRef).
+    """Frames of the given piles; item = (the model's image, target dict, FrameRef): the H x W x
+    3 uint8 RGB image, or with `rgbd` the H x W x 4 RGB-D array of `model_image`.
 
     `augment` is called as augment(frame, rng) with a generator seeded from (seed, epoch, index),
     so a run is reproducible; training drops instances with no visible pixel."""
 
     def __init__(self, root: Path, piles: list[str] | None = None, augment=None,
-                 train: bool = False, seed: int = 0):
+                 train: bool = False, seed: int = 0, rgbd: bool = False):
         self.refs = [r for r in list_frames(root) if piles is None or r.pile in piles]
         if not self.refs:
             raise ValueError(f"{root}: no frames in piles {piles}")
         self.augment = augment
-        self.train, self.seed, self.epoch = train, seed, 0
+        self.train, self.seed, self.epoch, self.rgbd = train, seed, 0, rgbd
 
     def __len__(self) -> int:
         return len(self.refs)
@@ -144,4 +158,8 @@ class OcclusionDataset(torch.utils.data.Dataset):
             rng = np.random.default_rng([self.seed, self.epoch, index])
             frame = self.augment(frame, rng)
         frame = clean_instances(frame, drop_invisible=self.train)
-        return frame["img"], to_target(frame), self.refs[index]
+        try:
+            image = model_image(frame["img"], frame.get("depth"), self.rgbd)
+        except ValueError as e:
+            raise ValueError(f"{self.refs[index].path}: {e}") from e
+        return image, to_target(frame), self.refs[index]

@@ -45,7 +45,8 @@ def write_json(path: Path, obj) -> None:
 
 
 def predict_frame(model, img: np.ndarray) -> dict:
-    """The model's prediction of one H x W x 3 uint8 frame, as numpy arrays."""
+    """The model's prediction of one frame (its image as the model reads it: RGB, or RGB-D), as
+    numpy arrays."""
     with torch.no_grad():
         out = model([img])[0]
     pred = {"labels": out["labels"].numpy().astype(np.int32),
@@ -67,15 +68,20 @@ def save_prediction(path: Path, img: np.ndarray, pred: dict) -> None:
         bboxes[nonempty] = boxes_of(pred["masks"][nonempty])
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_name(f".{path.stem}.tmp.npz")
-    np.savez_compressed(tmp, img=img, labels=pred["labels"], bboxes=bboxes,
+    np.savez_compressed(tmp, img=img[..., :3].astype(np.uint8), labels=pred["labels"], bboxes=bboxes,
                         masks=pred["masks"], scores=pred["scores"])
     os.replace(tmp, path)
 
 
 def evaluate_model(model, dataset: OcclusionDataset, progress: bool = False,
                    save_dir: Path | None = None) -> dict:
-    """Metrics of `model` (eval mode is set here) on every frame of `dataset`: {"piles": {pile:
-    metrics}, "mean": metrics averaged over piles, "n_frames": n}."""
+    """Metrics of `model` (eval mode is set here) on every frame of `dataset`, which must read
+    the images the model does (`rgbd`): {"piles": {pile: metrics}, "mean": metrics averaged over
+    piles, "n_frames": n}."""
+    if dataset.rgbd != model.config.rgbd:
+        want = "RGB-D" if model.config.rgbd else "RGB"
+        raise ValueError(f"the model reads {want} images: build the dataset with "
+                         f"rgbd={model.config.rgbd}")
     was_training = model.training
     model.eval()
     by_pile = defaultdict(list)
@@ -141,7 +147,7 @@ def main(argv=None) -> int:
     try:
         model, class_names, _ = load_model(args.checkpoint)
         data_names = read_class_names(args.data)
-        dataset = OcclusionDataset(args.data, piles=args.piles)
+        dataset = OcclusionDataset(args.data, piles=args.piles, rgbd=model.config.rgbd)
     except (CheckpointError, FileNotFoundError, ValueError) as e:
         print(f"perception.evaluate: error: {e}", file=sys.stderr)
         return 2

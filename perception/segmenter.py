@@ -9,6 +9,7 @@ import numpy as np
 import torch
 
 from perception.checkpoint import load_model
+from perception.data import model_image
 from perception.shipped import SHIPPED_CHECKPOINT
 from perception.types import Instance, mask_bbox
 
@@ -62,7 +63,8 @@ def mask_nms(visible: np.ndarray, scores, thresh: float,
 
 
 class LearnedSegmenter:
-    """segment(observation) -> instances, from the RGB image only (never the simulator's truth).
+    """segment(observation) -> instances, from the camera's RGB image (and its depth image, for an
+    RGB-D model), never the simulator's truth.
 
     `threads` sets torch's CPU threads for the process (None leaves them): with several worker
     processes on a small machine, one thread each avoids oversubscription, which slows every
@@ -86,12 +88,15 @@ class LearnedSegmenter:
         self.model.set_inference(score_thresh=score_thresh, nms_thresh=nms_thresh,
                                  flip_masks=flip_masks)
         self.model.predict_semantic = False  # the planner needs the instances only
+        self.rgbd = self.model.config.rgbd  # the depth image is a fourth input channel
         self.mask_nms_thresh = mask_nms_thresh
         self.min_visible_ratio = min_visible_ratio
 
     def segment(self, observation) -> list[Instance]:
         with torch.no_grad():
-            out = self.model([observation.rgb])[0]
+            image = model_image(observation.rgb, getattr(observation, "depth", None),
+                                self.rgbd)
+            out = self.model([image])[0]
         masks = out["masks"].numpy()
         size = masks.shape[1:]
         scores, labels = out["scores"].tolist(), out["labels"].tolist()

@@ -13,6 +13,10 @@ from perception.data import OCCLUDED, VISIBLE, boxes_of
 TOY_MODEL_CONFIG = {"width": 8, "min_size": 192, "max_size": 256, "anchor_scales": (4.0, 8.0),
                     "rpn_batch": 64, "roi_batch": 64, "rpn_pre_nms_train": 500}
 
+TOY_FLOOR_M = 0.8  # camera to the floor of a toy frame
+TOY_LAYER_M = 0.02  # each rectangle's height above the one below
+
+
 def class_texture(label: int, shape: tuple[int, int]) -> np.ndarray:
     """A class-specific colour with stripes of a class-specific period and direction."""
     rng = np.random.default_rng(1000 + label)
@@ -29,10 +33,13 @@ def toy_frame(rng: np.random.Generator, labels: list[int], size: tuple[int, int]
     """Rectangles of the given classes painted bottom to top (first label lowest), inside a grey
     rim `rim` px wide (clutter, not an instance, like the wall of a bin) painted over everything.
     With a rim, every rectangle reaches under it on one random side, so that every instance, the
-    top one included, is partly occluded. Masks: 1 visible, 2 occluded."""
+    top one included, is partly occluded. Masks: 1 visible, 2 occluded. The depth image (m)
+    has the floor at TOY_FLOOR_M, each rectangle TOY_LAYER_M above the one before, and the rim
+    above them all."""
     H, W = size
     img = np.full((H, W, 3), 96, dtype=np.uint8)
     img[..., 2] = 128
+    depth = np.full((H, W), TOY_FLOOR_M, dtype=np.float32)
     whole = []
     for label in labels:
         h, w = (int(v) for v in rng.integers(side[0], side[1] + 1, size=2))
@@ -52,17 +59,19 @@ def toy_frame(rng: np.random.Generator, labels: list[int], size: tuple[int, int]
         m = np.zeros((H, W), dtype=bool)
         m[y:y + h, x:x + w] = True
         img[m] = class_texture(label, (H, W))[m]
+        depth[m] = TOY_FLOOR_M - TOY_LAYER_M * (len(whole) + 1)
         whole.append(m)
     cover = np.ones((H, W), dtype=bool)
     cover[rim:H - rim, rim:W - rim] = False
     img[cover] = (160, 160, 160)
+    depth[cover] = TOY_FLOOR_M - TOY_LAYER_M * (len(labels) + 1)
     masks = np.zeros((len(labels), H, W), dtype=np.uint8)
     for i in range(len(labels) - 1, -1, -1):  # top first: what lies above hides what is below
         masks[i][whole[i]] = OCCLUDED
         masks[i][whole[i] & ~cover] = VISIBLE
         cover |= whole[i]
     return {"img": img, "labels": np.array(labels, dtype=np.int32), "bboxes": boxes_of(masks),
-            "masks": masks}
+            "masks": masks, "depth": depth}
 
 
 def write_toy_dataset(out: Path, n_piles: int, frames_per_pile: int, n_fg: int, seed: int,

@@ -72,7 +72,7 @@ def _append_log(path: Path, record: dict) -> None:
         f.write(json.dumps(json_safe(record)) + "\n")
 
 
-def _datasets(cfg: TrainConfig):
+def _datasets(cfg: TrainConfig, rgbd: bool):
     piles = sorted({r.pile for r in list_frames(cfg.data)})
     aug = augment if cfg.augment else None
     if cfg.val_data is not None:
@@ -81,10 +81,10 @@ def _datasets(cfg: TrainConfig):
         train_piles, val_piles = split_piles(piles, cfg.val_fraction, cfg.seed)
         val_root = cfg.data
     train_set = OcclusionDataset(cfg.data, piles=train_piles, augment=aug, train=True,
-                                 seed=cfg.seed)
+                                 seed=cfg.seed, rgbd=rgbd)
     val_set = None
     if cfg.val_data is not None or val_piles:
-        val_set = OcclusionDataset(val_root, piles=val_piles)
+        val_set = OcclusionDataset(val_root, piles=val_piles, rgbd=rgbd)
         if cfg.val_max_frames is not None and len(val_set) > cfg.val_max_frames:
             keep = np.linspace(0, len(val_set) - 1, cfg.val_max_frames).round().astype(int)
             val_set.refs = [val_set.refs[i] for i in sorted(set(keep.tolist()))]
@@ -114,7 +114,7 @@ def train(cfg: TrainConfig, resume: bool = False, progress: bool = True) -> dict
         new_weights = load_init_weights(model, blob, Path(cfg.init))
     params = [p for p in model.parameters() if p.requires_grad]
     opt = torch.optim.SGD(params, lr=cfg.lr, momentum=cfg.momentum, weight_decay=cfg.weight_decay)
-    train_set, val_set, train_piles, val_piles = _datasets(cfg)
+    train_set, val_set, train_piles, val_piles = _datasets(cfg, model_cfg.rgbd)
     start, best_mpq, best_iter = 0, -1.0, -1
     last = out / "last.pt"
     if resume:

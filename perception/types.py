@@ -40,6 +40,8 @@ class Segmenter(Protocol):
 @dataclass(frozen=True)
 class ImageFrame:
     """The part of an Observation a learned segmenter reads, for frames that come from a dataset
-    rather than from the simulator: the H×W×3 uint8 image."""
+    rather than from the simulator: the H×W×3 uint8 image and, for RGB-D models, the H×W float32
+    depth image (m)."""
 
     rgb: np.ndarray
+    depth: np.ndarray | None = None

@@ -6,7 +6,7 @@ import torch
 from perception.augment import AugmentConfig, affine_matrix, augment, warp_frame
 from perception.data import (OcclusionDataset, clean_instances, load_frame, semantic_targets,
                              split_piles)
-from perception.synthetic import toy_frame, write_toy_dataset
+from perception.synthetic import TOY_FLOOR_M, TOY_LAYER_M, toy_frame, write_toy_dataset
 
 
 def test_semantic_targets_of_two_instances_by_hand():
@@ -123,3 +123,18 @@ def test_colour_steps_leave_masks_alone():
     out = augment(f, np.random.default_rng(0), cfg)
     assert np.array_equal(out["masks"], f["masks"])
     assert not np.array_equal(out["img"], f["img"])
+
+
+def test_a_warp_moves_the_depth_image_by_nearest_neighbour_with_no_depth_at_the_border():
+    f = {"img": np.zeros((4, 6, 3), np.uint8), "labels": np.array([1]),
+         "masks": np.ones((1, 4, 6), np.uint8),
+         "depth": np.arange(24, dtype=np.float32).reshape(4, 6) / 10 + 0.5}
+    out = warp_frame(f, affine_matrix((4, 6), 1.0, 0.0, 0.0, (2, 0)))  # 2 px to the right
+    assert np.array_equal(out["depth"][:, 2:], f["depth"][:, :4])
+    assert not out["depth"][:, :2].any()
+    # the frame of a toy dataset carries a depth image: its layers step up toward the camera
+    frame = toy_frame(np.random.default_rng(0), [1, 2], rim=0)
+    assert frame["depth"].shape == frame["img"].shape[:2]
+    for mask, layer in zip(frame["masks"], (1, 2)):
+        vis = mask == 1
+        assert np.allclose(frame["depth"][vis], TOY_FLOOR_M - layer * TOY_LAYER_M)

@@ -8,11 +8,12 @@ import torch
 from perception.checkpoint import (CheckpointError, load_init_weights, load_model,
                                    load_torchvision_resnet,
                                    save_checkpoint)
-from perception.data import OcclusionDataset, read_class_names
-from perception.evaluate import main as evaluate_main
+from perception.data import OcclusionDataset, model_image, read_class_names
+from perception.evaluate import evaluate_model, main as evaluate_main
 from perception.metrics import panoptic_quality
 from perception.model import ModelConfig, OcclusionSegmentationModel
 from perception.model.occlsegm import INSTANCE_LOSSES, SEMANTIC_LOSSES
+from perception.model.transform import Transform, normalise_depth
 from perception.segmenter import LearnedSegmenter, mask_nms
 from perception.synthetic import toy_frame, write_toy_dataset
 from perception.train import TrainConfig, main as train_main, train
@@ -448,3 +449,80 @@ def test_deeper_backbones_train_and_detect(depth):
     model.total_loss(model([f["img"]], [t])).backward()
     model.eval().set_inference(score_thresh=0.0, max_detections=3)
     assert len(model([f["img"]])[0]["boxes"]) == 3
+
+
+def test_an_rgbd_model_grown_from_an_rgb_checkpoint_starts_as_it_and_then_reads_depth(tmp_path):
+    torch.manual_seed(0)
+    rgb_model = OcclusionSegmentationModel(ModelConfig(**SMALL)).eval()
+    torch.manual_seed(1)
+    rgbd_model = OcclusionSegmentationModel(ModelConfig(**SMALL, rgbd=True)).eval()
+    assert rgbd_model.backbone.conv1.weight.shape[1] == 4
+    blob = {"model_config": rgb_model.config.to_dict(), "model": rgb_model.state_dict()}
+    assert load_init_weights(rgbd_model, blob, "rgb.pt") == []  # no new layer, a wider conv1
+    stem = rgbd_model.backbone.conv1.weight
+    assert torch.equal(stem[:, :3], rgb_model.backbone.conv1.weight)
+    assert not stem[:, 3].any()
+    f, t = _frame_and_target()
+    image = model_image(f["img"], f["depth"], rgbd=True)
+    assert image.shape == f["img"].shape[:2] + (4,) and image.dtype == np.float32
+    with torch.no_grad():
+        a, b = rgb_model([f["img"]])[0], rgbd_model([image])[0]
+    assert torch.equal(a["boxes"], b["boxes"]) and torch.equal(a["masks"], b["masks"])
+    # training reaches the depth weights, and once they are not zero the depth moves the output
+    rgbd_model.train()
+    rgbd_model.total_loss(rgbd_model([image], [t])).backward()
+    assert stem.grad[:, 3].abs().sum() > 0
+    with torch.no_grad():
+        stem[:, 3].normal_()
+        flat = model_image(f["img"], np.full_like(f["depth"], 0.8), rgbd=True)
+        x = [torch.from_numpy(im).permute(2, 0, 1) for im in (image, flat)]
+        levels = [rgbd_model.backbone(rgbd_model.transform([xi])[0]) for xi in x]
+    assert not torch.allclose(*levels)
+    # an RGB-D model refuses an RGB image, and an RGB-D checkpoint cannot start an RGB model
+    with pytest.raises(ValueError, match="H x W x 4 image"):
+        rgbd_model.eval()([f["img"]])
+    with pytest.raises(ValueError, match="has no depth image"):
+        model_image(f["img"], None, rgbd=True)
+    back = {"model_config": rgbd_model.config.to_dict(), "model": rgbd_model.state_dict()}
+    with pytest.raises(CheckpointError, match="rgbd.pt: an RGB-D checkpoint"):
+        load_init_weights(OcclusionSegmentationModel(ModelConfig(**SMALL)), back, "rgbd.pt")
+    # the robot's segmenter feeds it the observation's depth image
+    names = ["__background__"] + [f"c{i}" for i in range(1, 6)]
+    save_checkpoint(tmp_path / "rgbd.pt", rgbd_model, names)
+    seg = LearnedSegmenter(tmp_path / "rgbd.pt", score_thresh=0.0, flip_masks=False)
+    obs = _NoTruth(rgb=f["img"], depth=f["depth"], K=np.eye(3), cam_pose=np.eye(4))
+    with torch.no_grad():
+        want = rgbd_model.eval()([image])[0]
+    got = seg.segment(obs)
+    assert len(got) <= len(want["boxes"])
+    assert {i.label for i in got} <= set(want["labels"].tolist())
+
+
+def test_the_depth_channel_is_metres_from_the_median_in_units_of_five_centimetres():
+    depth = torch.tensor([[0.8, 0.8, 0.8], [0.8, 0.7, 0.7], [0.8, 0.8, 0.0]])
+    # valid: six 0.8 and two 0.7, median 0.8; the hole (0) reads as the median
+    want = torch.tensor([[0.0, 0.0, 0.0], [0.0, -2.0, -2.0], [0.0, 0.0, 0.0]])
+    torch.testing.assert_close(normalise_depth(depth), want)
+    assert not normalise_depth(torch.full((2, 2), float("nan"))).any()
+    # in the batch it follows the three normalised colours
+    image = torch.cat([torch.full((3, 3, 3), 255.0), depth[None]])
+    batch, sizes, _, _ = Transform(3, 3, size_divisible=1)([image])
+    assert batch.shape == (1, 4, 3, 3) and sizes == [(3, 3)]
+    torch.testing.assert_close(batch[0, 3], want)
+
+
+def test_an_rgbd_model_trains_and_evaluates_on_the_depth_of_the_frames(toy_data, tmp_path):
+    ds = OcclusionDataset(toy_data, rgbd=True)
+    image, target, ref = ds[0]
+    with np.load(ref.path) as z:
+        assert np.array_equal(image[..., 3], z["depth"])
+        assert np.array_equal(image[..., :3], z["img"])
+    cfg = _tiny_train_config(toy_data, tmp_path / "rgbd", 2)
+    cfg.model["rgbd"] = True
+    train(cfg, progress=False)
+    model, _, _ = load_model(tmp_path / "rgbd" / "last.pt")
+    assert model.config.rgbd
+    with pytest.raises(ValueError, match="reads RGB-D images: build the dataset with rgbd=True"):
+        evaluate_model(model, OcclusionDataset(toy_data))
+    assert evaluate_main(["--checkpoint", str(tmp_path / "rgbd" / "last.pt"),
+                          "--data", str(toy_data), "--json"]) == 0

@@ -139,13 +139,14 @@ LEVEL_STAGE = {4: 2, 8: 3, 16: 4}  # stride of a backbone level -> its res stage
 
 
 class ResNetC4(nn.Module):
-    """conv1, res2, res3, res4 of a ResNet: 3-channel normalised images -> stride-16 features."""
+    """conv1, res2, res3, res4 of a ResNet: normalised images (RGB, or RGB and depth) ->
+    stride-16 features."""
 
     stride = 16
 
     def __init__(self, config: ModelConfig):
         super().__init__()
-        self.conv1 = nn.Conv2d(3, config.width, 7, 2, 3, bias=False)
+        self.conv1 = nn.Conv2d(config.in_channels, config.width, 7, 2, 3, bias=False)
         self.bn1 = norm_layer(config.norm, config.width)
         self.relu = nn.ReLU(inplace=True)
         self.maxpool = nn.MaxPool2d(3, 2, 1)

@@ -11,6 +11,9 @@ class ModelConfig:
     depth: int = 18  # 18, 34 or 50
     width: int = 24  # channels of conv1 / res2 input; torchvision's ResNets have 64
     norm: str = "gn"  # "gn" (from scratch), "bn" or "frozen_bn" (ImageNet-initialised)
+    # the camera's depth image as a fourth input channel beside RGB (the paper: RGB only); the
+    # depth step at an edge tells which of two touching objects lies on top
+    rgbd: bool = False
     # transform: shorter side resized to min_size, longer side at most max_size (px)
     min_size: int = 360  # the paper: 600 / 1000; the camera's 480 x 640 becomes 360 x 480
     max_size: int = 480
@@ -70,6 +73,10 @@ class ModelConfig:
             raise ValueError(f"mask_fine_stride must be 0, 4 or 8, got {self.mask_fine_stride}")
         if self.n_fg_class < 1:
             raise ValueError(f"n_fg_class must be >= 1, got {self.n_fg_class}")
+
+    @property
+    def in_channels(self) -> int:
+        return 4 if self.rgbd else 3
 
     @property
     def semantic(self) -> bool:

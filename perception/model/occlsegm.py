@@ -18,12 +18,17 @@ INSTANCE_LOSSES = ("loss_rpn_cls", "loss_rpn_box", "loss_cls", "loss_box", "loss
 SEMANTIC_LOSSES = ("loss_sem_vis", "loss_sem_occ")
 
 
-def as_image_tensor(img) -> torch.Tensor:
-    """H x W x 3 uint8 numpy (the dataset's layout) or 3 x H x W tensor -> 3 x H x W tensor."""
+def as_image_tensor(img, channels: int = 3) -> torch.Tensor:
+    """H x W x C numpy (the dataset's layout: RGB uint8, or `perception.data.model_image`'s RGB-D float32) or a
+    C x H x W tensor -> C x H x W tensor; C must be `channels`."""
     if isinstance(img, np.ndarray):
-        if img.ndim != 3 or img.shape[2] != 3:
-            raise ValueError(f"expected an H x W x 3 image, got shape {img.shape}")
+        if img.ndim != 3 or img.shape[2] != channels:
+            raise ValueError(f"expected an H x W x {channels} image "
+                             f"({'RGB-D' if channels == 4 else 'RGB'}), got shape {img.shape}")
         return torch.from_numpy(np.ascontiguousarray(img)).permute(2, 0, 1)
+    if img.ndim != 3 or img.shape[0] != channels:
+        raise ValueError(f"expected a {channels} x H x W image tensor, got shape "
+                         f"{tuple(img.shape)}")
     return img
 
 
@@ -33,9 +38,11 @@ class OcclusionSegmentationModel(nn.Module):
     (N x H x W uint8, 0 background / 1 visible / 2 occluded) and, with the semantic branch,
     sem_visible (H x W long, 0 background) and sem_occluded (n_fg x H x W bool).
 
-    Images are H x W x 3 uint8 arrays or 3 x H x W tensors. A target holds boxes (N x 4), labels
-    (N), masks (N x H x W, 0/1/2) and, for the semantic branch, sem_visible (H x W) and
-    sem_occluded (n_fg x H x W), as `perception.data` builds them."""
+    Images are H x W x 3 uint8 arrays or 3 x H x W tensors; an RGB-D model (`config.rgbd`) reads
+    H x W x 4 float32 arrays with the depth (m) as the fourth channel (`perception.data.model_image`).
+    A target
+    holds boxes (N x 4), labels (N), masks (N x H x W, 0/1/2) and, for the semantic branch,
+    sem_visible (H x W) and sem_occluded (n_fg x H x W), as `perception.data` builds them."""
 
     def __init__(self, config: ModelConfig):
         super().__init__()
@@ -75,7 +82,7 @@ class OcclusionSegmentationModel(nn.Module):
     def forward(self, images, targets: list[dict] | None = None):
         if self.training and targets is None:
             raise ValueError("training mode needs targets")
-        images = [as_image_tensor(im) for im in images]
+        images = [as_image_tensor(im, self.config.in_channels) for im in images]
         original_sizes = [tuple(im.shape[-2:]) for im in images]
         batch, sizes, scales, targets = self.transform(images, targets)
         levels = self.backbone.levels(batch)

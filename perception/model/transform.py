@@ -10,6 +10,19 @@ from torch import nn
 IMAGE_MEAN = (0.485, 0.456, 0.406)
 IMAGE_STD = (0.229, 0.224, 0.225)
 IGNORE = -1  # label of padding and unknown pixels in the semantic targets
+# The depth channel of an RGB-D input: metres from the frame's median depth, in units of this, so
+# that it does not depend on the camera's height and spans about as much as a normalised colour.
+DEPTH_UNIT_M = 0.05
+
+
+def normalise_depth(depth: torch.Tensor) -> torch.Tensor:
+    """H x W depth (m) -> (depth - its median) / DEPTH_UNIT_M; pixels without a depth (not
+    finite, or <= 0, as a sensor's holes and a warp's border) get 0, the median's value."""
+    valid = torch.isfinite(depth) & (depth > 0)
+    if not valid.any():
+        return torch.zeros_like(depth)
+    median = depth[valid].median()
+    return torch.where(valid, (depth - median) / DEPTH_UNIT_M, torch.zeros_like(depth))
 
 
 def resized_size(h: int, w: int, min_size: int, max_size: int) -> tuple[tuple[int, int], float]:
@@ -43,14 +56,17 @@ class Transform(nn.Module):
         self.register_buffer("std", torch.tensor(IMAGE_STD)[:, None, None], persistent=False)
 
     def forward(self, images: list[torch.Tensor], targets: list[dict] | None = None):
-        """images: 3 x H x W uint8 (or float in 0..255). Returns (batch N x 3 x Hp x Wp, resized
-        sizes, scales (sy, sx), targets with boxes in resized pixels). Masks stay at the original
-        resolution (with their `scale`): the heads sample them where they need them."""
+        """images: 3 x H x W uint8 (or float in 0..255), or 4 x H x W float with the depth in
+        metres as the fourth channel. Returns (batch N x C x Hp x Wp, resized sizes, scales (sy,
+        sx), targets with boxes in resized pixels). Masks stay at the original resolution (with
+        their `scale`): the heads sample them where they need them."""
         sizes, scales, out_images, out_targets = [], [], [], []
         for i, img in enumerate(images):
             h, w = img.shape[-2:]
             size, scale = resized_size(h, w, self.min_size, self.max_size)
-            x = (img.float() / 255.0 - self.mean) / self.std
+            x = (img[:3].float() / 255.0 - self.mean) / self.std
+            if img.shape[0] == 4:
+                x = torch.cat([x, normalise_depth(img[3].float())[None]])
             if size != (h, w):
                 x = F.interpolate(x[None], size=size, mode="bilinear", align_corners=False)[0]
             out_images.append(x)
@@ -67,7 +83,7 @@ class Transform(nn.Module):
         hp = max(s[0] for s in sizes)
         wp = max(s[1] for s in sizes)
         hp, wp = (hp + d - 1) // d * d, (wp + d - 1) // d * d
-        batch = out_images[0].new_zeros((len(images), 3, hp, wp))
+        batch = out_images[0].new_zeros((len(images), out_images[0].shape[0], hp, wp))
         for i, x in enumerate(out_images):
             batch[i, :, :x.shape[1], :x.shape[2]] = x
         return batch, sizes, scales, (out_targets if targets is not None else None)
