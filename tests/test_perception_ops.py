@@ -32,7 +32,7 @@ def _bilinear_torchvision(f: np.ndarray, y: float, x: float) -> float:
 
 
 def _roi_align_reference(feat, boxes, bidx, out, scale, sr):
-    K, (N, C, H, W) = len(boxes), feat.shape
+    K, C = len(boxes), feat.shape[1]
     res = np.zeros((K, C, out, out))
     for k in range(K):
         y1, x1, y2, x2 = boxes[k] * scale - 0.5

@@ -85,7 +85,7 @@ def test_records_stream_and_an_error_does_not_stop_the_batch(tmp_path):
 def test_same_seed_same_records_other_seed_other_records(tmp_path):
     a = run_trials(CFG, tmp_path / "a", fake_episode)
     b = run_trials(CFG, tmp_path / "b", fake_episode)
-    c = run_trials(TrialConfig(task="random", episodes=6, seed=12), tmp_path / "c", fake_episode)
+    run_trials(TrialConfig(task="random", episodes=6, seed=12), tmp_path / "c", fake_episode)
     ra, rb, rc = (read_jsonl(tmp_path / d / "attempts.jsonl") for d in "abc")
     assert ra == rb and a["successes"] == b["successes"]
     assert [x["plan_ms"] for x in ra] != [x["plan_ms"] for x in rc]

@@ -146,7 +146,7 @@ class RoIHeads(nn.Module):
 
     def _losses(self, features, proposals, targets, levels):
         c = self.config
-        rois, labels, gt_idx, batch_index, reg_targets, m_targets = [], [], [], [], [], []
+        rois, labels, batch_index, reg_targets, m_targets = [], [], [], [], []
         for i, (props, t) in enumerate(zip(proposals, targets)):
             r, lab, g = sample_rois(props, t["boxes"], t["labels"], c)
             rois.append(r)
