@@ -2,7 +2,7 @@
 from a seed far from those of the training and test sets, and scored with the paper's mPQ. A
 broken checkpoint, or a broken link anywhere from the simulator's frames to the model's masks,
 fails this test. The floor sits well under the figure measured on the 60-pile test set
-(perception/weights/test_metrics.json, mPQ 43.9; 40.5 on these three piles), since three piles
+(perception/weights/test_metrics.json, mPQ 44.6; 40.6 on these three piles), since three piles
 vary more, and well above what an untrained or broken model scores (0) or the first model shipped
 (24.2 on the test set)."""
 import json
@@ -48,7 +48,7 @@ def test_the_shipped_model_segments_fresh_piles(fresh_piles):
     torch.set_num_threads(2)
     try:
         model, _, _ = load_model(SHIPPED_CHECKPOINT)
-        result = evaluate_model(model, OcclusionDataset(fresh_piles))
+        result = evaluate_model(model, OcclusionDataset(fresh_piles, rgbd=model.config.rgbd))
     finally:
         torch.set_num_threads(n)
     assert result["n_frames"] >= 3 * FRESH_PILES
@@ -57,7 +57,7 @@ def test_the_shipped_model_segments_fresh_piles(fresh_piles):
 
 def test_the_learned_segmenter_defaults_to_the_shipped_model(fresh_piles):
     # At the robot's score threshold (0.5) this model finds about four objects per frame, nearly
-    # always ones that are there (measured on these piles: 37 of 37 frames, 158 of 158 right).
+    # always ones that are there (measured on these piles: 37 of 37 frames, 159 of 159 right).
     segmenter = LearnedSegmenter()
     assert segmenter.checkpoint == SHIPPED_CHECKPOINT
     dataset = OcclusionDataset(fresh_piles)
