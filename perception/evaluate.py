@@ -68,7 +68,8 @@ def save_prediction(path: Path, img: np.ndarray, pred: dict) -> None:
         bboxes[nonempty] = boxes_of(pred["masks"][nonempty])
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_name(f".{path.stem}.tmp.npz")
-    np.savez_compressed(tmp, img=img[..., :3].astype(np.uint8), labels=pred["labels"], bboxes=bboxes,
+    rgb = img[..., :3].astype(np.uint8)  # an RGB-D model's image: its colours
+    np.savez_compressed(tmp, img=rgb, labels=pred["labels"], bboxes=bboxes,
                         masks=pred["masks"], scores=pred["scores"])
     os.replace(tmp, path)
 

@@ -83,7 +83,8 @@ def run_one(e: Experiment, args) -> dict:
     train_s = time.time() - t0  # of this session only, when resumed
     model, _, _ = load_model(run_dir / "best.pt")
     t0 = time.time()
-    result = evaluate_model(model, OcclusionDataset(args.test, rgbd=model.config.rgbd), progress=not args.quiet)
+    result = evaluate_model(model, OcclusionDataset(args.test, rgbd=model.config.rgbd),
+                            progress=not args.quiet)
     record = {"experiment": asdict(e), "iters": args.iters, "bf16": args.bf16,
               "train_data": str(args.train),
               "test_data": str(args.test), "command": command_of(e, args),

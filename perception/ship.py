@@ -65,7 +65,8 @@ def ship(run: Path, test: Path, checkpoint: str = "best.pt", dest: Path = SHIPPE
                          f"may carry")
     shipped, _, _ = load_model(dest)
     t0 = time.time()
-    result = evaluate_model(shipped, OcclusionDataset(test, rgbd=shipped.config.rgbd), progress=progress)
+    result = evaluate_model(shipped, OcclusionDataset(test, rgbd=shipped.config.rgbd),
+                            progress=progress)
     record = {"checkpoint": dest.name, "sha256": sha256_of(dest), "size_mb": round(size_mb, 2),
               "source": str(src), "source_sha256": sha256_of(src), "iter": blob.get("iter"),
               "train_config": blob.get("train_config"),

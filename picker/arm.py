@@ -96,7 +96,7 @@ class MotionArm:
                   f"{1e3 * rec.stop_offset_m:+.0f} mm), lifted {len(rec.lifted)}; {events}")
         return PickResult(sealed=inst(rec.sealed_body) if rec.sealed_body is not None else None,
                           held_after_lift=held is not None and held == rec.sealed_body,
-                          motion_s=motion_s, detail=detail)
+                          motion_s=motion_s, detail=detail, arm_struck=rec.stopped_by == "arm")
 
     def push(self, stroke: Push) -> PushResult | None:
         """Plan and run a push, then go home; None when it cannot be planned."""

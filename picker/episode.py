@@ -63,6 +63,10 @@ class PickResult:
     motion_s: float  # simulated duration of the arm's motion
     detail: str = ""
     error: str | None = None  # the arm's software failed mid-motion (the attempt is an error)
+    # the descent stopped because a part of the arm other than the cup struck something (its
+    # joint torques tell a real arm as much): the way down to this object is blocked higher up
+    # than the suction point's obstacle check looks
+    arm_struck: bool = False
 
 
 class Arm(Protocol):
@@ -343,6 +347,10 @@ def run_task(world, segmenter: Segmenter, arm: Arm, spec: TaskSpec,
         failures_in_a_row = 0 if ok else failures_in_a_row + 1
         if not ok and chosen is not None:
             failed[chosen.label] = failed.get(chosen.label, 0) + 1
+            if result is not None and result.arm_struck:
+                # Tried again, the arm mostly strikes again (3 of 4 retries, elsewhere on the
+                # object too): leave it alone rather than hit the same thing twice.
+                failed[chosen.label] = MAX_TRIES_PER_OBJECT
             if result is not None and result.sealed is None and choice.suction is not None:
                 unsealed_at[chosen.label] = choice.suction.position
         truth_of = {t.instance_id: t for t in obs.truth}

@@ -159,7 +159,8 @@ def main(argv=None) -> int:
         total = GraphCounts()
         for ref in refs:
             frame = load_frame(ref.path)
-            total.add(frame_counts(seg.segment(ImageFrame(frame["img"], frame.get("depth"))), truth_instances(frame)))
+            seen = seg.segment(ImageFrame(frame["img"], frame.get("depth")))
+            total.add(frame_counts(seen, truth_instances(frame)))
     except (CheckpointError, FileNotFoundError, ValueError) as e:
         print(f"picker.graph_accuracy: error: {e}", file=sys.stderr)
         return 2

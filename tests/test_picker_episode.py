@@ -114,6 +114,24 @@ def test_an_arm_that_never_seals_is_stuck_after_failures_in_a_row(world):
     assert records[0]["object"] != records[1]["object"]
 
 
+def test_an_object_whose_approach_struck_the_arm_is_not_tried_again(world):
+    # The arm strikes something above the cup on every descent: each candidate is tried once,
+    # where after a seal that did not form it is tried twice; then the loop stops. (Nothing
+    # moves: the same pile serves both runs.)
+    tried = {}
+    for struck in (True, False):
+        arm = TeleportArm(world)
+        arm.execute = lambda plan: PickResult(None, False, 2.0, "no seal", arm_struck=struck)
+        records = []
+        ep = run_task(world, OracleSegmenter(), arm,
+                      TaskSpec(max_attempts=10, max_failures_in_a_row=10), records.append)
+        tried[struck] = [r["object"] for r in records]
+        assert all(r["outcome"] == "grasp_failed" for r in records)
+        assert ep["status"] != "completed" and ep["left_in_source"] == 3
+    assert len(tried[True]) == len(set(tried[True])) >= 2
+    assert sorted(tried[False]) == sorted(tried[True] * 2)
+
+
 def test_a_destination_heaped_above_its_rim_has_its_tote_exchanged(world):
     # The stand-in arm leaves every object resting high on the destination's heap (kept there
     # by making it static for the test: it must not fall before the check).

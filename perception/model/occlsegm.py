@@ -19,8 +19,9 @@ SEMANTIC_LOSSES = ("loss_sem_vis", "loss_sem_occ")
 
 
 def as_image_tensor(img, channels: int = 3) -> torch.Tensor:
-    """H x W x C numpy (the dataset's layout: RGB uint8, or `perception.data.model_image`'s RGB-D float32) or a
-    C x H x W tensor -> C x H x W tensor; C must be `channels`."""
+    """H x W x C numpy (the dataset's layout: RGB uint8, or the RGB-D float32 of
+    `perception.data.model_image`) or a C x H x W tensor -> C x H x W tensor; C must be
+    `channels`."""
     if isinstance(img, np.ndarray):
         if img.ndim != 3 or img.shape[2] != channels:
             raise ValueError(f"expected an H x W x {channels} image "
@@ -39,10 +40,10 @@ class OcclusionSegmentationModel(nn.Module):
     sem_visible (H x W long, 0 background) and sem_occluded (n_fg x H x W bool).
 
     Images are H x W x 3 uint8 arrays or 3 x H x W tensors; an RGB-D model (`config.rgbd`) reads
-    H x W x 4 float32 arrays with the depth (m) as the fourth channel (`perception.data.model_image`).
-    A target
-    holds boxes (N x 4), labels (N), masks (N x H x W, 0/1/2) and, for the semantic branch,
-    sem_visible (H x W) and sem_occluded (n_fg x H x W), as `perception.data` builds them."""
+    H x W x 4 float32 arrays with the depth (m) as the fourth channel
+    (`perception.data.model_image`). A target holds boxes (N x 4), labels (N), masks (N x H x W,
+    0/1/2) and, for the semantic branch, sem_visible (H x W) and sem_occluded (n_fg x H x W), as
+    `perception.data` builds them."""
 
     def __init__(self, config: ModelConfig):
         super().__init__()
