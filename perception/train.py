@@ -221,6 +221,12 @@ def _model_overrides(items: list[str]) -> dict:
     return out
 
 
+def native_bf16() -> bool:
+    """Whether this CPU computes bfloat16 natively. Without it autocast emulates the type: on
+    an AVX2-only machine a training iteration took 26 s against 1.2 s in float32."""
+    return bool(torch.cpu._is_avx512_bf16_supported() or torch.cpu._is_amx_tile_supported())
+
+
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(prog="python -m perception.train",
                                 description="Train the occlusion segmentation model.")
@@ -262,6 +268,9 @@ def main(argv=None) -> int:
     if args.lam < 0:
         p.error("--lambda must be >= 0")
     apply_threads(p, args.threads)
+    if args.bf16 and not native_bf16():
+        print("perception.train: warning: this CPU has no native bfloat16 (AMX or AVX512-BF16); "
+              "--bf16 runs many times slower than float32 here (leave it out)", file=sys.stderr)
     try:
         overrides = _model_overrides(args.overrides)
         model = {"depth": args.backbone, "width": args.width, "norm": args.norm,

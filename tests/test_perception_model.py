@@ -405,6 +405,17 @@ def test_train_command_line_errors(toy_data, tmp_path, capsys):
     assert "--resume" in capsys.readouterr().err
 
 
+@pytest.mark.parametrize("native", [False, True])
+def test_bf16_on_a_cpu_without_it_warns(toy_data, tmp_path, capsys, monkeypatch, native):
+    import perception.train as train_module
+    assert isinstance(train_module.native_bf16(), bool)  # this machine's answer, whichever
+    monkeypatch.setattr(train_module, "native_bf16", lambda: native)
+    argv = ["--data", str(tmp_path / "nowhere"), "--out", str(tmp_path / "r"), "--bf16"]
+    assert train_main(argv) == 2  # the run itself fails on the missing data, after the check
+    err = capsys.readouterr().err
+    assert ("no native bfloat16" in err) is not native and "nowhere" in err
+
+
 def test_evaluate_command_line(toy_data, tmp_path, capsys):
     names = read_class_names(toy_data)
     torch.manual_seed(0)
