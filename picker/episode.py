@@ -17,6 +17,7 @@ import numpy as np
 
 from perception.oracle import OracleSegmenter
 from perception.types import Segmenter
+from picker.contacts import rises_above
 from picker.filters import filter_instances
 from picker.occlusion import OcclusionGraph
 from picker.outcomes import (SOURCE_BIN, AttemptFacts, Outcome, Verdict, above_rim, classify,
@@ -281,7 +282,11 @@ def run_task(world, segmenter: Segmenter, arm: Arm, spec: TaskSpec,
             sp = suction_of(i)
             return -1.0 if sp is None else sp.quality
 
-        decision = decide(spec.strategy, instances, graph, target, quality)
+        @functools.cache
+        def raised(i: int) -> bool:
+            return rises_above(i, instances, obs.depth, obs.K, obs.cam_pose)
+
+        decision = decide(spec.strategy, instances, graph, target, quality, raised)
         if failed:
             # An object that failed before goes after the others of the same decision, so that
             # the loop tries something else instead of repeating itself; one that failed

@@ -13,7 +13,9 @@ rate with the ground truth as perception is printed beside it, as the floor of t
 A detection matches the ground-truth object whose visible mask it overlaps with IoU above 0.5
 (at most one can, since the true visible masks are disjoint); of two detections of one object
 the higher score keeps it. Unmatched detections count against the clear precision and the first
-choice. Dataset frames carry no bin geometry, so the planner's in-bin filter is not applied.
+choice. Dataset frames carry no bin geometry, so the planner's in-bin filter is not applied; they
+carry the depth image and the camera, so the first choice demotes objects a neighbour rises above
+(`picker.contacts`), as the task loop does.
 """
 from __future__ import annotations
 
@@ -31,6 +33,7 @@ from perception.cli import apply_threads
 from perception.data import OCCLUDED, VISIBLE, list_frames, load_frame, read_class_names
 from perception.segmenter import ROBOT_SCORE_THRESH, LearnedSegmenter
 from perception.types import ImageFrame, Instance, mask_bbox
+from picker.contacts import rises_above
 from picker.occlusion import FULLY_VISIBLE_MAX_OCCLUDED, Masked, OcclusionGraph
 from picker.strategies import random_picking
 
@@ -102,8 +105,27 @@ def match(detections: Sequence[Masked], truth: Sequence[Masked],
     return out
 
 
-def frame_counts(detections: Sequence[Instance], truth: Sequence[Instance]) -> GraphCounts:
-    """The counts of one frame."""
+Camera = tuple[np.ndarray, np.ndarray, np.ndarray]  # depth (m), K, cam_pose of a frame
+
+
+def _raised(instances: Sequence[Instance], camera: Camera | None):
+    if camera is None:
+        return None
+    return lambda i: rises_above(i, instances, *camera)
+
+
+def frame_camera(path: Path, frame: dict) -> Camera | None:
+    """(depth, K, cam_pose) of a dataset frame, None when it lacks them."""
+    with np.load(path) as z:
+        if "depth" not in frame or "K" not in z.files or "cam_pose" not in z.files:
+            return None
+        return frame["depth"], z["K"], z["cam_pose"]
+
+
+def frame_counts(detections: Sequence[Instance], truth: Sequence[Instance],
+                 camera: Camera | None = None) -> GraphCounts:
+    """The counts of one frame; with its `camera` (depth, K, cam_pose), random picking's first
+    choice sees the depth image, as in the task loop."""
     c = GraphCounts(frames=1, objects=len(truth), detections=len(detections))
     if not detections:  # no first choice: a frame missed shows in the detection recall
         return c
@@ -127,9 +149,10 @@ def frame_counts(detections: Sequence[Instance], truth: Sequence[Instance]) -> G
     c.clear = len(clear)
     c.clear_correct = sum(truly_free(d) for d in clear)
     c.first_picks = 1
-    c.first_buried = int(not truly_free(random_picking(detections, graph).candidates[0]))
+    c.first_buried = int(not truly_free(
+        random_picking(detections, graph, raised=_raised(detections, camera)).candidates[0]))
     if truth:
-        first = random_picking(truth, true_graph).candidates[0]
+        first = random_picking(truth, true_graph, raised=_raised(truth, camera)).candidates[0]
         c.oracle_first_buried = int(true_ratio[first] > FULLY_VISIBLE_MAX_OCCLUDED)
     return c
 
@@ -160,7 +183,7 @@ def main(argv=None) -> int:
         for ref in refs:
             frame = load_frame(ref.path)
             seen = seg.segment(ImageFrame(frame["img"], frame.get("depth")))
-            total.add(frame_counts(seen, truth_instances(frame)))
+            total.add(frame_counts(seen, truth_instances(frame), frame_camera(ref.path, frame)))
     except (CheckpointError, FileNotFoundError, ValueError) as e:
         print(f"picker.graph_accuracy: error: {e}", file=sys.stderr)
         return 2

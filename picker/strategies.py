@@ -3,7 +3,9 @@
 Each strategy ranks candidates best first; the task loop tries them in that order until one has
 a suction point and a motion plan. `quality(i)` gives the suction quality of instance i in [0, 1];
 it costs a suction-point search, so the strategies ask it only of the objects whose rank it sets
-(the fully visible ones, or the free obstacles of a target).
+(the fully visible ones, or the free obstacles of a target). `raised(i)` says whether the depth
+image shows a neighbour rising above instance i's edge (`picker.contacts`): something the masks
+missed may lie on it.
 """
 from __future__ import annotations
 
@@ -26,6 +28,7 @@ STRATEGIES = ("occlusion", "naive")
 LAST_RESORT_MAX_OCCLUDED = 0.5
 
 Quality = Callable[[int], float]
+Raised = Callable[[int], bool]
 
 
 @dataclass(frozen=True)
@@ -59,39 +62,47 @@ def _no_quality(_: int) -> float:
     return 0.0
 
 
-def _by_score_then_quality(indices: Sequence[int], instances: Sequence[Instance],
-                           quality: Quality) -> list[int]:
-    """Highest score first; equal scores by suction quality, then by index. Quality is asked
-    only of candidates that share their score with another (it costs a suction point)."""
-    shared = Counter(instances[i].score for i in indices)
+def _not_raised(_: int) -> bool:
+    return False
 
-    def key(i: int) -> tuple[float, float, int]:
+
+def _by_score_then_quality(indices: Sequence[int], instances: Sequence[Instance],
+                           quality: Quality, raised: Raised = _not_raised) -> list[int]:
+    """Those no neighbour rises above first; then highest score first; equal scores by suction
+    quality, then by index. Quality is asked only of candidates that share their score with
+    another (it costs a suction point); `raised` only when there is more than one candidate."""
+    shared = Counter(instances[i].score for i in indices)
+    if len(indices) < 2:
+        raised = _not_raised
+
+    def key(i: int) -> tuple[bool, float, float, int]:
         score = instances[i].score
-        return -score, (-quality(i) if shared[score] > 1 else 0.0), i
+        return raised(i), -score, (-quality(i) if shared[score] > 1 else 0.0), i
 
     return sorted(indices, key=key)
 
 
 def random_picking(instances: Sequence[Instance], graph: OcclusionGraph,
-                   quality: Quality | None = None) -> Decision:
+                   quality: Quality | None = None, raised: Raised | None = None) -> Decision:
     """Occlusion-aware clearing of the bin: only fully visible objects are candidates while
     there are any; those nothing at all lies on come first, then those a little is on (ranked
-    only when reached), each by score, then suction quality. When no object is fully visible,
-    all are candidates, the least occluded first. An object with something on it is never a
-    fallback for a fully visible one that cannot be picked: lifting it would drag the other
-    along (a double pick)."""
+    only when reached). Within each, objects no neighbour rises above go first, then by score,
+    then suction quality. When no object is fully visible, all are candidates, the least
+    occluded first. An object with something on it is never a fallback for a fully visible one
+    that cannot be picked: lifting it would drag the other along (a double pick)."""
     quality = quality or _no_quality
+    raised = raised or _not_raised
     free = graph.fully_visible()
     if free:
         clear = graph.clear()
         touched = [i for i in free if graph.occluders(i)]
 
         def touched_ones() -> tuple[int, ...]:
-            return tuple(_by_score_then_quality(touched, instances, quality))
+            return tuple(_by_score_then_quality(touched, instances, quality, raised))
 
         if not clear:
             return Decision(touched_ones(), DESTINATION_BIN, "fully_visible")
-        return Decision(tuple(_by_score_then_quality(clear, instances, quality)),
+        return Decision(tuple(_by_score_then_quality(clear, instances, quality, raised)),
                         DESTINATION_BIN, "fully_visible", more=touched_ones if touched else None)
     ranked = sorted(range(len(instances)),
                     key=lambda i: (graph.occluded_ratio(i), -instances[i].score, i))
@@ -107,7 +118,7 @@ def naive_picking(instances: Sequence[Instance], graph: OcclusionGraph | None = 
 
 
 def target_picking(instances: Sequence[Instance], graph: OcclusionGraph, target_label: int,
-                   quality: Quality | None = None) -> Decision:
+                   quality: Quality | None = None, raised: Raised | None = None) -> Decision:
     """Dig out the target: pick it into the cardboard box when fully visible (after what little
     lies on it, if that can be picked); otherwise remove the first objects of its removal
     sequence (whatever is free of obstacles itself) into the destination bin. An undetected
@@ -115,7 +126,8 @@ def target_picking(instances: Sequence[Instance], graph: OcclusionGraph, target_
     quality = quality or _no_quality
     found = [i for i, inst in enumerate(instances) if inst.label == target_label]
     if not found:
-        return replace(random_picking(instances, graph, quality), reason="target_not_detected")
+        return replace(random_picking(instances, graph, quality, raised),
+                       reason="target_not_detected")
     target = max(found, key=lambda i: (instances[i].score, -i))
     obstacles = set(graph.obstacles(target))
     pick_target = Decision((target,), CARDBOARD_BOX, "target", target)
@@ -180,14 +192,15 @@ def naive_target_picking(instances: Sequence[Instance], target_label: int) -> De
 
 
 def decide(strategy: str, instances: Sequence[Instance], graph: OcclusionGraph,
-           target_label: int | None = None, quality: Quality | None = None) -> Decision:
+           target_label: int | None = None, quality: Quality | None = None,
+           raised: Raised | None = None) -> Decision:
     """The next pick for the task (random when `target_label` is None) and strategy."""
     if strategy not in STRATEGIES:
         raise ValueError(f"unknown strategy {strategy!r}; valid: {', '.join(STRATEGIES)}")
     if target_label is not None:
         if strategy == "naive":
             return naive_target_picking(instances, target_label)
-        return target_picking(instances, graph, target_label, quality)
+        return target_picking(instances, graph, target_label, quality, raised)
     if strategy == "naive":
         return naive_picking(instances, graph, quality)
-    return random_picking(instances, graph, quality)
+    return random_picking(instances, graph, quality, raised)

@@ -59,6 +59,25 @@ def test_a_missed_occluded_region_makes_the_lower_object_look_clear(pile):
     assert r["first_buried_rate"] == pytest.approx(1 / 2)
 
 
+def test_the_depth_image_shows_what_the_masks_missed(pile):
+    # The same detections, with the frame's depth image from a camera 1 m above, looking
+    # straight down: the top object's face is 3 cm above the lower one's. Random picking now
+    # takes the top one first, as the task loop does.
+    truth = truth_instances(pile)
+    detections = [_instance(truth[0].visible, np.zeros((H, W), bool), score=0.6),
+                  _instance(truth[1].visible, np.zeros((H, W), bool), score=0.9)]
+    height = np.zeros((H, W))
+    height[truth[1].visible] = 0.02
+    height[truth[0].visible] = 0.05
+    K = np.array([[400.0, 0.0, W / 2], [0.0, 400.0, H / 2], [0.0, 0.0, 1.0]])
+    down = np.diag([1.0, -1.0, -1.0, 1.0])
+    down[2, 3] = 1.0
+    c = frame_counts(detections, truth, (1.0 - height, K, down))
+    assert (c.first_buried, c.oracle_first_buried) == (0, 0)
+    # with a flat depth image nothing rises, and the score decides as before
+    assert frame_counts(detections, truth, (np.ones((H, W)), K, down)).first_buried == 1
+
+
 def test_match_keeps_one_detection_per_object_by_score(pile):
     truth = truth_instances(pile)
     shifted = np.zeros((H, W), bool)

@@ -65,6 +65,26 @@ def test_score_then_suction_quality_break_ties():
     assert asked == []
 
 
+def test_objects_a_neighbour_rises_above_go_after_the_others():
+    # Three clear objects by decreasing score; the depth shows a neighbour rising above 0's edge
+    # (something the masks missed may lie on it): it goes last of the clear ones, the others
+    # keep their order by score.
+    inst = paint((10, 30), [(0, 0, 10, 8), (0, 10, 10, 18), (0, 20, 10, 28)])
+    scored = [Instance(i.label, i.name, s, i.bbox, i.visible, i.occluded)
+              for i, s in zip(inst, (0.9, 0.8, 0.7))]
+    g = OcclusionGraph(scored)
+    assert random_picking(scored, g, raised=lambda i: i == 0).candidates == (1, 2, 0)
+    assert decide("occlusion", scored, g, raised=lambda i: i in (0, 1)).candidates == (2, 0, 1)
+    # a single candidate is not asked about
+    asked = []
+    one = scored[:1]
+    assert random_picking(one, OcclusionGraph(one),
+                          raised=lambda i: asked.append(i) or True).candidates == (0,)
+    assert asked == []
+    # the baseline ignores it
+    assert decide("naive", scored, g, raised=lambda i: i == 0).candidates[0] == 0
+
+
 def test_nothing_fully_visible_gives_the_least_occluded_first():
     # Bad masks: each of three objects claims a part of the others (no one fully visible).
     shape = (1, 30)
