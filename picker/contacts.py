@@ -33,15 +33,23 @@ def _shrink(mask: np.ndarray, px: int) -> np.ndarray:
     return cv2.erode(mask.astype(np.uint8), kernel, borderValue=0).astype(bool)
 
 
-def heights(depth: np.ndarray, K: np.ndarray, cam_pose: np.ndarray,
-            rows: slice, cols: slice) -> np.ndarray:
-    """World z (m) of the pixels of a window of the depth image."""
-    r, c = np.mgrid[rows, cols]
+def heights(depth: np.ndarray, K: np.ndarray, cam_pose: np.ndarray, rows: np.ndarray,
+            cols: np.ndarray) -> np.ndarray:
+    """World z (m) of the pixels (rows, cols) of the depth image."""
     z = depth[rows, cols].astype(np.float64)
     R, t = cam_pose[:3, :3], cam_pose[:3, 3]
     # only the third row of the rotation is needed for z
-    return (R[2, 0] * (c - K[0, 2]) * z / K[0, 0] + R[2, 1] * (r - K[1, 2]) * z / K[1, 1]
+    return (R[2, 0] * (cols - K[0, 2]) * z / K[0, 0] + R[2, 1] * (rows - K[1, 2]) * z / K[1, 1]
             + R[2, 2] * z + t[2])
+
+
+def _median_height(band: np.ndarray, r0: int, c0: int, depth, K, cam_pose) -> float:
+    """Median world z of the pixels of a band given in a window whose corner is (r0, c0)."""
+    rows, cols = np.nonzero(band)
+    z = heights(depth, K, cam_pose, rows + r0, cols + c0)
+    k = z.size // 2
+    part = np.partition(z, k if z.size % 2 else [k - 1, k])  # the median by one partial sort
+    return float(part[k]) if z.size % 2 else float((part[k - 1] + part[k]) / 2.0)
 
 
 def neighbour_rise(i: int, instances: Sequence[Masked], depth: np.ndarray, K: np.ndarray,
@@ -60,10 +68,11 @@ def neighbour_rise(i: int, instances: Sequence[Masked], depth: np.ndarray, K: np
     own = vis[rows, cols]
     inner = own & ~_shrink(own, INNER_BAND_PX)
     outer = _grow(own, OUTER_BAND_PX) & ~own
-    z = None
     rise = 0.0
     for j, other in enumerate(instances):
-        if j == i:
+        box = getattr(other, "bbox", None)  # of its whole mask, when it has one: a cheap test
+        if j == i or (box is not None and (box[0] >= rows.stop or box[2] <= rows.start
+                                           or box[1] >= cols.stop or box[3] <= cols.start)):
             continue
         theirs = np.asarray(other.visible, bool)[rows, cols]
         border = outer & theirs
@@ -72,9 +81,8 @@ def neighbour_rise(i: int, instances: Sequence[Masked], depth: np.ndarray, K: np
         facing = inner & _grow(theirs, OUTER_BAND_PX)
         if np.count_nonzero(facing) < MIN_INNER_PX:
             continue
-        if z is None:
-            z = heights(depth, K, cam_pose, rows, cols)
-        rise = max(rise, float(np.median(z[border]) - np.median(z[facing])))
+        at = (rows.start, cols.start, depth, K, cam_pose)
+        rise = max(rise, _median_height(border, *at) - _median_height(facing, *at))
     return rise
 
 

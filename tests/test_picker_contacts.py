@@ -30,8 +30,8 @@ def scene(rects_heights, shape=(30, 40), floor_m=0.0):
 
 def test_heights_invert_the_camera():
     depth = np.full((30, 40), 0.7)
-    z = heights(depth, K, DOWN, slice(0, 30), slice(0, 40))
-    assert z == pytest.approx(np.full((30, 40), 0.3))
+    rows, cols = np.nonzero(np.ones((30, 40), bool))
+    assert heights(depth, K, DOWN, rows, cols) == pytest.approx(np.full(1200, 0.3))
     # a tilted camera: the same point seen through another pose keeps its world height
     R = np.array([[1.0, 0.0, 0.0], [0.0, -np.cos(0.3), np.sin(0.3)],
                   [0.0, -np.sin(0.3), -np.cos(0.3)]])
@@ -41,8 +41,7 @@ def test_heights_invert_the_camera():
     cam = np.array([(c - K[0, 2]) * d / K[0, 0], (r - K[1, 2]) * d / K[1, 1], d])
     expected = (R @ cam + pose[:3, 3])[2]
     depth = np.full((30, 40), d)
-    assert heights(depth, K, pose, slice(r, r + 1), slice(c, c + 1))[0, 0] == pytest.approx(
-        expected)
+    assert heights(depth, K, pose, np.array([r]), np.array([c]))[0] == pytest.approx(expected)
 
 
 def test_a_higher_neighbour_rises_above_a_lower_one_not_the_reverse():
