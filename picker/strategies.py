@@ -66,7 +66,7 @@ def _not_raised(_: int) -> bool:
     return False
 
 
-def _by_score_then_quality(indices: Sequence[int], instances: Sequence[Instance],
+def _ranked(indices: Sequence[int], instances: Sequence[Instance],
                            quality: Quality, raised: Raised = _not_raised) -> list[int]:
     """Those no neighbour rises above first; then highest score first; equal scores by suction
     quality, then by index. Quality is asked only of candidates that share their score with
@@ -98,11 +98,11 @@ def random_picking(instances: Sequence[Instance], graph: OcclusionGraph,
         touched = [i for i in free if graph.occluders(i)]
 
         def touched_ones() -> tuple[int, ...]:
-            return tuple(_by_score_then_quality(touched, instances, quality, raised))
+            return tuple(_ranked(touched, instances, quality, raised))
 
         if not clear:
             return Decision(touched_ones(), DESTINATION_BIN, "fully_visible")
-        return Decision(tuple(_by_score_then_quality(clear, instances, quality, raised)),
+        return Decision(tuple(_ranked(clear, instances, quality, raised)),
                         DESTINATION_BIN, "fully_visible", more=touched_ones if touched else None)
     ranked = sorted(range(len(instances)),
                     key=lambda i: (graph.occluded_ratio(i), -instances[i].score, i))
@@ -137,7 +137,7 @@ def target_picking(instances: Sequence[Instance], graph: OcclusionGraph, target_
         # Fully visible, yet something lies on a little of it and would come along: that goes
         # first when it can be picked, the target itself otherwise.
         free = [v for v in obstacles if not set(graph.occluders(v)) & obstacles]
-        return Decision(tuple(_by_score_then_quality(free, instances, quality)), DESTINATION_BIN,
+        return Decision(tuple(_ranked(free, instances, quality)), DESTINATION_BIN,
                         "clear_target", target, fallback=pick_target)
     if not obstacles:
         # Hidden, but by nothing that was detected (a missed object, or the bin's wall):
@@ -169,12 +169,12 @@ def target_picking(instances: Sequence[Instance], graph: OcclusionGraph, target_
                         fallback=last_resort)
 
     def touched_ones() -> Decision:
-        return Decision(tuple(_by_score_then_quality(touched, instances, quality)),
+        return Decision(tuple(_ranked(touched, instances, quality)),
                         DESTINATION_BIN, "obstacle_touched", target,
                         fallback=buried_ones if buried else last_resort)
 
     def other_free_ones() -> tuple[int, ...]:
-        return tuple(_by_score_then_quality(others, instances, quality))
+        return tuple(_ranked(others, instances, quality))
 
     return Decision((head,), DESTINATION_BIN, "obstacle", target,
                     more=other_free_ones if others else None,
