@@ -56,7 +56,8 @@ def neighbour_rise(i: int, instances: Sequence[Masked], depth: np.ndarray, K: np
                    cam_pose: np.ndarray) -> float:
     """The most any neighbour's surface rises above instance i's along their shared border, in
     metres (0 when none is higher): the median height of the neighbour's visible pixels just
-    outside i's visible region, less that of i's pixels just inside it facing the neighbour."""
+    outside i's visible region, less that of i's pixels just inside it facing the neighbour.
+    Pixels without a depth reading (0 or not finite) are left out."""
     vis = np.asarray(instances[i].visible, bool)
     rows_any, cols_any = np.flatnonzero(vis.any(axis=1)), np.flatnonzero(vis.any(axis=0))
     if rows_any.size == 0:
@@ -66,8 +67,10 @@ def neighbour_rise(i: int, instances: Sequence[Masked], depth: np.ndarray, K: np
     rows = slice(max(rows_any[0] - pad, 0), min(rows_any[-1] + pad + 1, H))
     cols = slice(max(cols_any[0] - pad, 0), min(cols_any[-1] + pad + 1, W))
     own = vis[rows, cols]
-    inner = own & ~_shrink(own, INNER_BAND_PX)
-    outer = _grow(own, OUTER_BAND_PX) & ~own
+    d = depth[rows, cols]
+    measured = np.isfinite(d) & (d > 0)  # a hole in the depth image is no surface
+    inner = own & ~_shrink(own, INNER_BAND_PX) & measured
+    outer = _grow(own, OUTER_BAND_PX) & ~own & measured
     rise = 0.0
     for j, other in enumerate(instances):
         box = getattr(other, "bbox", None)  # of its whole mask, when it has one: a cheap test

@@ -66,6 +66,14 @@ def test_a_neighbour_at_the_same_height_or_barely_touching_does_not_count():
     inst, depth = scene([((10, 10, 20, 20), 0.01), ((10, 20, 20, 30), 0.03),
                          ((0, 10, 10, 20), 0.06)])
     assert neighbour_rise(0, inst, depth, K, DOWN) == pytest.approx(0.05)
+    # pixels without a depth reading are no surface: a hole in the neighbour's band, which
+    # would read as the camera's own height, leaves the rise as it was
+    inst, depth = scene([((5, 2, 25, 15), 0.02), ((5, 15, 25, 28), 0.05)])
+    depth[5:12, 15:19] = 0.0
+    depth[12:14, 15:19] = np.nan
+    assert neighbour_rise(0, inst, depth, K, DOWN) == pytest.approx(0.03)
+    depth[5:25, 15:19] = 0.0  # the whole band: nothing left to judge
+    assert neighbour_rise(0, inst, depth, K, DOWN) == 0.0
     # an instance with no visible pixel has no border
     empty = Instance(label=9, name="none", score=1.0, bbox=(0, 0, 0, 0),
                      visible=np.zeros((30, 40), bool), occluded=np.zeros((30, 40), bool))
