@@ -15,6 +15,7 @@ import cv2
 import numpy as np
 
 from picker.occlusion import Masked
+from picker.suction_point import _pixel_points
 
 INNER_BAND_PX = 2  # the object's own surface: its visible pixels this close to its border
 OUTER_BAND_PX = 3  # the neighbour's surface: its visible pixels this close outside the border
@@ -33,20 +34,10 @@ def _shrink(mask: np.ndarray, px: int) -> np.ndarray:
     return cv2.erode(mask.astype(np.uint8), kernel, borderValue=0).astype(bool)
 
 
-def heights(depth: np.ndarray, K: np.ndarray, cam_pose: np.ndarray, rows: np.ndarray,
-            cols: np.ndarray) -> np.ndarray:
-    """World z (m) of the pixels (rows, cols) of the depth image."""
-    z = depth[rows, cols].astype(np.float64)
-    R, t = cam_pose[:3, :3], cam_pose[:3, 3]
-    # only the third row of the rotation is needed for z
-    return (R[2, 0] * (cols - K[0, 2]) * z / K[0, 0] + R[2, 1] * (rows - K[1, 2]) * z / K[1, 1]
-            + R[2, 2] * z + t[2])
-
-
 def _median_height(band: np.ndarray, r0: int, c0: int, depth, K, cam_pose) -> float:
     """Median world z of the pixels of a band given in a window whose corner is (r0, c0)."""
     rows, cols = np.nonzero(band)
-    z = heights(depth, K, cam_pose, rows + r0, cols + c0)
+    z = _pixel_points(depth, K, cam_pose, rows + r0, cols + c0)[:, 2]
     k = z.size // 2
     part = np.partition(z, k if z.size % 2 else [k - 1, k])  # the median by one partial sort
     return float(part[k]) if z.size % 2 else float((part[k - 1] + part[k]) / 2.0)

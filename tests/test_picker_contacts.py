@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 
 from perception.types import Instance, mask_bbox
-from picker.contacts import heights, neighbour_rise, rises_above
+from picker.contacts import neighbour_rise, rises_above
 
 CAMERA_HEIGHT_M = 1.0
 K = np.array([[500.0, 0.0, 20.0], [0.0, 500.0, 15.0], [0.0, 0.0, 1.0]])
@@ -26,22 +26,6 @@ def scene(rects_heights, shape=(30, 40), floor_m=0.0):
         instances.append(Instance(label=k + 1, name=f"obj{k}", score=1.0, bbox=mask_bbox(vis),
                                   visible=vis, occluded=np.zeros(shape, bool)))
     return instances, CAMERA_HEIGHT_M - height
-
-
-def test_heights_invert_the_camera():
-    depth = np.full((30, 40), 0.7)
-    rows, cols = np.nonzero(np.ones((30, 40), bool))
-    assert heights(depth, K, DOWN, rows, cols) == pytest.approx(np.full(1200, 0.3))
-    # a tilted camera: the same point seen through another pose keeps its world height
-    R = np.array([[1.0, 0.0, 0.0], [0.0, -np.cos(0.3), np.sin(0.3)],
-                  [0.0, -np.sin(0.3), -np.cos(0.3)]])
-    pose = np.eye(4)
-    pose[:3, :3], pose[:3, 3] = R, [0.0, 0.0, 1.0]
-    r, c, d = 10, 30, 0.8
-    cam = np.array([(c - K[0, 2]) * d / K[0, 0], (r - K[1, 2]) * d / K[1, 1], d])
-    expected = (R @ cam + pose[:3, 3])[2]
-    depth = np.full((30, 40), d)
-    assert heights(depth, K, pose, np.array([r]), np.array([c]))[0] == pytest.approx(expected)
 
 
 def test_a_higher_neighbour_rises_above_a_lower_one_not_the_reverse():
