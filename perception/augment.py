@@ -48,6 +48,8 @@ def warp_frame(frame: dict, matrix: np.ndarray) -> dict:
     instances left without pixels are dropped and boxes recomputed."""
     h, w = frame["img"].shape[:2]
     out = dict(frame)
+    for key in ("K", "cam_pose"):  # the camera no longer fits the warped image
+        out.pop(key, None)
     out["img"] = cv2.warpAffine(frame["img"], matrix, (w, h), flags=cv2.INTER_LINEAR,
                                 borderMode=cv2.BORDER_CONSTANT, borderValue=0)
     masks = [cv2.warpAffine(m, matrix, (w, h), flags=cv2.INTER_NEAREST,

@@ -13,7 +13,8 @@ from perception.types import mask_bbox
 
 VISIBLE, OCCLUDED = 1, 2  # values of the dataset's instance masks; 0 is background
 FRAME_KEYS = ("img", "labels", "bboxes", "masks")
-OPTIONAL_KEYS = ("depth",)  # read when present: RGB-D models need it
+OPTIONAL_KEYS = ("depth", "K", "cam_pose")  # read when present: RGB-D models need the depth,
+# the planner's depth evidence (picker.contacts) all three
 
 
 def read_class_names(root: Path) -> list[str]:

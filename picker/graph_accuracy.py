@@ -114,12 +114,11 @@ def _raised(instances: Sequence[Instance], camera: Camera | None):
     return lambda i: rises_above(i, instances, *camera)
 
 
-def frame_camera(path: Path, frame: dict) -> Camera | None:
+def frame_camera(frame: dict) -> Camera | None:
     """(depth, K, cam_pose) of a dataset frame, None when it lacks them."""
-    with np.load(path) as z:
-        if "depth" not in frame or "K" not in z.files or "cam_pose" not in z.files:
-            return None
-        return frame["depth"], z["K"], z["cam_pose"]
+    if not all(k in frame for k in ("depth", "K", "cam_pose")):
+        return None
+    return frame["depth"], frame["K"], frame["cam_pose"]
 
 
 def frame_counts(detections: Sequence[Instance], truth: Sequence[Instance],
@@ -183,7 +182,7 @@ def main(argv=None) -> int:
         for ref in refs:
             frame = load_frame(ref.path)
             seen = seg.segment(ImageFrame(frame["img"], frame.get("depth")))
-            total.add(frame_counts(seen, truth_instances(frame), frame_camera(ref.path, frame)))
+            total.add(frame_counts(seen, truth_instances(frame), frame_camera(frame)))
     except (CheckpointError, FileNotFoundError, ValueError) as e:
         print(f"picker.graph_accuracy: error: {e}", file=sys.stderr)
         return 2
