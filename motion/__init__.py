@@ -3,13 +3,14 @@ suction cup.
 
 The arm for the picker
 ----------------------
-    from motion import Arm, DOWN, place_above
+    from motion import Arm, DOWN, Payload, place_above
 
     arm = Arm(client, layout, can_seal=lambda body_id: catalog_says_suctionable(body_id),
               step=world.step)           # loads the arm into the scene's pybullet client, at home
     plan = arm.plan_pick(suction_point,   # (3,) world m, on the surface to pick
                          place_above(layout.destination_bin, 0.10),  # (3,) where the cup lets go
-                         approach=DOWN)   # (3,) unit: the direction the cup moves into the surface
+                         approach=DOWN,   # (3,) unit: the direction the cup moves into the surface
+                         payload=Payload(0.9, 0.09))  # optional: what it carries (kg, m)
     if plan is None:                      # unreachable, or the arm would hit the cell
         print(arm.last_plan_error)
     else:
@@ -23,7 +24,11 @@ in the client, so build the cell first); `step()` advances the simulation one ti
 pybullet's stepSimulation; pass the world's stepper to keep its clock).
 
 `Arm.plan_pick(...) -> PickPlan | None` is pure planning (IK, collision checks, trajectories; no
-simulation step). `Arm.pick(...)` is plan then execute (None if no plan).
+simulation step). `Arm.pick(...)` is plan then execute (None if no plan). Told the `payload` (its
+mass, and how far its centre of mass hangs below the cup), the plan slows everything run while
+holding (`PickPlan.loaded_speed`) until the transfer's sideways acceleration a gives it a moment
+m·a·h of at most `ArmSettings.inertial_moment_share` (half) of the cup's peel moment: a tall,
+heavy box would otherwise swing off the cup at the start of the transfer.
 `Arm.execute(plan) -> PickRecord` runs the stages approach, descend (guarded: stops on the cup's
 first contact, when another part of the arm strikes something, or `max_overshoot` past the
 point), seal (dwell), lift (straight up), transfer, lower, release, retreat. The transfer and what
@@ -65,12 +70,13 @@ The pieces
     executor     Arm, PickPlan, PickRecord, PushPlan, PushRecord
     benchmark    python -m motion.benchmark [--json]
 """
-from motion.executor import (DOWN, Arm, ArmSettings, MotionRecord, PickPlan, PickRecord,
-                             PushPlan, PushRecord, StageRecord, place_above)
+from motion.executor import (DOWN, Arm, ArmSettings, MotionRecord, Payload, PickPlan,
+                             PickRecord, PushPlan, PushRecord, StageRecord, place_above)
 from motion.robot import Robot
 from motion.suction import SuctionEvent, SuctionGripper, SuctionSettings
 from motion.trajectory import CartesianLimits, JointLimits, PlanningError
 
 __all__ = ["DOWN", "Arm", "ArmSettings", "CartesianLimits", "JointLimits", "MotionRecord",
-           "PickPlan", "PickRecord", "PlanningError", "PushPlan", "PushRecord", "Robot",
-           "StageRecord", "SuctionEvent", "SuctionGripper", "SuctionSettings", "place_above"]
+           "Payload", "PickPlan", "PickRecord", "PlanningError", "PushPlan", "PushRecord",
+           "Robot", "StageRecord", "SuctionEvent", "SuctionGripper", "SuctionSettings",
+           "place_above"]

@@ -44,7 +44,8 @@ from motion.collision import obstacles_from_pybullet
 from motion.robot import Robot, RobotBody
 from motion.suction import SuctionEvent, SuctionGripper, SuctionSettings
 from motion.trajectory import (CartesianLimits, HoldSegment, JointLimits, JointSegment, Line,
-                               LineSegment, PlanningError, Segment, pass_speed)
+                               LineSegment, PlanningError, Segment, pass_speed,
+                               peak_sideways_acceleration)
 from scenes.cell import CellLayout
 
 DOWN = np.array([0.0, 0.0, -1.0])  # the top-down approach
@@ -64,6 +65,16 @@ class ArmSettings:
     carry_clearance: float = 0.22  # m below the tip kept above every rim during the transfer
     loaded_speed: float = 0.7  # the transfer's joint limits, relative to `speed`: a held object
     # feels the tool's accelerations
+    # A held body hanging below the cup turns the tool's sideways acceleration a into a moment
+    # m·a·h about the grasp (h: how far its centre of mass hangs below). A pick told its payload
+    # is slowed until that moment stays within this share of the cup's peel moment, the rest
+    # being left for the weight of a grasp off the centre of mass.
+    inertial_moment_share: float = 0.5
+    min_loaded_speed: float = 0.25  # the slowest a payload makes the transfer, relative to `speed`
+    # m/s², a bound of the tool's sideways acceleration in a transfer at the Panda's full limits
+    # (60 transfers from across the bin peaked at 8 to 21); it scales with the square of the
+    # speed. A payload it could not peel is not checked.
+    full_speed_sideways_bound: float = 25.0
     seal_time: float = 0.10  # s of dwell after contact
     release_time: float = 0.25  # s of dwell after the vacuum is off
     collision_check_dt: float = 0.02  # s between collision checks along joint segments
@@ -74,6 +85,14 @@ class ArmSettings:
     push_clearance: float = 0.05  # m above the rim (or the stroke, when higher) where a push's
     # descent starts
     move_threshold: float = 0.01  # m a body's base must move during a push to count as moved
+
+
+@dataclass(frozen=True)
+class Payload:
+    """What the cup is expected to carry, for the transfer's accelerations."""
+
+    mass_kg: float
+    com_depth_m: float  # how far below the cup's face its centre of mass hangs
 
 
 @dataclass
@@ -185,6 +204,8 @@ class PickPlan:
     lower_from_rest: LineSegment | None  # the lower line after transfer_from_rest
     retreat: LineSegment | None
     planning_time_s: float  # wall-clock
+    loaded_limits: JointLimits  # the joint limits of everything run while holding
+    loaded_speed: float  # those limits relative to the Panda's (ArmSettings.speed included)
 
 
 class Arm:
@@ -219,8 +240,6 @@ class Arm:
         self.dt = float(pb.getPhysicsEngineParameters(physicsClientId=client)["fixedTimeStep"])
         self.gripper = SuctionGripper(client, self.body, can_seal, suction, self.dt)
         self.limits = JointLimits.of(self.robot, self.settings.speed)
-        self.loaded_limits = JointLimits.of(self.robot,
-                                            self.settings.speed * self.settings.loaded_speed)
         self.last_plan_error = ""
         self.trace: list[np.ndarray] | None = None  # a list: every commanded q is appended
         self._offset = self.dt  # time into the next segment of its first sample
@@ -248,9 +267,12 @@ class Arm:
         self._hold(q)
 
     # Planning ----------------------------------------------------------------------------------
-    def plan_pick(self, suction_point, place_position, approach=DOWN) -> PickPlan | None:
+    def plan_pick(self, suction_point, place_position, approach=DOWN,
+                  payload: Payload | None = None) -> PickPlan | None:
         """Plan a pick from the arm's present configuration; None when some part of it is
-        unreachable or would hit the cell (the reason is in `last_plan_error`)."""
+        unreachable or would hit the cell (the reason is in `last_plan_error`). With a
+        `payload`, the transfer is slowed as far as its accelerations would peel the cup
+        (`ArmSettings.inertial_moment_share`)."""
         p = _vector(suction_point, "suction_point")
         place = _vector(place_position, "place_position")
         a = _vector(approach, "approach")
@@ -260,7 +282,9 @@ class Arm:
         a = a / norm
         start = time.perf_counter()
         try:
-            plan = self._plan_pick(p, place, a)
+            plan = self._plan_pick(p, place, a, self.settings.speed * self.settings.loaded_speed)
+            if payload is not None:
+                plan = self._slowed_for(payload, plan)
         except PlanningError as err:
             self.last_plan_error = str(err)
             return None
@@ -268,8 +292,35 @@ class Arm:
         self.last_plan_error = ""
         return plan
 
-    def _plan_pick(self, p: np.ndarray, place: np.ndarray, a: np.ndarray) -> PickPlan:
+    def _slowed_for(self, payload: Payload, plan: PickPlan) -> PickPlan:
+        """The plan again at a lower loaded speed while the transfer's peak sideways
+        acceleration would give the payload more than its share of the cup's peel moment.
+        Accelerations scale with the square of a uniform slow-down, so each step slows by the
+        square root of the excess; ruckig's profile changes a little with its limits, hence the
+        check again."""
+        s = self.settings
+        peel = self.gripper.settings.max_moment_nm
+        lever = payload.mass_kg * payload.com_depth_m  # kg·m
+        if peel is None or lever <= 0.0:
+            return plan
+        allowed = s.inertial_moment_share * peel / lever  # m/s²
+        if s.full_speed_sideways_bound * plan.loaded_speed ** 2 <= allowed:
+            return plan
+        slowest = s.speed * s.min_loaded_speed
+        for _ in range(3):
+            peak = peak_sideways_acceleration(self.robot, plan.transfer)
+            if peak <= allowed * 1.02 or plan.loaded_speed <= slowest + 1e-9:
+                break
+            speed = max(slowest, plan.loaded_speed * math.sqrt(allowed / peak))
+            plan = self._plan_pick(plan.suction_point, plan.place_position, plan.approach, speed)
+        return plan
+
+    def _plan_pick(self, p: np.ndarray, place: np.ndarray, a: np.ndarray,
+                   loaded_speed: float) -> PickPlan:
+        """The pick, with the joint limits of everything run while holding at `loaded_speed`
+        of the Panda's."""
         s, robot = self.settings, self.robot
+        loaded_limits = JointLimits.of(robot, loaded_speed)
         q_start = self.q
         free = s.free_line.scaled(s.speed)
         loaded = s.loaded_line.scaled(s.speed)
@@ -298,7 +349,7 @@ class Arm:
         run_in = guard_s if entry_line is None else first.length
         entry_speed = pass_speed(first.s_limits(self.limits, free), run_in)
         run_out = max(guard_s - s.guard_distance, 0.0) if entry_line is None else first.length
-        exit_speed = pass_speed(first.s_limits(self.loaded_limits, loaded), run_out)
+        exit_speed = pass_speed(first.s_limits(loaded_limits, loaded), run_out)
         # above the place, top-down, and the lower line
         p_place_above = np.array([place[0], place[1], max(z_transfer, place[2])])
         q_place_above = robot.ik(_pose(p_place_above, DOWN), q_above, free_yaw=True)
@@ -308,26 +359,26 @@ class Arm:
         lower_line, lower_speed = None, 0.0
         if p_place_above[2] - place[2] > 1e-3:
             lower_line = Line(robot, q_place_above, place)
-            lower_speed = pass_speed(lower_line.s_limits(self.loaded_limits, loaded),
+            lower_speed = pass_speed(lower_line.s_limits(loaded_limits, loaded),
                                      lower_line.length)
         to_above, _, stopped = self._joint_segment(
             "approach", (q_start, 0.0), (first, s_above, -heading * entry_speed), self.limits)
         entry_speed = 0.0 if stopped else entry_speed
         transfer, stopped_out, stopped_in = self._joint_segment(
             "transfer", (first, s_above, heading * exit_speed), (lower_line, 0.0, lower_speed)
-            if lower_line is not None else (q_place_above, 0.0), self.loaded_limits)
+            if lower_line is not None else (q_place_above, 0.0), loaded_limits)
         exit_speed = 0.0 if stopped_out else exit_speed
         lower_speed = 0.0 if stopped_in else lower_speed
         # the transfer for a lift too short to reach exit_speed: from rest
         lower_speed_after_rest = 0.0
         if lower_line is not None:
-            lower_speed_after_rest = pass_speed(lower_line.s_limits(self.loaded_limits, loaded),
+            lower_speed_after_rest = pass_speed(lower_line.s_limits(loaded_limits, loaded),
                                                 lower_line.length)
             end = (lower_line, 0.0, lower_speed_after_rest)
         else:
             end = (q_place_above, 0.0)
         from_rest, _, rest_in = self._joint_segment("transfer", (q_above, 0.0), end,
-                                                    self.loaded_limits)
+                                                    loaded_limits)
         if rest_in:
             lower_speed_after_rest = 0.0
         # every timed part that does not depend on where the cup touches
@@ -347,7 +398,7 @@ class Arm:
                                       (guard, fast[1], fast[2]), v_from=guard if timed else v_in))
         lower = lower_from_rest = retreat = None
         if lower_line is not None:
-            lim = lower_line.s_limits(self.loaded_limits, loaded)
+            lim = lower_line.s_limits(loaded_limits, loaded)
             lower = LineSegment.plan("lower", lower_line, 0.0, lower_line.length, lim,
                                      v_from=lower_speed)
             lower_from_rest = LineSegment.plan("lower", lower_line, 0.0, lower_line.length, lim,
@@ -356,7 +407,8 @@ class Arm:
                                        lower_line.s_limits(self.limits, free))
         return PickPlan(p, a, place, q_start, to_above, entry_line, descent, d_pre, guard_s,
                         entry_speed, exit_speed, transfer, lower_line, lower_speed, entry, timed,
-                        lower, from_rest, lower_from_rest, retreat, 0.0)
+                        lower, from_rest, lower_from_rest, retreat, 0.0, loaded_limits,
+                        loaded_speed)
 
     def _joint_segment(self, name: str, start: tuple, end: tuple, limits: JointLimits
                        ) -> tuple[JointSegment, bool, bool]:
@@ -398,15 +450,15 @@ class Arm:
             return None, None, None
         try:
             up = Line(self.robot, q_stop, np.array([p[0], p[1], z_transfer]))
-            v_exit = pass_speed(up.s_limits(self.loaded_limits, loaded), up.length)
+            v_exit = pass_speed(up.s_limits(plan.loaded_limits, loaded), up.length)
             low = plan.lower_line
             end = (low, 0.0, plan.lower_speed) if low is not None else (plan.transfer.end, 0.0)
             transfer, stopped, stopped_in = self._joint_segment(
-                "transfer", (up, up.length, v_exit), end, self.loaded_limits)
+                "transfer", (up, up.length, v_exit), end, plan.loaded_limits)
             lower = None
             if low is not None:
                 lower = LineSegment.plan("lower", low, 0.0, low.length,
-                                         low.s_limits(self.loaded_limits, loaded),
+                                         low.s_limits(plan.loaded_limits, loaded),
                                          v_from=0.0 if stopped_in else plan.lower_speed)
         except PlanningError:
             return None, None, None
@@ -518,9 +570,10 @@ class Arm:
         stage, _ = self._run(seg)
         return MotionRecord(stage.duration_s, stage.tracking_max_mm, stage.held)
 
-    def pick(self, suction_point, place_position, approach=DOWN) -> PickRecord | None:
+    def pick(self, suction_point, place_position, approach=DOWN,
+             payload: Payload | None = None) -> PickRecord | None:
         """plan_pick then execute; None when the pick cannot be planned."""
-        plan = self.plan_pick(suction_point, place_position, approach)
+        plan = self.plan_pick(suction_point, place_position, approach, payload)
         return None if plan is None else self.execute(plan)
 
     def execute(self, plan: PickPlan) -> PickRecord:
@@ -580,7 +633,7 @@ class Arm:
         for seg_line, s_from, s_to, v_to in lift_segs:
             if abs(s_to - s_from) < 1e-6:
                 continue
-            lim = seg_line.s_limits(self.loaded_limits, loaded)
+            lim = seg_line.s_limits(plan.loaded_limits, loaded)
             try:
                 seg = LineSegment.plan("lift", seg_line, s_from, s_to, lim, v_to=v_to)
             except PlanningError:

@@ -458,3 +458,22 @@ class HoldSegment(Segment):
     def state(self, t: float):
         z = np.zeros_like(self.q)
         return self.q.copy(), z, z.copy()
+
+
+def peak_sideways_acceleration(robot: Robot, segment: Segment, dt: float = 0.01) -> float:
+    """The largest acceleration (m/s²) of the tool tip across the tool's axis along a timed
+    segment: what swings a body hanging from the cup. From second differences of the tip's
+    positions every `dt` seconds (the segment's own velocities at its ends included)."""
+    n = max(int(np.ceil(segment.duration / dt)), 2)
+    t = np.linspace(0.0, segment.duration, n + 1)
+    h = t[1] - t[0]
+    # one step beyond each end, continued at the end's velocity: a segment entered or left at
+    # speed accelerates from (or to) that speed, not from rest
+    q0, v0, _ = segment.state(0.0)
+    q1, v1, _ = segment.state(segment.duration)
+    qs = np.array([q0 - h * v0, *(segment.state(ti)[0] for ti in t), q1 + h * v1])
+    p, R = robot.fk_many(qs)
+    acc = (p[2:] - 2.0 * p[1:-1] + p[:-2]) / (h * h)
+    axis = R[1:-1, :, 2]
+    sideways = acc - np.sum(acc * axis, axis=1, keepdims=True) * axis
+    return float(np.linalg.norm(sideways, axis=1).max())

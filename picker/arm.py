@@ -12,10 +12,11 @@ import numpy as np
 from ruckig import RuckigError
 
 from motion import Arm as PandaArm
-from motion import ArmSettings, PickPlan, PlanningError, SuctionSettings
+from motion import ArmSettings, Payload, PickPlan, PlanningError, SuctionSettings
 from picker.episode import PickResult, PushResult
 from picker.push import Push, PushParams
-from picker.suction_point import STEEP_MAX_TILT_DEG, SuctionParams
+from picker.suction_point import STEEP_MAX_TILT_DEG, SuctionParams, SuctionPoint
+from scenes.catalog import ObjectSpec, by_id
 
 
 def suction_params(settings: SuctionSettings | None = None,
@@ -33,6 +34,24 @@ def suction_params(settings: SuctionSettings | None = None,
 def push_params(settings: SuctionSettings | None = None) -> PushParams:
     """Pushes sized for the arm's cup."""
     return PushParams(cup_radius_m=(settings or SuctionSettings()).cup_radius_m)
+
+
+def reach_m(spec: ObjectSpec) -> float:
+    """How far a catalog object's parts reach from its origin, its middle (m), along their
+    longest sides: as far as its centre of mass can hang below the cup."""
+    def reach(part) -> float:
+        size = part.size if part.kind == "box" else (2 * part.size[0], part.size[1])
+        return float(np.linalg.norm(part.offset)) + max(size) / 2
+    return max(reach(p) for p in spec.parts)
+
+
+def expected_payload(label: int, suction: SuctionPoint, floor_z: float) -> Payload:
+    """What the cup will carry from this suction point: the catalog's mass of the detected
+    object, its centre of mass half its seen height above the bin's floor below the cup (as for
+    an object resting on the floor), and no deeper than the object reaches."""
+    spec = by_id(label)
+    depth = min(max(float(suction.position[2]) - floor_z, 0.0) / 2, reach_m(spec))
+    return Payload(mass_kg=spec.mass_kg, com_depth_m=depth)
 
 
 class MotionArm:
@@ -62,10 +81,15 @@ class MotionArm:
         box = next(b for b in self.world.layout.containers if b.name == destination)
         return np.array([box.center_xy[0], box.center_xy[1], self.place_z])
 
-    def plan(self, suction, destination: str) -> tuple[PickPlan, str] | None:
+    def plan(self, suction, destination: str, label: int | None = None
+             ) -> tuple[PickPlan, str] | None:
+        """The pick at `suction` into `destination`; with the detected object's `label`, its
+        transfer slowed as far as the object's mass and height would peel the cup."""
+        payload = (None if label is None else
+                   expected_payload(label, suction, self.world.layout.source_bin.floor_z))
         try:
             plan = self.arm.plan_pick(suction.position, self.place_position(destination),
-                                      suction.approach)
+                                      suction.approach, payload)
         except (PlanningError, RuckigError) as err:
             # The planner is meant to answer None, not raise: count it, and treat the candidate
             # as unplannable so that the loop tries the next one.

@@ -72,9 +72,11 @@ class PickResult:
 
 class Arm(Protocol):
     """What the loop needs of the arm: a plan (IK and trajectories, no simulation) for a suction
-    point and a destination, None when there is none; and its execution in the world."""
+    point and a destination, None when there is none; and its execution in the world. The plan
+    is told the detected object's label, so that it can carry a heavy object gently."""
 
-    def plan(self, suction: SuctionPoint, destination: str) -> Any | None:
+    def plan(self, suction: SuctionPoint, destination: str, label: int | None = None
+             ) -> Any | None:
         ...
 
     def execute(self, plan: Any) -> PickResult:
@@ -117,8 +119,8 @@ class _Choice:
 def choose(decision: Decision, suction_of: Callable[[int], SuctionPoint | None], arm: Arm,
            max_plans: int = MAX_PLANS,
            variants: Callable[[SuctionPoint], list[np.ndarray]] = lambda sp: [sp.approach],
-           elsewhere: Callable[[int, SuctionPoint], SuctionPoint | None] | None = None
-           ) -> _Choice:
+           elsewhere: Callable[[int, SuctionPoint], SuctionPoint | None] | None = None,
+           label_of: Callable[[int], int | None] = lambda i: None) -> _Choice:
     """The first candidate, in the decision's order, whose suction point can seal and that the
     arm can plan along one of its `variants` of approach (at most `max_plans` plans). A candidate
     whose suction point the planner expects not to seal (quality 0: too oblique, something in
@@ -128,7 +130,8 @@ def choose(decision: Decision, suction_of: Callable[[int], SuctionPoint | None],
     point is unlikely to seal (quality below LOW_SEAL_QUALITY) waits until the decision's other
     candidates have been tried. `considered` of the result is 0 when no candidate was worth a
     plan: the loop then gives up rather than make an attempt it expects to fail. When nothing
-    here can be planned, the decision's fallback is tried."""
+    here can be planned, the decision's fallback is tried. `label_of(i)` is told the arm with
+    each plan."""
     choice = _Choice()
 
     def plan_at(i: int, sp: SuctionPoint) -> bool:
@@ -138,7 +141,7 @@ def choose(decision: Decision, suction_of: Callable[[int], SuctionPoint | None],
             option = sp if approach is sp.approach else replace(sp, approach=approach)
             choice.tried += 1
             t0 = time.perf_counter()
-            plan = arm.plan(option, decision.destination)
+            plan = arm.plan(option, decision.destination, label=label_of(i))
             choice.motion_plan_s += time.perf_counter() - t0
             if plan is not None:
                 choice.index, choice.suction, choice.plan = i, option, plan
@@ -173,7 +176,7 @@ def choose(decision: Decision, suction_of: Callable[[int], SuctionPoint | None],
             return choice
     fallback = decision.next()
     if fallback is not None:
-        other = choose(fallback, suction_of, arm, max_plans, variants, elsewhere)
+        other = choose(fallback, suction_of, arm, max_plans, variants, elsewhere, label_of)
         other.tried += choice.tried
         other.considered += choice.considered
         other.motion_plan_s += choice.motion_plan_s
@@ -296,9 +299,12 @@ def run_task(world, segmenter: Segmenter, arm: Arm, spec: TaskSpec,
         def elsewhere(i: int, sp: SuctionPoint) -> SuctionPoint | None:
             return point_away(i, sp.pixel, float(obs.depth[sp.pixel]))
 
+        def label_of(i: int) -> int:
+            return instances[i].label
+
         choice = choose(decision, suction_of, arm,
                         variants=lambda sp: approach_variants(sp, spec.suction.seal_max_tilt_deg),
-                        elsewhere=elsewhere)
+                        elsewhere=elsewhere, label_of=label_of)
         steep_cone = False
         if choice.considered == 0 and spec.steep_suction is not None:
             # Nothing can be sealed on within the usual cone of approaches: the objects left lean
@@ -308,7 +314,8 @@ def run_task(world, segmenter: Segmenter, arm: Arm, spec: TaskSpec,
             tilted = choose(decision, suction_points(steep), arm,
                             variants=lambda sp: approach_variants(sp, steep.seal_max_tilt_deg),
                             elsewhere=lambda i, sp: point_away(
-                                i, sp.pixel, float(obs.depth[sp.pixel]), steep))
+                                i, sp.pixel, float(obs.depth[sp.pixel]), steep),
+                            label_of=label_of)
             if tilted.plan is not None:
                 choice, steep_cone = tilted, True
         decision = choice.decision or decision

@@ -1,14 +1,16 @@
 """The arm and its suction cup in pybullet: picks and places, seals only where a cup can, drops what
 it cannot hold, lets go on release, drags along what rests on the held object, stays out of the
 camera's view at home."""
+import itertools
 import math
 
 import numpy as np
 import pybullet as pb
 import pytest
 
-from motion.executor import Arm
+from motion.executor import Arm, ArmSettings, Payload
 from motion.suction import SuctionSettings
+from motion.trajectory import peak_sideways_acceleration
 from scenes.camera import Camera
 from scenes.cell import Cell, CellLayout
 
@@ -304,3 +306,67 @@ def test_the_descent_stops_when_the_arm_strikes_something(scene):
     assert rec is not None, arm.last_plan_error
     assert rec.stopped_by == "arm" and rec.struck_body == post
     assert not rec.sealed and rec.stop_offset_m < -0.02  # stopped well before the target
+
+
+@pytest.mark.parametrize("told", [False, True])
+def test_a_heavy_box_standing_on_end_is_carried_gently_enough_not_to_peel(scene, told):
+    # 18 x 12 x 6 cm and 0.9 kg standing on end, like the epsom salts box: its centre of mass
+    # hangs 9 cm below the cup, so the transfer's sideways acceleration a makes a moment
+    # m·a·h about the grasp. Told its payload, the arm slows the transfer until that moment is
+    # within its share of the cup's peel moment; not told, the box peels off on the way.
+    client, arm, box, settle = scene
+    mass, half = 0.9, [0.06, 0.03, 0.09]
+    xy = (0.55, -0.05)
+    b = box(half, [*xy, LAYOUT.source_bin.floor_z + half[2] + 0.002], mass=mass)
+    settle()
+    point = [*xy, top(client, b)]
+    share = arm.settings.inertial_moment_share * arm.gripper.settings.max_moment_nm
+    brisk = arm.plan_pick(point, PLACE)
+    gentle = arm.plan_pick(point, PLACE, payload=Payload(mass_kg=mass, com_depth_m=half[2]))
+    assert brisk is not None and gentle is not None
+    assert brisk.loaded_speed == pytest.approx(arm.settings.loaded_speed)
+    assert mass * peak_sideways_acceleration(arm.robot, brisk.transfer) * half[2] > 1.3 * share
+    assert mass * peak_sideways_acceleration(arm.robot, gentle.transfer) * half[2] <= 1.02 * share
+    assert gentle.loaded_speed < brisk.loaded_speed
+    assert gentle.transfer.duration > brisk.transfer.duration
+    # the way to the box is that of the plan without the payload
+    assert gentle.to_above_pick.duration == pytest.approx(brisk.to_above_pick.duration)
+    rec = arm.execute(gentle if told else brisk)
+    assert rec.sealed_body == b and rec.held_after_lift == b
+    peeled = ("transfer", "peeled") in [(stage, e.kind) for stage, e in rec.events]
+    assert peeled is not told
+    if told:
+        assert rec.released == b
+        settle(0.5)
+        assert DEST.contains_xy(position(client, b)[:2])
+
+
+def test_a_light_payload_leaves_the_transfer_as_it_is(scene):
+    client, arm, box, settle = scene
+    b = box([0.05, 0.04, 0.03], [0.5, 0.0, LAYOUT.source_bin.floor_z + 0.032], mass=0.2)
+    settle()
+    point = [0.5, 0.0, top(client, b)]
+    plain = arm.plan_pick(point, PLACE)
+    told = arm.plan_pick(point, PLACE, payload=Payload(mass_kg=0.2, com_depth_m=0.03))
+    assert told.loaded_speed == plain.loaded_speed
+    assert told.transfer.duration == pytest.approx(plain.transfer.duration)
+
+
+def test_no_transfer_at_full_speed_swings_the_cup_harder_than_the_assumed_bound():
+    # the bound lets light payloads skip the check: it must hold for transfers from anywhere in
+    # the source bin, top-down or tilted, at the Panda's full limits
+    from scenes.world import World
+    settings = ArmSettings(loaded_speed=1.0)
+    with World() as w:
+        arm = Arm(w.client, w.layout, settings=settings, static_ids=w.cell.static_ids)
+        place = (*w.layout.destination_bin.center_xy, w.layout.destination_bin.rim_z + 0.22)
+        peaks = []
+        for x, y, z in itertools.product([0.4, 0.5, 0.6], [-0.1, 0.1], [0.05, 0.15]):
+            for approach in ([0.0, 0.0, -1.0], [0.3, 0.0, -0.95], [-0.3, -0.3, -0.9]):
+                plan = arm.plan_pick([x, y, z], place, approach)
+                if plan is not None:
+                    peaks += [peak_sideways_acceleration(arm.robot, seg)
+                              for seg in (plan.transfer, plan.transfer_from_rest)]
+    assert len(peaks) >= 20
+    assert max(peaks) <= settings.full_speed_sideways_bound
+    assert max(peaks) > 0.5 * settings.full_speed_sideways_bound  # not a loose bound

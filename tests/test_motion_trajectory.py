@@ -7,7 +7,7 @@ import pytest
 from motion.collision import obstacles_from_pybullet
 from motion.robot import Robot
 from motion.trajectory import (CartesianLimits, JointLimits, JointSegment, Line, LineSegment,
-                               PlanningError, smootherstep)
+                               PlanningError, peak_sideways_acceleration, smootherstep)
 from scenes.cell import Cell, CellLayout
 
 DT = 1e-3  # s, sampling step of the checks
@@ -216,3 +216,37 @@ def test_a_line_near_a_singularity_is_fitted_in_blended_pieces_with_smooth_deriv
     seg = LineSegment.plan("down", line, 0.0, line.length,
                            line.s_limits(limits, CartesianLimits()))
     assert_within(seg, limits)
+
+
+def test_the_sideways_acceleration_of_a_horizontal_line_is_its_acceleration_along_it(robot):
+    # the cup points down and the tip runs along a straight horizontal line, so all of the tip's
+    # acceleration lies across the tool's axis: its largest value is the profile's largest s̈
+    q0 = robot.ik(top_down(0.40, -0.15, 0.35))
+    line = Line(robot, q0, np.array([0.60, 0.15, 0.35]))
+    seg = LineSegment.plan("across", line, 0.0, line.length,
+                           line.s_limits(JointLimits.of(robot), CartesianLimits(0.4, 3.0, 40.0)))
+    s_ddot = max(abs(seg.s_state(t)[2]) for t in np.linspace(0.0, seg.duration, 2001))
+    assert s_ddot > 1.0  # a brisk profile (its limit here comes from the joints' limits)
+    assert peak_sideways_acceleration(robot, seg) == pytest.approx(s_ddot, rel=0.03)
+    assert peak_sideways_acceleration(robot, seg, dt=0.002) == pytest.approx(s_ddot, rel=0.01)
+
+
+def test_a_vertical_line_has_no_sideways_acceleration(robot):
+    # along the cup's own axis: however hard it accelerates, nothing swings
+    q0 = robot.ik(top_down(0.5, 0.0, 0.40))
+    line = Line(robot, q0, np.array([0.5, 0.0, 0.10]))
+    seg = LineSegment.plan("down", line, 0.0, line.length,
+                           line.s_limits(JointLimits.of(robot), CartesianLimits(0.4, 3.0, 40.0)))
+    assert peak_sideways_acceleration(robot, seg) < 0.03
+
+
+def test_the_sideways_acceleration_counts_a_start_at_speed(robot):
+    # a segment entered at speed and brought to rest: its first step is already braking, and the
+    # one step before it continues the entry velocity, not rest
+    q0 = robot.ik(top_down(0.40, -0.15, 0.35))
+    line = Line(robot, q0, np.array([0.60, 0.15, 0.35]))
+    lim = line.s_limits(JointLimits.of(robot), CartesianLimits(0.4, 3.0, 40.0))
+    seg = LineSegment.plan("brake", line, 0.0, line.length, lim, v_from=0.3)
+    s_ddot = max(abs(seg.s_state(t)[2]) for t in np.linspace(0.0, seg.duration, 2001))
+    # started from rest instead, the first difference alone would read 0.3 m/s / 10 ms = 30 m/s²
+    assert peak_sideways_acceleration(robot, seg) == pytest.approx(s_ddot, rel=0.03)

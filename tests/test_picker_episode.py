@@ -21,7 +21,7 @@ class TeleportArm:
     def __init__(self, world, reachable=True, place_z=0.06):
         self.world, self.reachable, self.picked, self.place_z = world, reachable, [], place_z
 
-    def plan(self, suction, destination):
+    def plan(self, suction, destination, label=None):
         return (suction, destination) if self.reachable else None
 
     def execute(self, plan):
@@ -165,7 +165,7 @@ class ScriptedArm:
     def __init__(self, accept):
         self.accept, self.asked = accept, []
 
-    def plan(self, suction, destination):
+    def plan(self, suction, destination, label=None):
         self.asked.append((suction, destination))
         return "plan" if self.accept(suction, destination) else None
 

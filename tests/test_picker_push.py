@@ -96,7 +96,7 @@ class FlatteningArm:
         if not can_push:
             self.push = None
 
-    def plan(self, suction, destination):
+    def plan(self, suction, destination, label=None):
         return suction, destination
 
     def execute(self, plan):

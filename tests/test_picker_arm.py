@@ -1,0 +1,51 @@
+"""The picker's side of the arm: what it tells the arm of the object it is about to carry."""
+import numpy as np
+import pytest
+
+from picker.arm import MotionArm, expected_payload, reach_m, suction_params
+from picker.suction_point import BinGeometry, SuctionPoint, find_suction_point
+from scenes.catalog import resolve
+from scenes.world import World
+
+EPSOM = resolve("epsom_salts")  # one box, 18 x 12 x 6 cm, 0.9 kg
+ON_END = (0.0, np.sin(np.pi / 4), 0.0, np.cos(np.pi / 4))  # a quarter turn about y: 18 cm up
+
+
+def point_at(z: float) -> SuctionPoint:
+    up = np.array([0.0, 0.0, 1.0])
+    return SuctionPoint(np.array([0.5, 0.0, z]), up, -up, (0, 0), 1.0, 0.0, 1.0, 100)
+
+
+def test_an_object_reaches_as_far_as_its_longest_part():
+    assert reach_m(EPSOM) == pytest.approx(0.09)
+    assert reach_m(resolve("poland_spring_water")) == pytest.approx(0.21 / 2)  # a cylinder
+    # the spray bottle: a 20 cm body and a 6 cm nozzle whose middle is 12 cm from the body's
+    assert reach_m(resolve("windex")) == pytest.approx(0.12 + 0.03)
+
+
+@pytest.mark.parametrize("height, depth", [(0.06, 0.03),  # lying flat: half its 6 cm
+                                           (0.18, 0.09),  # on end: half its 18 cm
+                                           (0.30, 0.09),  # on a heap: no deeper than it reaches
+                                           (-0.01, 0.0)])  # a point below the floor (noise)
+def test_the_payload_hangs_half_the_seen_height_below_the_cup(height, depth):
+    floor = 0.01
+    payload = expected_payload(EPSOM.id, point_at(floor + height), floor)
+    assert payload.mass_kg == EPSOM.mass_kg
+    assert payload.com_depth_m == pytest.approx(depth)
+
+
+def test_the_arm_is_told_the_payload_of_the_detected_object():
+    with World() as w:
+        box = w.layout.source_bin
+        w.add_object(EPSOM, (0.55, -0.05, box.floor_z + 0.09), ON_END)
+        w.settle()
+        obs = w.observe()
+        sp = find_suction_point(obs.depth, obs.K, obs.cam_pose, obs.truth[0].visible,
+                                BinGeometry.from_container(box), suction_params())
+        arm = MotionArm(w)
+        plain, _ = arm.plan(sp, "destination_bin")
+        told, _ = arm.plan(sp, "destination_bin", label=EPSOM.id)
+        light, _ = arm.plan(sp, "destination_bin", label=resolve("expo_eraser").id)
+    assert plain.loaded_speed == arm.arm.settings.loaded_speed
+    assert told.loaded_speed < 0.8 * plain.loaded_speed
+    assert light.loaded_speed == plain.loaded_speed  # 50 g: nothing to slow down for
