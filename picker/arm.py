@@ -118,6 +118,9 @@ class MotionArm:
         events = ", ".join(f"{e.kind}@{stage}" for stage, e in rec.events)
         detail = (f"contact {'yes' if rec.contact else 'no'} ({rec.stopped_by}, "
                   f"{1e3 * rec.stop_offset_m:+.0f} mm), lifted {len(rec.lifted)}; {events}")
+        usual = self.arm.settings.speed * self.arm.settings.loaded_speed
+        if plan.loaded_speed < usual - 1e-9:  # slowed for a heavy payload
+            detail += f"; carried at {plan.loaded_speed / usual:.2f} of the usual speed"
         return PickResult(sealed=inst(rec.sealed_body) if rec.sealed_body is not None else None,
                           held_after_lift=held is not None and held == rec.sealed_body,
                           motion_s=motion_s, detail=detail, arm_struck=rec.stopped_by == "arm")

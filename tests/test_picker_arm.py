@@ -49,3 +49,20 @@ def test_the_arm_is_told_the_payload_of_the_detected_object():
     assert plain.loaded_speed == arm.arm.settings.loaded_speed
     assert told.loaded_speed < 0.8 * plain.loaded_speed
     assert light.loaded_speed == plain.loaded_speed  # 50 g: nothing to slow down for
+
+
+def test_the_record_says_when_the_transfer_was_slowed():
+    with World() as w:
+        box = w.layout.source_bin
+        w.add_object(EPSOM, (0.55, -0.05, box.floor_z + 0.09), ON_END)
+        w.settle()
+        obs = w.observe()
+        sp = find_suction_point(obs.depth, obs.K, obs.cam_pose, obs.truth[0].visible,
+                                BinGeometry.from_container(box), suction_params())
+        arm = MotionArm(w)
+        planned = arm.plan(sp, "destination_bin", label=EPSOM.id)
+        result = arm.execute(planned)
+        share = planned[0].loaded_speed / arm.arm.settings.loaded_speed
+    assert result.sealed == 0 and result.held_after_lift
+    assert "peeled" not in result.detail
+    assert result.detail.endswith(f"; carried at {share:.2f} of the usual speed")
