@@ -72,7 +72,7 @@ class ArmSettings:
     inertial_moment_share: float = 0.5
     min_loaded_speed: float = 0.25  # the slowest a payload makes the transfer, relative to `speed`
     # m/s², a bound of the tool's sideways acceleration in a transfer at the Panda's full limits
-    # (60 transfers from across the bin peaked at 8 to 21); it scales with the square of the
+    # (120 transfers from across the bin peaked at 11 to 21); it scales with the square of the
     # speed. A payload it could not peel is not checked.
     full_speed_sideways_bound: float = 25.0
     seal_time: float = 0.10  # s of dwell after contact
@@ -171,6 +171,23 @@ class PushPlan:
     down: LineSegment
     stroke: LineSegment
     planning_time_s: float
+
+
+@dataclass(frozen=True)
+class _PickWay:
+    """What a pick's timing is laid along: its IK solutions and its straight lines."""
+
+    p: np.ndarray  # the suction point
+    a: np.ndarray  # the approach axis
+    place: np.ndarray
+    q_start: np.ndarray
+    d_pre: float  # from the pre-pick point to the suction point
+    descent: Line
+    guard_s: float
+    entry_line: Line | None
+    q_above: np.ndarray  # above the pick at the transfer height (the pre-pick, when vertical)
+    q_place_above: np.ndarray
+    lower_line: Line | None
 
 
 @dataclass
@@ -282,9 +299,10 @@ class Arm:
         a = a / norm
         start = time.perf_counter()
         try:
-            plan = self._plan_pick(p, place, a, self.settings.speed * self.settings.loaded_speed)
+            way = self._pick_way(p, place, a)
+            plan = self._timed_pick(way, self.settings.speed * self.settings.loaded_speed)
             if payload is not None:
-                plan = self._slowed_for(payload, plan)
+                plan = self._slowed_for(payload, plan, lambda speed: self._timed_pick(way, speed))
         except PlanningError as err:
             self.last_plan_error = str(err)
             return None
@@ -292,8 +310,9 @@ class Arm:
         self.last_plan_error = ""
         return plan
 
-    def _slowed_for(self, payload: Payload, plan: PickPlan) -> PickPlan:
-        """The plan again at a lower loaded speed while the transfer's peak sideways
+    def _slowed_for(self, payload: Payload, plan: PickPlan,
+                    at: Callable[[float], PickPlan]) -> PickPlan:
+        """The plan again, `at` a lower loaded speed, while the transfer's peak sideways
         acceleration would give the payload more than its share of the cup's peel moment.
         Accelerations scale with the square of a uniform slow-down, so each step slows by the
         square root of the excess; ruckig's profile changes a little with its limits, hence the
@@ -312,18 +331,13 @@ class Arm:
             if peak <= allowed * 1.02 or plan.loaded_speed <= slowest + 1e-9:
                 break
             speed = max(slowest, plan.loaded_speed * math.sqrt(allowed / peak))
-            plan = self._plan_pick(plan.suction_point, plan.place_position, plan.approach, speed)
+            plan = at(speed)
         return plan
 
-    def _plan_pick(self, p: np.ndarray, place: np.ndarray, a: np.ndarray,
-                   loaded_speed: float) -> PickPlan:
-        """The pick, with the joint limits of everything run while holding at `loaded_speed`
-        of the Panda's."""
+    def _pick_way(self, p: np.ndarray, place: np.ndarray, a: np.ndarray) -> _PickWay:
+        """The untimed part of a pick: its IK and its straight lines."""
         s, robot = self.settings, self.robot
-        loaded_limits = JointLimits.of(robot, loaded_speed)
         q_start = self.q
-        free = s.free_line.scaled(s.speed)
-        loaded = s.loaded_line.scaled(s.speed)
         z_transfer = max(box.rim_z for box in self.layout.containers) + s.carry_clearance
         # pre-pick: back along the approach axis until above the rim (at least min_pre_distance)
         d_pre = s.min_pre_distance
@@ -343,6 +357,28 @@ class Arm:
         if not vertical and z_transfer > p_pre[2] + 1e-3:
             entry_line = Line(robot, q_pre, np.array([p_pre[0], p_pre[1], z_transfer]))
             q_above = entry_line.q(entry_line.length)
+        # above the place, top-down, and the lower line
+        p_place_above = np.array([place[0], place[1], max(z_transfer, place[2])])
+        q_place_above = robot.ik(_pose(p_place_above, DOWN), q_above, free_yaw=True)
+        if q_place_above is None:
+            raise PlanningError(f"above the place position {np.round(p_place_above, 3)} is "
+                                "unreachable")
+        lower_line = None
+        if p_place_above[2] - place[2] > 1e-3:
+            lower_line = Line(robot, q_place_above, place)
+        return _PickWay(p, a, place, q_start, d_pre, descent, guard_s, entry_line, q_above,
+                        q_place_above, lower_line)
+
+    def _timed_pick(self, way: _PickWay, loaded_speed: float) -> PickPlan:
+        """The pick along `way`, with the joint limits of everything run while holding at
+        `loaded_speed` of the Panda's."""
+        s, robot = self.settings, self.robot
+        loaded_limits = JointLimits.of(robot, loaded_speed)
+        free = s.free_line.scaled(s.speed)
+        loaded = s.loaded_line.scaled(s.speed)
+        p, a, place, q_start, d_pre = way.p, way.a, way.place, way.q_start, way.d_pre
+        descent, guard_s, entry_line = way.descent, way.guard_s, way.entry_line
+        q_above, q_place_above, lower_line = way.q_above, way.q_place_above, way.lower_line
         first = entry_line or descent  # the line the approach runs into, and the lift leaves by
         s_above = first.length if entry_line is not None else 0.0
         heading = 1.0 if entry_line is not None else -1.0  # ṡ's sign when leaving upwards
@@ -350,15 +386,8 @@ class Arm:
         entry_speed = pass_speed(first.s_limits(self.limits, free), run_in)
         run_out = max(guard_s - s.guard_distance, 0.0) if entry_line is None else first.length
         exit_speed = pass_speed(first.s_limits(loaded_limits, loaded), run_out)
-        # above the place, top-down, and the lower line
-        p_place_above = np.array([place[0], place[1], max(z_transfer, place[2])])
-        q_place_above = robot.ik(_pose(p_place_above, DOWN), q_above, free_yaw=True)
-        if q_place_above is None:
-            raise PlanningError(f"above the place position {np.round(p_place_above, 3)} is "
-                                "unreachable")
-        lower_line, lower_speed = None, 0.0
-        if p_place_above[2] - place[2] > 1e-3:
-            lower_line = Line(robot, q_place_above, place)
+        lower_speed = 0.0
+        if lower_line is not None:
             lower_speed = pass_speed(lower_line.s_limits(loaded_limits, loaded),
                                      lower_line.length)
         to_above, _, stopped = self._joint_segment(

@@ -20,8 +20,10 @@ class TeleportArm:
 
     def __init__(self, world, reachable=True, place_z=0.06):
         self.world, self.reachable, self.picked, self.place_z = world, reachable, [], place_z
+        self.told: list[int | None] = []  # the label each plan was told
 
     def plan(self, suction, destination, label=None):
+        self.told.append(label)
         return (suction, destination) if self.reachable else None
 
     def execute(self, plan):
@@ -77,6 +79,7 @@ def test_target_picking_removes_the_obstacle_then_boxes_the_target(world):
                   records.append)
     assert arm.picked == ["crayons", "composition_book"]
     assert [r["destination"] for r in records] == ["destination_bin", "cardboard_box"]
+    assert arm.told == [r["label"] for r in records]  # the detected object's, for its payload
     assert ep["status"] == "completed" and ep["target_boxed"]
     assert ep["picks_to_target"] == 2 and ep["min_obstacles"] == 1
     assert records[1]["is_target"] and not records[0]["is_target"]
@@ -163,10 +166,11 @@ class ScriptedArm:
     """Plans only what `accept(suction, destination)` allows; records what it was asked."""
 
     def __init__(self, accept):
-        self.accept, self.asked = accept, []
+        self.accept, self.asked, self.labels = accept, [], []
 
     def plan(self, suction, destination, label=None):
         self.asked.append((suction, destination))
+        self.labels.append(label)
         return "plan" if self.accept(suction, destination) else None
 
 
@@ -187,6 +191,19 @@ def test_choose_skips_what_cannot_seal_tries_less_tilted_approaches_then_the_fal
     # Nothing worth a plan anywhere: considered stays 0, the loop gives up.
     c = choose(Decision((0,), "destination_bin", "x"), points.get, arm)
     assert c.considered == 0 and c.plan is None
+
+
+def test_each_plan_is_told_the_label_of_its_candidate_fallbacks_included():
+    points = {0: _sp(0.0), 1: _sp(0.0), 2: _sp(0.0)}
+    labels = {0: 11, 1: 40, 2: 8}  # the epsom salts, the spray bottle, the book
+    fallback = Decision((2,), "cardboard_box", "target", 2)
+    d = Decision((0, 1), "destination_bin", "clear_target", 2, fallback=fallback)
+    arm = ScriptedArm(lambda sp, dest: dest == "cardboard_box")
+    c = choose(d, points.get, arm, label_of=labels.get)
+    assert c.index == 2 and arm.labels == [11, 40, 8]
+    arm = ScriptedArm(lambda sp, dest: True)
+    choose(d, points.get, arm)
+    assert arm.labels == [None]  # not told: the arm plans without a payload
 
 
 def test_a_point_unlikely_to_seal_waits_for_the_other_candidates_then_gets_its_turn():
