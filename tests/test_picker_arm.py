@@ -34,7 +34,10 @@ def test_the_payload_hangs_half_the_seen_height_below_the_cup(height, depth):
     assert payload.com_depth_m == pytest.approx(depth)
 
 
-def test_the_arm_is_told_the_payload_of_the_detected_object():
+@pytest.fixture()
+def box_on_end():
+    """The epsom salts box alone in the source bin, standing on end; the arm at home, and the
+    suction point on its top."""
     with World() as w:
         box = w.layout.source_bin
         w.add_object(EPSOM, (0.55, -0.05, box.floor_z + 0.09), ON_END)
@@ -42,27 +45,24 @@ def test_the_arm_is_told_the_payload_of_the_detected_object():
         obs = w.observe()
         sp = find_suction_point(obs.depth, obs.K, obs.cam_pose, obs.truth[0].visible,
                                 BinGeometry.from_container(box), suction_params())
-        arm = MotionArm(w)
-        plain, _ = arm.plan(sp, "destination_bin")
-        told, _ = arm.plan(sp, "destination_bin", label=EPSOM.id)
-        light, _ = arm.plan(sp, "destination_bin", label=resolve("expo_eraser").id)
+        yield MotionArm(w), sp
+
+
+def test_the_arm_is_told_the_payload_of_the_detected_object(box_on_end):
+    arm, sp = box_on_end
+    plain, _ = arm.plan(sp, "destination_bin")
+    told, _ = arm.plan(sp, "destination_bin", label=EPSOM.id)
+    light, _ = arm.plan(sp, "destination_bin", label=resolve("expo_eraser").id)
     assert plain.loaded_speed == arm.arm.settings.loaded_speed
     assert told.loaded_speed < 0.8 * plain.loaded_speed
     assert light.loaded_speed == plain.loaded_speed  # 50 g: nothing to slow down for
 
 
-def test_the_record_says_when_the_transfer_was_slowed():
-    with World() as w:
-        box = w.layout.source_bin
-        w.add_object(EPSOM, (0.55, -0.05, box.floor_z + 0.09), ON_END)
-        w.settle()
-        obs = w.observe()
-        sp = find_suction_point(obs.depth, obs.K, obs.cam_pose, obs.truth[0].visible,
-                                BinGeometry.from_container(box), suction_params())
-        arm = MotionArm(w)
-        planned = arm.plan(sp, "destination_bin", label=EPSOM.id)
-        result = arm.execute(planned)
-        share = planned[0].loaded_speed / arm.arm.settings.loaded_speed
+def test_the_record_says_when_the_transfer_was_slowed(box_on_end):
+    arm, sp = box_on_end
+    planned = arm.plan(sp, "destination_bin", label=EPSOM.id)
+    result = arm.execute(planned)
+    share = planned[0].loaded_speed / arm.arm.settings.loaded_speed
     assert result.sealed == 0 and result.held_after_lift
     assert "peeled" not in result.detail
     assert result.detail.endswith(f"; carried at {share:.2f} of the usual speed")
