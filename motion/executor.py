@@ -10,7 +10,8 @@ and a place position:
                contact (pybullet contact points), or at the end of its travel
     seal       holds still for `seal_time` while the vacuum builds
     lift       back along the descent line, then straight up to the transfer height
-    transfer   joint segment to above the place position
+    transfer   joint segment to above the place position (with everything else run while
+               holding, slowed for a heavy payload the plan was told of: `Payload`)
     lower      straight down to the place position
     release    vacuum off, holds still for `release_time`
     retreat    straight back up to the transfer height
