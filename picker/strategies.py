@@ -67,19 +67,43 @@ def _not_raised(_: int) -> bool:
 
 
 def _ranked(indices: Sequence[int], instances: Sequence[Instance],
-                           quality: Quality, raised: Raised = _not_raised) -> list[int]:
+            quality: Quality, raised: Raised = _not_raised) -> list[int]:
     """Those no neighbour rises above first; then highest score first; equal scores by suction
     quality, then by index. Quality is asked only of candidates that share their score with
     another (it costs a suction point); `raised` only when there is more than one candidate."""
+    first, rest = _ranked_lazily(indices, instances, quality, raised)
+    return [*first, *rest()]
+
+
+def _ranked_lazily(indices: Sequence[int], instances: Sequence[Instance], quality: Quality,
+                   raised: Raised = _not_raised
+                   ) -> tuple[tuple[int, ...], Callable[[], tuple[int, ...]]]:
+    """`_ranked`'s order as its first candidate and a callable for the others. `raised` (a
+    look at the depth image) is asked in score order only until a candidate no neighbour rises
+    above is found, which leads; the others are judged when the rest is asked for."""
     shared = Counter(instances[i].score for i in indices)
-    if len(indices) < 2:
-        raised = _not_raised
 
-    def key(i: int) -> tuple[bool, float, float, int]:
+    def by_score(i: int) -> tuple[float, float, int]:
         score = instances[i].score
-        return raised(i), -score, (-quality(i) if shared[score] > 1 else 0.0), i
+        return -score, (-quality(i) if shared[score] > 1 else 0.0), i
 
-    return sorted(indices, key=key)
+    order = sorted(indices, key=by_score)
+    if len(order) < 2:
+        return tuple(order), tuple
+    judged: dict[int, bool] = {}
+
+    def is_raised(i: int) -> bool:
+        if i not in judged:
+            judged[i] = raised(i)
+        return judged[i]
+
+    first = next((i for i in order if not is_raised(i)), order[0])
+
+    def rest() -> tuple[int, ...]:
+        # a stable sort: each group keeps the score order
+        return tuple(sorted((i for i in order if i != first), key=is_raised))
+
+    return (first,), rest
 
 
 def random_picking(instances: Sequence[Instance], graph: OcclusionGraph,
@@ -89,21 +113,24 @@ def random_picking(instances: Sequence[Instance], graph: OcclusionGraph,
     only when reached). Within each, objects no neighbour rises above go first, then by score,
     then suction quality. When no object is fully visible, all are candidates, the least
     occluded first. An object with something on it is never a fallback for a fully visible one
-    that cannot be picked: lifting it would drag the other along (a double pick)."""
+    that cannot be picked: lifting it would drag the other along (a double pick). Only the
+    first candidate is settled at once; the others, and what judging them costs, when they are
+    reached (`Decision.ranked`)."""
     quality = quality or _no_quality
     raised = raised or _not_raised
     free = graph.fully_visible()
     if free:
         clear = graph.clear()
         touched = [i for i in free if graph.occluders(i)]
+        first, others = _ranked_lazily(clear or touched, instances, quality, raised)
 
-        def touched_ones() -> tuple[int, ...]:
-            return tuple(_ranked(touched, instances, quality, raised))
+        def more() -> tuple[int, ...]:
+            if not clear:
+                return others()
+            return (*others(), *_ranked(touched, instances, quality, raised))
 
-        if not clear:
-            return Decision(touched_ones(), DESTINATION_BIN, "fully_visible")
-        return Decision(tuple(_ranked(clear, instances, quality, raised)),
-                        DESTINATION_BIN, "fully_visible", more=touched_ones if touched else None)
+        further = len(clear or touched) > 1 or (bool(clear) and bool(touched))
+        return Decision(first, DESTINATION_BIN, "fully_visible", more=more if further else None)
     ranked = sorted(range(len(instances)),
                     key=lambda i: (graph.occluded_ratio(i), -instances[i].score, i))
     return Decision(tuple(ranked), DESTINATION_BIN, "least_occluded")

@@ -1,12 +1,14 @@
 """The strategies as pure functions, on frames painted by hand (see test_picker_occlusion), and
 the target loop played out on them: pick, remove the object, repaint, decide again."""
+from collections import Counter
+
 import numpy as np
 import pytest
 
 from perception.types import Instance
 from picker.occlusion import OcclusionGraph
-from picker.strategies import (CARDBOARD_BOX, DESTINATION_BIN, decide, naive_picking,
-                               random_picking, target_picking)
+from picker.strategies import (CARDBOARD_BOX, DESTINATION_BIN, _ranked_lazily, decide,
+                               naive_picking, random_picking, target_picking)
 from test_picker_occlusion import paint
 
 
@@ -39,7 +41,7 @@ def test_fully_visible_objects_nothing_lies_on_come_first():
     q = {0: 0.9, 1: 0.5, 2: 0.3}
     asked = []
     d = random_picking(inst, g, lambda i: asked.append(i) or q[i])
-    assert d.candidates == (1, 2) and 0 not in asked  # A's rank is not needed yet
+    assert d.candidates == (1,) and 0 not in asked  # A's rank is not needed yet
     assert list(d.ranked()) == [1, 2, 0] and d.next() is None
 
 
@@ -47,10 +49,10 @@ def test_score_then_suction_quality_break_ties():
     inst = paint((10, 30), [(0, 0, 10, 8), (0, 10, 10, 18), (0, 20, 10, 28)])  # three apart
     g = OcclusionGraph(inst)
     q = {0: 0.2, 1: 0.9, 2: 0.5}
-    assert random_picking(inst, g, q.get).candidates == (1, 2, 0)
+    assert list(random_picking(inst, g, q.get).ranked()) == [1, 2, 0]
     scored = [Instance(i.label, i.name, s, i.bbox, i.visible, i.occluded)
               for i, s in zip(inst, (0.95, 0.6, 0.95))]
-    assert random_picking(scored, OcclusionGraph(scored), q.get).candidates == (2, 0, 1)
+    assert list(random_picking(scored, OcclusionGraph(scored), q.get).ranked()) == [2, 0, 1]
     asked = []
     random_picking(inst, g, lambda i: asked.append(i) or 0.0)
     assert sorted(asked) == [0, 1, 2]
@@ -61,7 +63,7 @@ def test_score_then_suction_quality_break_ties():
     apart = [Instance(i.label, i.name, s, i.bbox, i.visible, i.occluded)
              for i, s in zip(inst, (0.9, 0.8, 0.7))]
     asked.clear()
-    assert random_picking(apart, OcclusionGraph(apart), asked.append).candidates == (0, 1, 2)
+    assert list(random_picking(apart, OcclusionGraph(apart), asked.append).ranked()) == [0, 1, 2]
     assert asked == []
 
 
@@ -73,8 +75,15 @@ def test_objects_a_neighbour_rises_above_go_after_the_others():
     scored = [Instance(i.label, i.name, s, i.bbox, i.visible, i.occluded)
               for i, s in zip(inst, (0.9, 0.8, 0.7))]
     g = OcclusionGraph(scored)
-    assert random_picking(scored, g, raised=lambda i: i == 0).candidates == (1, 2, 0)
-    assert decide("occlusion", scored, g, raised=lambda i: i in (0, 1)).candidates == (2, 0, 1)
+    assert list(random_picking(scored, g, raised=lambda i: i == 0).ranked()) == [1, 2, 0]
+    d = decide("occlusion", scored, g, raised=lambda i: i in (0, 1))
+    assert list(d.ranked()) == [2, 0, 1]
+    # the depth image is looked at in score order only until the first candidate is settled,
+    # each candidate once, the others only when the rest is reached
+    asked = []
+    d = random_picking(scored, g, raised=lambda i: asked.append(i) or i == 0)
+    assert d.candidates == (1,) and asked == [0, 1]
+    assert list(d.ranked()) == [1, 2, 0] and asked == [0, 1, 2]
     # a single candidate is not asked about
     asked = []
     one = scored[:1]
@@ -230,3 +239,23 @@ def test_random_picking_never_falls_back_to_an_object_with_something_on_it():
     inst = paint((20, 20), BURIED)
     d = random_picking(inst, OcclusionGraph(inst))
     assert set(d.ranked()) == {3, 4} and d.next() is None
+
+
+def test_the_lazy_ranking_is_the_full_sort():
+    # against the one-line definition: raised ones last, then by score, equal scores by
+    # quality, then by index; random cases with ties in score and quality
+    rng = np.random.default_rng(0)
+    for _ in range(300):
+        n = int(rng.integers(1, 7))
+        scores = rng.choice([0.5, 0.7, 0.9], n)
+        quality = rng.choice([0.2, 0.6, 1.0], n)
+        raised = rng.random(n) < 0.4
+        inst = [Instance(1, "x", float(s), (0, 0, 1, 1), np.ones((1, 1), bool),
+                         np.zeros((1, 1), bool)) for s in scores]
+        indices = [int(i) for i in rng.permutation(n)]
+        shared = Counter(scores.tolist())
+        expected = sorted(indices, key=lambda i: (bool(raised[i]) if n > 1 else False, -scores[i],
+                                                  -quality[i] if shared[scores[i]] > 1 else 0.0,
+                                                  i))
+        first, rest = _ranked_lazily(indices, inst, lambda i: quality[i], lambda i: raised[i])
+        assert [*first, *rest()] == expected
