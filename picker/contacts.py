@@ -15,7 +15,7 @@ import cv2
 import numpy as np
 
 from picker.occlusion import Masked
-from picker.suction_point import _pixel_points
+from picker.suction_point import _median, _pixel_points
 
 INNER_BAND_PX = 2  # the object's own surface: its visible pixels this close to its border
 OUTER_BAND_PX = 3  # the neighbour's surface: its visible pixels this close outside the border
@@ -37,10 +37,7 @@ def _shrink(mask: np.ndarray, px: int) -> np.ndarray:
 def _median_height(band: np.ndarray, r0: int, c0: int, depth, K, cam_pose) -> float:
     """Median world z of the pixels of a band given in a window whose corner is (r0, c0)."""
     rows, cols = np.nonzero(band)
-    z = _pixel_points(depth, K, cam_pose, rows + r0, cols + c0)[:, 2]
-    k = z.size // 2
-    part = np.partition(z, k if z.size % 2 else [k - 1, k])  # the median by one partial sort
-    return float(part[k]) if z.size % 2 else float((part[k - 1] + part[k]) / 2.0)
+    return _median(_pixel_points(depth, K, cam_pose, rows + r0, cols + c0)[:, 2])
 
 
 def neighbour_rise(i: int, instances: Sequence[Masked], depth: np.ndarray, K: np.ndarray,
