@@ -501,7 +501,7 @@ class Arm:
 
     def _check_segment(self, seg: JointSegment) -> None:
         ts = [*np.arange(0.0, seg.duration, self.settings.collision_check_dt), seg.duration]
-        hit = self.robot.first_collision(np.array([seg.state(t)[0] for t in ts]))
+        hit = self.robot.first_collision(seg.positions(ts))
         if hit is not None:
             raise PlanningError(f"{seg.name}: the arm would hit the cell at t = {ts[hit]:.2f} s")
 

@@ -74,6 +74,10 @@ class Segment:
     def state(self, t: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         raise NotImplementedError
 
+    def positions(self, ts) -> np.ndarray:
+        """q at each of the times ts (len(ts) × nq)."""
+        return np.array([self.state(t)[0] for t in ts])
+
     def sample(self, dt: float) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """(t, q, q̇, q̈) every dt, both ends included."""
         n = max(int(np.ceil(self.duration / dt)), 1)
@@ -120,6 +124,10 @@ class JointSegment(Segment):
     def state(self, t: float):
         p, v, a = self.trajectory.at_time(min(max(t, 0.0), self.duration))
         return np.asarray(p), np.asarray(v), np.asarray(a)
+
+    def positions(self, ts) -> np.ndarray:
+        at, end = self.trajectory.at_time, self.duration
+        return np.array([at(min(max(float(t), 0.0), end))[0] for t in ts])
 
 
 def smootherstep(t: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
@@ -471,7 +479,7 @@ def peak_sideways_acceleration(robot: Robot, segment: Segment, dt: float = 0.01)
     # speed accelerates from (or to) that speed, not from rest
     q0, v0, _ = segment.state(0.0)
     q1, v1, _ = segment.state(segment.duration)
-    qs = np.array([q0 - h * v0, *(segment.state(ti)[0] for ti in t), q1 + h * v1])
+    qs = np.concatenate([[q0 - h * v0], segment.positions(t), [q1 + h * v1]])
     p, R = robot.fk_many(qs)
     acc = (p[2:] - 2.0 * p[1:-1] + p[:-2]) / (h * h)
     axis = R[1:-1, :, 2]

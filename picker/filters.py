@@ -9,7 +9,7 @@ import numpy as np
 
 from perception.types import Instance
 from picker.suction_point import BinGeometry, crop_intrinsics
-from scenes.observation import backproject
+from scenes.observation import backproject_pixels
 
 MIN_VISIBLE_RATIO = 0.1  # keep instances with visible / (visible + occluded) above this
 MASK_NMS_IOU = 0.3  # of two instances whose visible masks overlap more, the lower score goes
@@ -45,14 +45,13 @@ def inside_fraction(visible: np.ndarray, depth: np.ndarray, K: np.ndarray, cam_p
     rs, cs = slice(max(rs.start or 0, 0), min(rs.stop, h)), slice(max(cs.start or 0, 0), min(cs.stop, w))
     # A regular grid of the box's pixels, about 4 × INSIDE_SAMPLE_PX of them.
     step = max(1, int(np.sqrt((rs.stop - rs.start) * (cs.stop - cs.start) / (4 * INSIDE_SAMPLE_PX))))
-    sample = np.zeros((rs.stop - rs.start, cs.stop - cs.start), bool)
-    sample[::step, ::step] = visible[rs, cs][::step, ::step]
-    if not sample.any():
-        sample = visible[rs, cs]
-        if not sample.any():
+    v, u = np.nonzero(visible[rs, cs][::step, ::step])
+    v, u = v * step, u * step
+    if v.size == 0:
+        v, u = np.nonzero(visible[rs, cs])
+        if v.size == 0:
             return 0.0
-    pts = backproject(depth[rs, cs], crop_intrinsics(K, rs.start, cs.start), cam_pose,
-                      sample)
+    pts = backproject_pixels(depth[rs, cs], crop_intrinsics(K, rs.start, cs.start), cam_pose, v, u)
     return float(np.mean(bin_geometry.clearance_xy(pts[:, :2]) >= 0.0))
 
 

@@ -60,8 +60,9 @@ class BinGeometry:
     def clearance_xy(self, xy: np.ndarray) -> np.ndarray:
         """Horizontal distance (m) from each point to the nearest wall; negative outside."""
         xy = np.atleast_2d(xy)
-        lo, hi = np.asarray(self.lo_xy), np.asarray(self.hi_xy)
-        return np.minimum(xy - lo, hi - xy).min(axis=1)
+        x, y = xy[:, 0], xy[:, 1]
+        (x0, y0), (x1, y1) = self.lo_xy, self.hi_xy
+        return np.minimum(np.minimum(x - x0, x1 - x), np.minimum(y - y0, y1 - y))
 
 
 @dataclass(frozen=True)
@@ -235,7 +236,7 @@ def find_suction_point(depth: np.ndarray, K: np.ndarray, cam_pose: np.ndarray,
     # nearest surface point a long way.
     blocks = np.zeros((-(-mask.shape[0] // stride), -(-mask.shape[1] // stride)), bool)
     blocks[rows[keep] // stride, cols[keep] // stride] = True
-    member = mask & np.kron(blocks, np.ones((stride, stride), bool))[:mask.shape[0], :mask.shape[1]]
+    member = mask & blocks.repeat(stride, axis=0).repeat(stride, axis=1)[:mask.shape[0], :mask.shape[1]]
     fine_stride = max(1, stride // 3)
     fine = np.zeros_like(member)
     fine[::fine_stride, ::fine_stride] = member[::fine_stride, ::fine_stride]
@@ -292,7 +293,10 @@ def find_suction_point(depth: np.ndarray, K: np.ndarray, cam_pose: np.ndarray,
     grid_pts, grid_px = points[keep], np.stack([rows[keep], cols[keep]], axis=1)
     ok = allowed(grid_pts, grid_px)
     grid_pts, grid_px = grid_pts[ok], grid_px[ok]
-    fits = np.array([lip_may_fit(r, c) for r, c in grid_px], bool)
+    # lip_may_fit of every grid point at once (the need in float32, as the scalar test has it)
+    need_px = (LIP_FIT_SLACK * params.lip_radius_m * Kc[0, 0]
+               / d[grid_px[:, 0], grid_px[:, 1]].astype(np.float64)).astype(np.float32)
+    fits = inside_px[grid_px[:, 0], grid_px[:, 1]] >= need_px
     grid_pts, grid_px = grid_pts[fits], grid_px[fits]
     clear_grid = _clear_from_above(depth, K, cam_pose, grid_pts, grid_px + [r0, c0], params)
     order = [g for g in np.argsort(np.linalg.norm(grid_pts - centroid, axis=1)) if clear_grid[g]]
@@ -366,9 +370,9 @@ def _lip_on(depth: np.ndarray, K: np.ndarray, cam_pose: np.ndarray, member: np.n
     surface leaks, and the cup does not seal."""
     n = np.asarray(normal, float)
     ref = np.array([1.0, 0.0, 0.0]) if abs(n[0]) < 0.9 else np.array([0.0, 1.0, 0.0])
-    u = np.cross(n, ref)
+    u = _cross(n, ref)
     u /= np.linalg.norm(u)
-    v = np.cross(n, u)
+    v = _cross(n, u)
     angles = 2.0 * np.pi * np.arange(params.lip_probes) / params.lip_probes
     rho = params.lip_radius_m
     probes = position + rho * (np.outer(np.cos(angles), u) + np.outer(np.sin(angles), v))
@@ -386,10 +390,17 @@ def _lip_on(depth: np.ndarray, K: np.ndarray, cam_pose: np.ndarray, member: np.n
     r = (rows[None, :] + offsets[:, :1]).ravel()
     c = (cols[None, :] + offsets[:, 1:]).ravel()
     here, right, left, down, up = _pixel_points(depth, K, cam_pose, r, c).reshape(5, -1, 3)
-    n_seen = np.cross(right - left, down - up)
+    n_seen = _cross(right - left, down - up)
     n_seen /= np.maximum(np.linalg.norm(n_seen, axis=1, keepdims=True), 1e-12)
     gap = np.abs(np.sum((probes - here) * n_seen, axis=1))
     return bool(np.all(gap <= params.lip_gap_m))
+
+
+def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """np.cross of 3-vectors (or of N×3 rows), without its overhead on small arrays."""
+    a0, a1, a2 = a[..., 0], a[..., 1], a[..., 2]
+    b0, b1, b2 = b[..., 0], b[..., 1], b[..., 2]
+    return np.stack([a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0], axis=-1)
 
 
 def _clear_from_above(depth: np.ndarray, K: np.ndarray, cam_pose: np.ndarray, points: np.ndarray,

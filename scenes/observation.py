@@ -48,6 +48,12 @@ def backproject(depth: np.ndarray, K: np.ndarray, cam_pose: np.ndarray,
                 mask: np.ndarray | None = None) -> np.ndarray:
     """World points (N×3) of the pixels of `mask` (all pixels when None)."""
     v, u = np.nonzero(mask) if mask is not None else np.indices(depth.shape).reshape(2, -1)
+    return backproject_pixels(depth, K, cam_pose, v, u)
+
+
+def backproject_pixels(depth: np.ndarray, K: np.ndarray, cam_pose: np.ndarray, v: np.ndarray,
+                       u: np.ndarray) -> np.ndarray:
+    """World points (N×3) of the pixels at rows v and columns u."""
     z = depth[v, u].astype(np.float64)
     x = (u - K[0, 2]) * z / K[0, 0]
     y = (v - K[1, 2]) * z / K[1, 1]

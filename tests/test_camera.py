@@ -4,7 +4,7 @@ import pybullet as pb
 import pytest
 
 from scenes.camera import Camera, depth_from_zbuffer, intrinsics
-from scenes.observation import backproject
+from scenes.observation import backproject, backproject_pixels
 from scenes.cell import Cell
 
 
@@ -53,3 +53,19 @@ def test_sphere_projects_where_rendered_and_backprojects_onto_itself(client):
     pts = backproject(depth, cam.K, cam.pose, mask)
     dist = np.linalg.norm(pts - centre, axis=1)
     assert np.all(np.abs(dist - radius) < 1.5e-3)  # on the sphere, up to its tessellation
+
+
+def test_backprojecting_pixels_by_index_gives_the_masks_points():
+    rng = np.random.default_rng(0)
+    cam = Camera()
+    depth = rng.uniform(0.5, 1.5, size=(48, 64)).astype(np.float32)
+    mask = rng.random((48, 64)) < 0.2
+    v, u = np.nonzero(mask)
+    assert np.array_equal(backproject_pixels(depth, cam.K, cam.pose, v, u),
+                          backproject(depth, cam.K, cam.pose, mask))
+    # by hand: the principal point's pixel lies on the optical axis, at its depth
+    r, c = int(round(cam.K[1, 2])), int(round(cam.K[0, 2]))
+    p = backproject_pixels(np.full((480, 640), 1.0, np.float32), cam.K, cam.pose,
+                           np.array([r]), np.array([c]))[0]
+    off = np.array([(c - cam.K[0, 2]) / cam.K[0, 0], (r - cam.K[1, 2]) / cam.K[1, 1], 1.0])
+    assert np.allclose(p, cam.pose[:3, :3] @ off + cam.pose[:3, 3])

@@ -55,6 +55,15 @@ def test_joint_segments_respect_the_limits_and_reach_the_goal(robot, speed):
         assert seg.duration >= np.max(np.abs(b - a) / limits.velocity) - 1e-9
 
 
+def test_a_joint_segments_positions_are_its_states_and_clamp_outside_it(robot):
+    seg = JointSegment.plan("move", robot.home, robot.home + 0.3, JointLimits.of(robot), robot)
+    ts = [-0.5, 0.0, 0.1, seg.duration / 2, seg.duration, seg.duration + 1.0]
+    expected = [seg.state(t)[0] for t in ts]
+    assert np.array_equal(seg.positions(ts), np.array(expected))
+    assert np.array_equal(seg.positions(ts)[0], robot.home)
+    assert np.allclose(seg.positions(ts)[-1], robot.home + 0.3, atol=1e-9)
+
+
 def test_joint_segment_with_boundary_velocities_passes_them(robot):
     limits = JointLimits.of(robot)
     v0 = 0.3 * limits.velocity * np.array([1, -1, 1, -1, 1, -1, 1])

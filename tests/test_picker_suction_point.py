@@ -3,7 +3,7 @@ cylinder whose surfaces and normals are known in closed form."""
 import numpy as np
 import pytest
 
-from picker.suction_point import (BinGeometry, SuctionParams, approach_direction,
+from picker.suction_point import (BinGeometry, SuctionParams, _cross, approach_direction,
                                   approach_variants, find_suction_point, largest_cluster,
                                   project_point)
 from scenes.camera import Camera
@@ -299,3 +299,19 @@ def test_a_world_point_projects_back_onto_the_pixel_whose_ray_it_lies_on():
         assert pixel == (r, c) and z == pytest.approx(depth[r, c], rel=1e-5)
     behind = ORIGIN - 0.1 * POSE[:3, 2]  # 10 cm behind the camera, along its optical axis
     assert project_point(behind, K, POSE) is None
+
+
+def test_the_cross_product_of_vectors_and_of_rows_is_numpys():
+    rng = np.random.default_rng(3)
+    a, b = rng.normal(size=3), rng.normal(size=3)
+    assert np.array_equal(_cross(a, b), np.cross(a, b))
+    assert np.array_equal(_cross(np.array([1.0, 0, 0]), np.array([0.0, 1, 0])), [0, 0, 1])
+    A, B = rng.normal(size=(20, 3)), rng.normal(size=(20, 3))
+    assert np.array_equal(_cross(A, B), np.cross(A, B))
+
+
+def test_bin_clearance_is_the_distance_to_the_nearest_wall_by_hand():
+    geo = BinGeometry((0.0, 0.0), (0.4, 0.3), 0.0, 0.2)
+    xy = np.array([[0.1, 0.2], [0.35, 0.15], [-0.05, 0.1], [0.2, 0.15]])
+    assert np.allclose(geo.clearance_xy(xy), [0.1, 0.05, -0.05, 0.15])
+    assert np.allclose(geo.clearance_xy(np.array([0.39, 0.01])), [0.01])
