@@ -117,8 +117,12 @@ class CollisionChecker:
         # rotation and half extents in its joint's frame), and the world-aligned box about each
         # obstacle (in the base frame), widened by a margin.
         self.chain = SerialChain.from_model(model)
-        self._boxes = [(obj.parentJoint, *_local_box(obj))
-                       for obj in (geom.geometryObjects[a] for a in arm_ids)]
+        boxes = [(obj.parentJoint, *_local_box(obj))
+                 for obj in (geom.geometryObjects[a] for a in arm_ids)]
+        self._box_joint = [joint - 1 for joint, *_ in boxes]  # index into joint_frames
+        self._box_centre = np.array([b[1] for b in boxes]).reshape(-1, 3)  # boxes × 3
+        self._box_rotation = np.array([b[2] for b in boxes]).reshape(-1, 3, 3)
+        self._box_half = np.array([b[3] for b in boxes]).reshape(-1, 3)
         lo, hi = [], []
         for ob in obstacles:
             T = base_inv @ ob.pose
@@ -144,19 +148,26 @@ class CollisionChecker:
             return None
         n = len(qs)
         frames = self.chain.joint_frames(qs)
-        near = np.zeros(n, bool)
-        for joint, centre, R_local, half in self._boxes:
-            R, p = frames[joint - 1]
-            R_stack = R.reshape(-1, 3)
-            c = (R_stack @ centre).reshape(n, 3) + p
-            # a rotated box's world-aligned extent: |R| times its half extents
-            e = (np.abs(R_stack @ R_local) @ half).reshape(n, 3)
-            lo, hi = c - e, c + e
-            meets = np.ones((n, len(self._obstacle_lo)), bool)
-            for k in range(3):
-                meets &= (lo[:, k, None] <= self._obstacle_hi[:, k]) & (
-                    hi[:, k, None] >= self._obstacle_lo[:, k])
-            near |= meets.any(axis=1)
+        # Every shape's box at every configuration at once (N × boxes × 3), written out as
+        # sums of products: numpy's stacked 3 × 3 products and its reductions over an axis of
+        # three cost more than the arithmetic here.
+        R = np.stack([frames[j][0] for j in self._box_joint], axis=1)  # N × boxes × 3 × 3
+        p = np.stack([frames[j][1] for j in self._box_joint], axis=1)
+        C, L, H = self._box_centre, self._box_rotation, self._box_half
+        c = R[..., 0] * C[:, 0, None] + R[..., 1] * C[:, 1, None] + R[..., 2] * C[:, 2, None] + p
+        # a rotated box's world-aligned extent: |R L| times its half extents, column by column
+        e = 0.0
+        for k in range(3):
+            column = (R[..., 0] * L[:, None, 0, k] + R[..., 1] * L[:, None, 1, k]
+                      + R[..., 2] * L[:, None, 2, k])
+            e = e + np.abs(column) * H[:, None, k]
+        lo, hi = c - e, c + e
+        meets = None  # N × boxes × obstacles
+        for k in range(3):
+            axis_meets = ((lo[:, :, k, None] <= self._obstacle_hi[:, k])
+                          & (hi[:, :, k, None] >= self._obstacle_lo[:, k]))
+            meets = axis_meets if meets is None else meets & axis_meets
+        near = meets.reshape(n, -1).any(axis=1)
         for i in np.flatnonzero(near):
             if self.in_collision(qs[i]):
                 return int(i)
