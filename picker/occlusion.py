@@ -109,6 +109,13 @@ def _find_cycle(succ: dict[int, set[int]], nodes: Sequence[int]) -> list[int] | 
     return None
 
 
+def _occluded_ratio(item: Masked) -> float:
+    """occluded / (visible + occluded) pixels; 0 for an empty object."""
+    n_vis = int(np.count_nonzero(item.visible))
+    n_occ = int(np.count_nonzero(item.occluded))
+    return n_occ / (n_vis + n_occ) if n_vis + n_occ else 0.0
+
+
 class OcclusionGraph:
     """Occlusion relations among the instances of one frame; nodes are indices into `instances`.
 
@@ -123,6 +130,7 @@ class OcclusionGraph:
         self.cover_threshold = cover_threshold
         self.fully_visible_max_occluded = fully_visible_max_occluded
         self.overlap = overlap_matrix(self.instances)  # pixels of evidence of each relation
+        self._ratio = [_occluded_ratio(it) for it in self.instances]
         self.coverage = coverage_of(self.overlap, self.instances)
         n = len(self.instances)
         self._pred: dict[int, set[int]] = {v: set() for v in range(n)}  # occluders of v
@@ -160,9 +168,7 @@ class OcclusionGraph:
                 for a in range(len(self)) for b in sorted(self._succ[a])]
 
     def occluded_ratio(self, i: int) -> float:
-        n_vis = int(np.count_nonzero(self.instances[i].visible))
-        n_occ = int(np.count_nonzero(self.instances[i].occluded))
-        return n_occ / (n_vis + n_occ) if n_vis + n_occ else 0.0
+        return self._ratio[i]
 
     def fully_visible(self) -> list[int]:
         """Indices whose occluded ratio is at most `fully_visible_max_occluded`."""

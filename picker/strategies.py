@@ -122,8 +122,8 @@ def random_picking(instances: Sequence[Instance], graph: OcclusionGraph,
     """Occlusion-aware clearing of the bin: only fully visible objects are candidates while
     there are any; those nothing at all lies on come first, then those a little is on (ranked
     only when reached). Within each, objects seen at most LITTLE_HIDDEN hidden go first; within
-    those groups, objects no neighbour rises above, then by score, then suction quality. When no object is fully visible, all are candidates, the least
-    occluded first. An object with something on it is never a fallback for a fully visible one
+    those groups, objects no neighbour rises above, then by score, then suction quality. When
+    no object is fully visible, all are candidates, the least occluded first. An object with something on it is never a fallback for a fully visible one
     that cannot be picked: lifting it would drag the other along (a double pick). Only the
     first candidate is settled at once; the others, and what judging them costs, when they are
     reached (`Decision.ranked`)."""
