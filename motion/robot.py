@@ -207,28 +207,18 @@ class Robot:
 
     def track(self, targets, q_start: np.ndarray) -> list[np.ndarray]:
         """Newton steps from q_start to the first of `targets` (4×4 each, world), from that
-        solution to the next, and so on, while they converge: the solutions of the first targets
-        along the branch `ik` follows from q_start (the obstacles are not checked here). Each
-        attempt starts from the last solution continued by the last step, a guess one Newton
-        step from the next target on an evenly sampled path (the solution is then within the
-        convergence tolerance of the one from the last solution itself, which is tried when the
-        guess does not converge). A converged attempt is inside the joint limits (each step is
+        solution to the next, and so on, while they converge: the solutions of the first targets,
+        as `ik` finds them for a target near its q_init when they are clear of the obstacles
+        (which is not checked here). A converged attempt is inside the joint limits (each step is
         clipped to them) and a thousand times inside ik's acceptance."""
         q = np.asarray(q_start, dtype=float)
         out = []
-        step = None
         for target in targets:
             T = self._base_inv @ target
-            guess = q if step is None else np.minimum(np.maximum(q + step, self.q_min), self.q_max)
-            q_new, converged, _ = self.dls.attempt(guess, T[:3, 3], T[:3, :3], False,
-                                                   self.dls.settings.iterations_per_attempt)
-            if not converged and step is not None:
-                q_new, converged, _ = self.dls.attempt(q.copy(), T[:3, 3], T[:3, :3], False,
-                                                       self.dls.settings.iterations_per_attempt)
+            q, converged, _ = self.dls.attempt(q.copy(), T[:3, 3], T[:3, :3], False,
+                                               self.dls.settings.iterations_per_attempt)
             if not converged:
                 break
-            step = q_new - q
-            q = q_new
             out.append(q)
         return out
 

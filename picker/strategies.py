@@ -26,14 +26,9 @@ STRATEGIES = ("occlusion", "naive")
 # A hidden target is tried itself, when none of its obstacles can be picked, only while most of
 # it is in view: more hidden than this, lifting it would drag more obstacle than target.
 LAST_RESORT_MAX_OCCLUDED = 0.5
-# A fully visible object (at most 10% hidden) seen more hidden than this goes after the less
-# hidden ones in random picking: the learned masks draw too little of an object's hidden part,
-# and of the objects they drew 8 to 10% hidden, 6 of 19 came out with another on them.
-LITTLE_HIDDEN = 0.05
 
 Quality = Callable[[int], float]
 Raised = Callable[[int], bool]
-Hidden = Callable[[int], bool]
 
 
 @dataclass(frozen=True)
@@ -72,29 +67,25 @@ def _not_raised(_: int) -> bool:
 
 
 def _ranked(indices: Sequence[int], instances: Sequence[Instance],
-            quality: Quality, raised: Raised = _not_raised, hidden: Hidden | None = None
-            ) -> list[int]:
-    """Those not `hidden` first (all, when None); within each, those no neighbour rises above
-    first; then highest score first; equal scores by suction quality, then by index. Quality is
-    asked only of candidates that share their score with another (it costs a suction point);
-    `raised` only when there is more than one candidate."""
-    first, rest = _ranked_lazily(indices, instances, quality, raised, hidden)
+            quality: Quality, raised: Raised = _not_raised) -> list[int]:
+    """Those no neighbour rises above first; then highest score first; equal scores by suction
+    quality, then by index. Quality is asked only of candidates that share their score with
+    another (it costs a suction point); `raised` only when there is more than one candidate."""
+    first, rest = _ranked_lazily(indices, instances, quality, raised)
     return [*first, *rest()]
 
 
 def _ranked_lazily(indices: Sequence[int], instances: Sequence[Instance], quality: Quality,
-                   raised: Raised = _not_raised, hidden: Hidden | None = None
+                   raised: Raised = _not_raised
                    ) -> tuple[tuple[int, ...], Callable[[], tuple[int, ...]]]:
     """`_ranked`'s order as its first candidate and a callable for the others. `raised` (a
-    look at the depth image) is asked in score order, within the leading group of `hidden`,
-    only until a candidate no neighbour rises above is found, which leads; the others are
-    judged when the rest is asked for."""
+    look at the depth image) is asked in score order only until a candidate no neighbour rises
+    above is found, which leads; the others are judged when the rest is asked for."""
     shared = Counter(instances[i].score for i in indices)
-    tier = {i: bool(hidden(i)) if hidden is not None else False for i in indices}
 
-    def by_score(i: int) -> tuple[bool, float, float, int]:
+    def by_score(i: int) -> tuple[float, float, int]:
         score = instances[i].score
-        return tier[i], -score, (-quality(i) if shared[score] > 1 else 0.0), i
+        return -score, (-quality(i) if shared[score] > 1 else 0.0), i
 
     order = sorted(indices, key=by_score)
     if len(order) < 2:
@@ -106,13 +97,11 @@ def _ranked_lazily(indices: Sequence[int], instances: Sequence[Instance], qualit
             judged[i] = raised(i)
         return judged[i]
 
-    lead = (i for i in order if tier[i] == tier[order[0]])
-    first = next((i for i in lead if not is_raised(i)), order[0])
+    first = next((i for i in order if not is_raised(i)), order[0])
 
     def rest() -> tuple[int, ...]:
         # a stable sort: each group keeps the score order
-        return tuple(sorted((i for i in order if i != first),
-                            key=lambda i: (tier[i], is_raised(i))))
+        return tuple(sorted((i for i in order if i != first), key=is_raised))
 
     return (first,), rest
 
@@ -121,9 +110,9 @@ def random_picking(instances: Sequence[Instance], graph: OcclusionGraph,
                    quality: Quality | None = None, raised: Raised | None = None) -> Decision:
     """Occlusion-aware clearing of the bin: only fully visible objects are candidates while
     there are any; those nothing at all lies on come first, then those a little is on (ranked
-    only when reached). Within each, objects seen at most LITTLE_HIDDEN hidden go first; within
-    those groups, objects no neighbour rises above, then by score, then suction quality. When
-    no object is fully visible, all are candidates, the least occluded first. An object with something on it is never a fallback for a fully visible one
+    only when reached). Within each, objects no neighbour rises above go first, then by score,
+    then suction quality. When no object is fully visible, all are candidates, the least
+    occluded first. An object with something on it is never a fallback for a fully visible one
     that cannot be picked: lifting it would drag the other along (a double pick). Only the
     first candidate is settled at once; the others, and what judging them costs, when they are
     reached (`Decision.ranked`)."""
@@ -133,16 +122,12 @@ def random_picking(instances: Sequence[Instance], graph: OcclusionGraph,
     if free:
         clear = graph.clear()
         touched = [i for i in free if graph.occluders(i)]
-
-        def hidden(i: int) -> bool:
-            return graph.occluded_ratio(i) > LITTLE_HIDDEN
-
-        first, others = _ranked_lazily(clear or touched, instances, quality, raised, hidden)
+        first, others = _ranked_lazily(clear or touched, instances, quality, raised)
 
         def more() -> tuple[int, ...]:
             if not clear:
                 return others()
-            return (*others(), *_ranked(touched, instances, quality, raised, hidden))
+            return (*others(), *_ranked(touched, instances, quality, raised))
 
         further = len(clear or touched) > 1 or (bool(clear) and bool(touched))
         return Decision(first, DESTINATION_BIN, "fully_visible", more=more if further else None)

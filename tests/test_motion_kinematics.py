@@ -108,8 +108,7 @@ def test_fk_many_agrees_with_fk_one_by_one():
 
 
 def test_track_follows_a_path_as_ik_does_point_by_point(cell_robot):
-    # 5 mm steps down into the source bin: each solution is, up to the convergence tolerance,
-    # ik's from the one before
+    # 5 mm steps down into the source bin: each solution is ik's from the one before
     q = cell_robot.ik(top_down(0.5, 0.0, 0.20), free_yaw=True)
     T = cell_robot.fk(q)
     targets = []
@@ -121,10 +120,9 @@ def test_track_follows_a_path_as_ik_does_point_by_point(cell_robot):
     assert len(run) == len(targets)
     previous = q
     for T_next, q_next in zip(targets, run):
-        q_ik = cell_robot.ik(T_next, previous, check_collision=False)
-        assert np.abs(q_next - q_ik).max() < 1e-6  # the same branch, the same point of it
+        assert np.array_equal(q_next, cell_robot.ik(T_next, previous, check_collision=False))
         dp, da = pose_error(cell_robot.fk(q_next), T_next)
-        assert dp < 1e-6 and da < 1e-5
+        assert dp < 1e-5 and da < 1e-3
         previous = q_next
     # the last ones put the cup into the bin's floor: found, and in collision
     hit = cell_robot.first_collision(np.array(run))

@@ -94,31 +94,6 @@ def test_objects_a_neighbour_rises_above_go_after_the_others():
     assert decide("naive", scored, g, raised=lambda i: i == 0).candidates[0] == 0
 
 
-def test_objects_seen_a_little_hidden_go_after_the_less_hidden_ones():
-    # Three clear objects by decreasing score, each with a hidden part under nothing seen (the
-    # bin's wall, say): 0 is 8% hidden, 1 is 4%, 2 is 0%. The masks of a learned model draw
-    # too little of what is hidden, so 0 goes last of the three, though it scores best.
-    shape = (10, 40)
-    vis = [np.zeros(shape, bool) for _ in range(3)]
-    occ = [np.zeros(shape, bool) for _ in range(3)]
-    vis[0][:, 0:11], occ[0][:, 11] = True, True  # 10 of 120 px hidden: 8.3%
-    vis[1][:, 14:26], occ[1][:5, 26] = True, True  # 5 of 125: 4%
-    vis[2][:, 30:38] = True
-    inst = [Instance(k + 1, "x", s, (0, 0, 10, 40), v, o)
-            for k, (s, v, o) in enumerate(zip((0.9, 0.8, 0.7), vis, occ))]
-    g = OcclusionGraph(inst)
-    assert g.clear() == [0, 1, 2]
-    assert round(g.occluded_ratio(0), 3) == 0.083 and g.occluded_ratio(1) == 0.04
-    d = random_picking(inst, g)
-    assert d.candidates == (1,) and list(d.ranked()) == [1, 2, 0]
-    # within the less hidden ones, a raised one still goes after the others
-    assert list(random_picking(inst, g, raised=lambda i: i == 1).ranked()) == [2, 1, 0]
-    # when all are raised but the hidden one, the less hidden still lead
-    assert list(random_picking(inst, g, raised=lambda i: i != 0).ranked()) == [1, 2, 0]
-    # the hidden one is picked when it is the only candidate
-    assert random_picking(inst[:1], OcclusionGraph(inst[:1])).candidates == (0,)
-
-
 def test_nothing_fully_visible_gives_the_least_occluded_first():
     # Bad masks: each of three objects claims a part of the others (no one fully visible).
     shape = (1, 30)
@@ -267,23 +242,20 @@ def test_random_picking_never_falls_back_to_an_object_with_something_on_it():
 
 
 def test_the_lazy_ranking_is_the_full_sort():
-    # against the one-line definition: the hidden ones last, then raised ones last, then by
-    # score, equal scores by quality, then by index; random cases with ties in score and quality
+    # against the one-line definition: raised ones last, then by score, equal scores by
+    # quality, then by index; random cases with ties in score and quality
     rng = np.random.default_rng(0)
-    for case in range(600):
+    for _ in range(300):
         n = int(rng.integers(1, 7))
         scores = rng.choice([0.5, 0.7, 0.9], n)
         quality = rng.choice([0.2, 0.6, 1.0], n)
         raised = rng.random(n) < 0.4
-        hidden = rng.random(n) < 0.3 if case % 2 else np.zeros(n, bool)
         inst = [Instance(1, "x", float(s), (0, 0, 1, 1), np.ones((1, 1), bool),
                          np.zeros((1, 1), bool)) for s in scores]
         indices = [int(i) for i in rng.permutation(n)]
         shared = Counter(scores.tolist())
-        expected = sorted(indices, key=lambda i: (bool(hidden[i]),
-                                                  bool(raised[i]) if n > 1 else False, -scores[i],
+        expected = sorted(indices, key=lambda i: (bool(raised[i]) if n > 1 else False, -scores[i],
                                                   -quality[i] if shared[scores[i]] > 1 else 0.0,
                                                   i))
-        first, rest = _ranked_lazily(indices, inst, lambda i: quality[i], lambda i: raised[i],
-                                     (lambda i: hidden[i]) if case % 2 else None)
+        first, rest = _ranked_lazily(indices, inst, lambda i: quality[i], lambda i: raised[i])
         assert [*first, *rest()] == expected
