@@ -51,7 +51,8 @@ def inside_fraction(visible: np.ndarray, depth: np.ndarray, K: np.ndarray, cam_p
         v, u = np.nonzero(visible[rs, cs])
         if v.size == 0:
             return 0.0
-    pts = backproject_pixels(depth[rs, cs], crop_intrinsics(K, rs.start, cs.start), cam_pose, v, u)
+    pts = backproject_pixels(depth[rs, cs], crop_intrinsics(K, rs.start, cs.start), cam_pose,
+                             v, u)
     return float(np.mean(bin_geometry.clearance_xy(pts[:, :2]) >= 0.0))
 
 

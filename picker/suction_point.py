@@ -277,12 +277,14 @@ def find_suction_point(depth: np.ndarray, K: np.ndarray, cam_pose: np.ndarray,
     smooth = member & (step < MAX_DEPTH_STEP_M)
     inside_px = cv2.distanceTransform(smooth.astype(np.uint8), cv2.DIST_L2, 3)
 
-    def lip_may_fit(r: int, c: int) -> bool:
-        need_px = LIP_FIT_SLACK * params.lip_radius_m * Kc[0, 0] / float(d[r, c])
-        return bool(inside_px[r, c] >= need_px)
+    def lip_may_fit(px: np.ndarray) -> np.ndarray:
+        """For each (row, col) of px (N×2), whether the lip's circle may fit there."""
+        need_px = LIP_FIT_SLACK * params.lip_radius_m * Kc[0, 0] / d[px[:, 0], px[:, 1]].astype(
+            np.float64)
+        return inside_px[px[:, 0], px[:, 1]] >= need_px.astype(np.float32)
 
     first = None
-    if lip_may_fit(*near_px[j]):
+    if lip_may_fit(near_px[j:j + 1])[0]:
         first = _evaluate(depth, K, cam_pose, d, Kc, member, near[j], tuple(near_px[j]),
                           (r0, c0), bin_geometry, params, n_cluster_px)
         if first.quality > 0.0:
@@ -293,10 +295,7 @@ def find_suction_point(depth: np.ndarray, K: np.ndarray, cam_pose: np.ndarray,
     grid_pts, grid_px = points[keep], np.stack([rows[keep], cols[keep]], axis=1)
     ok = allowed(grid_pts, grid_px)
     grid_pts, grid_px = grid_pts[ok], grid_px[ok]
-    # lip_may_fit of every grid point at once (the need in float32, as the scalar test has it)
-    need_px = (LIP_FIT_SLACK * params.lip_radius_m * Kc[0, 0]
-               / d[grid_px[:, 0], grid_px[:, 1]].astype(np.float64)).astype(np.float32)
-    fits = inside_px[grid_px[:, 0], grid_px[:, 1]] >= need_px
+    fits = lip_may_fit(grid_px)
     grid_pts, grid_px = grid_pts[fits], grid_px[fits]
     clear_grid = _clear_from_above(depth, K, cam_pose, grid_pts, grid_px + [r0, c0], params)
     order = [g for g in np.argsort(np.linalg.norm(grid_pts - centroid, axis=1)) if clear_grid[g]]
