@@ -1,7 +1,10 @@
-"""python -m perception.evaluate --data DIR [--checkpoint CKPT] [--json] [--save-predictions DIR]
+"""python -m perception.evaluate --data DIR [--checkpoint CKPT] [--raw] [--json] [--save-predictions DIR]
 
 mPQ (with mSQ, mDQ, mAP@0.5 and the semantic visible / occluded mIoU) of a checkpoint on a dataset,
-per pile and averaged over piles, as the original averaged over videos."""
+per pile and averaged over piles, as the original averaged over videos. The detections scored are
+those the robot would keep, with occluded regions under 5% of their object dropped
+(`perception.decoding.SCORED`); `--raw` scores the model's detections as they are, as the paper
+did."""
 from __future__ import annotations
 
 import argparse
@@ -20,6 +23,7 @@ from perception import metrics
 from perception.checkpoint import CheckpointError, load_model
 from perception.cli import apply_threads
 from perception.data import OcclusionDataset, boxes_of, read_class_names, semantic_targets
+from perception.decoding import RAW, SCORED, Decoding
 from perception.shipped import SHIPPED_CHECKPOINT
 
 METRIC_KEYS = ("mpq", "msq", "mdq", "map", "msq_vis", "msq_occ", "miou_vis", "miou_occ")
@@ -75,14 +79,23 @@ def save_prediction(path: Path, img: np.ndarray, pred: dict) -> None:
 
 
 def evaluate_model(model, dataset: OcclusionDataset, progress: bool = False,
-                   save_dir: Path | None = None) -> dict:
+                   save_dir: Path | None = None, decoding: Decoding = SCORED) -> dict:
     """Metrics of `model` (eval mode is set here) on every frame of `dataset`, which must read
-    the images the model does (`rgbd`): {"piles": {pile: metrics}, "mean": metrics averaged over
-    piles, "n_frames": n}."""
+    the images the model does (`rgbd`), its detections decoded by `decoding`: {"piles": {pile:
+    metrics}, "mean": metrics averaged over piles, "n_frames": n, "decoding": its settings}."""
+    return evaluate_decodings(model, dataset, {"scored": decoding}, progress, save_dir)["scored"]
+
+
+def evaluate_decodings(model, dataset: OcclusionDataset, decodings: dict[str, Decoding],
+                       progress: bool = False, save_dir: Path | None = None) -> dict[str, dict]:
+    """`evaluate_model` for several decodings of the same predictions (one pass of the model
+    over the frames): {name: result}. `save_dir` receives the first decoding's predictions."""
     if dataset.rgbd != model.config.rgbd:
         want = "RGB-D" if model.config.rgbd else "RGB"
         raise ValueError(f"the model reads {want} images: build the dataset with "
                          f"rgbd={model.config.rgbd}")
+    if not decodings:
+        raise ValueError("no decoding to evaluate")
     was_training = model.training
     model.eval()
     by_pile = defaultdict(list)
@@ -90,31 +103,39 @@ def evaluate_model(model, dataset: OcclusionDataset, progress: bool = False,
         by_pile[ref.pile].append(i)
     n_fg = model.config.n_fg_class
     semantic = model.semantic_head is not None and model.predict_semantic
-    results = {}
+    results = {name: {} for name in decodings}
+    first = next(iter(decodings))
     bar = tqdm(total=len(dataset), desc="evaluate", disable=not progress, leave=False)
     for pile, indices in sorted(by_pile.items()):
-        pq_frames, vis_frames, occ_frames = [], [], []
+        pq_frames = {name: [] for name in decodings}
+        vis_frames, occ_frames = [], []
         for i in indices:
             img, target, ref = dataset[i]
-            pred = predict_frame(model, img)
+            raw = predict_frame(model, img)
             gt = {"labels": target["labels"].numpy(), "masks": target["masks"].numpy()}
-            pq_frames.append(({k: pred[k] for k in ("labels", "scores", "masks")}, gt))
-            if semantic:
+            for name, decode in decodings.items():
+                pred = decode(raw)
+                pq_frames[name].append(({k: pred[k] for k in ("labels", "scores", "masks")}, gt))
+                if save_dir is not None and name == first:
+                    save_prediction(Path(save_dir) / ref.pile / ref.path.name, img, pred)
+            if semantic:  # the semantic maps are not decoded: the same for every decoding
                 vis, occ = semantic_targets(target["labels"], target["masks"], n_fg)
-                vis_frames.append((pred["sem_visible"], vis.numpy()))
-                occ_frames.append((pred["sem_occluded"], occ.numpy()))
-            if save_dir is not None:
-                save_prediction(Path(save_dir) / ref.pile / ref.path.name, img, pred)
+                vis_frames.append((raw["sem_visible"], vis.numpy()))
+                occ_frames.append((raw["sem_occluded"], occ.numpy()))
             bar.update(1)
-        r = metrics.panoptic_quality(pq_frames)
-        r.pop("pq_per_class")
-        r["miou_vis"] = metrics.visible_miou(vis_frames) if semantic else float("nan")
-        r["miou_occ"] = metrics.occluded_miou(occ_frames) if semantic else float("nan")
-        results[pile] = r
+        miou_vis = metrics.visible_miou(vis_frames) if semantic else float("nan")
+        miou_occ = metrics.occluded_miou(occ_frames) if semantic else float("nan")
+        for name in decodings:
+            r = metrics.panoptic_quality(pq_frames[name])
+            r.pop("pq_per_class")
+            r["miou_vis"], r["miou_occ"] = miou_vis, miou_occ
+            results[name][pile] = r
     bar.close()
     model.train(was_training)
-    return {"piles": results, "mean": metrics.mean_over_sequences(list(results.values())),
-            "n_frames": len(dataset)}
+    return {name: {"piles": results[name],
+                   "mean": metrics.mean_over_sequences(list(results[name].values())),
+                   "n_frames": len(dataset), "decoding": decodings[name].to_dict()}
+            for name in decodings}
 
 
 def _table(result: dict) -> str:
@@ -142,6 +163,10 @@ def main(argv=None) -> int:
                    help="RPN proposals per frame (default: the checkpoint's, 64)")
     p.add_argument("--flip-masks", action="store_true",
                    help="average each mask with the one predicted on the mirrored image")
+    p.add_argument("--raw", action="store_true",
+                   help="score the model's detections as they are, as the paper did (default: "
+                        "those the robot keeps, occluded regions under "
+                        f"{100 * SCORED.min_occluded_fraction:g}%% of the object dropped)")
     p.add_argument("--threads", type=int, default=None, help="torch CPU threads")
     args = p.parse_args(argv)
     apply_threads(p, args.threads)
@@ -165,7 +190,8 @@ def main(argv=None) -> int:
         (args.save_predictions / "class_names.txt").write_text("\n".join(class_names) + "\n")
     try:
         result = evaluate_model(model, dataset, progress=not args.json,
-                                save_dir=args.save_predictions)
+                                save_dir=args.save_predictions,
+                                decoding=RAW if args.raw else SCORED)
     except ValueError as e:
         print(f"perception.evaluate: error: {e}", file=sys.stderr)
         return 2
@@ -176,8 +202,11 @@ def main(argv=None) -> int:
         print(json.dumps(json_safe(result)))
     else:
         print(_table(result))
-        print(f"{result['n_frames']} frames, {len(result['piles'])} piles; figures in %, "
-              f"mean over piles")
+        how = ("the raw detections" if args.raw else
+               "the detections the robot keeps, occluded regions under "
+               f"{100 * SCORED.min_occluded_fraction:g}% dropped")
+        print(f"{result['n_frames']} frames, {len(result['piles'])} piles, {how}; figures in "
+              f"%, mean over piles")
     return 0
 
 

@@ -27,6 +27,7 @@ from perception import bounds
 from perception.checkpoint import load_model
 from perception.cli import apply_threads
 from perception.data import OcclusionDataset, read_class_names
+from perception.decoding import RAW
 from perception.evaluate import evaluate_model, write_json
 from perception.train import TrainConfig, train
 
@@ -83,8 +84,9 @@ def run_one(e: Experiment, args) -> dict:
     train_s = time.time() - t0  # of this session only, when resumed
     model, _, _ = load_model(run_dir / "best.pt")
     t0 = time.time()
+    # the raw detections, as the paper scored them: every row of the tables alike
     result = evaluate_model(model, OcclusionDataset(args.test, rgbd=model.config.rgbd),
-                            progress=not args.quiet)
+                            progress=not args.quiet, decoding=RAW)
     record = {"experiment": asdict(e), "iters": args.iters, "bf16": args.bf16,
               "train_data": str(args.train),
               "test_data": str(args.test), "command": command_of(e, args),

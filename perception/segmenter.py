@@ -2,64 +2,21 @@
 robot's filters on its detections."""
 from __future__ import annotations
 
-import math
 from pathlib import Path
 
-import numpy as np
 import torch
 
 from perception.checkpoint import load_model
-from perception.data import model_image
+from perception.data import OCCLUDED, VISIBLE, model_image
+from perception.decoding import MASK_NMS_THRESH, MIN_VISIBLE_RATIO, robot_filter
 from perception.shipped import SHIPPED_CHECKPOINT
 from perception.types import Instance, mask_bbox
 
 ROBOT_SCORE_THRESH = 0.5
 ROBOT_NMS_THRESH = 0.3  # per class, on boxes
-MASK_NMS_THRESH = 0.3  # on visible masks, across classes
-MIN_VISIBLE_RATIO = 0.1  # visible / (visible + occluded) must exceed this
 # Masks averaged with those of the mirrored image: on the shipped model's 30 validation piles,
 # mPQ +0.97 ± 0.23 (better on 27), for a second pass of the backbone and the mask head.
 ROBOT_FLIP_MASKS = True
-
-
-def box_region(box, size: tuple[int, int]) -> tuple[slice, slice]:
-    """The rows and columns of the pixels a box touches (where its pasted mask can be non-zero)."""
-    y1, x1, y2, x2 = (float(v) for v in box)
-    H, W = size
-    return (slice(max(int(math.floor(y1)), 0), min(int(math.ceil(y2)), H)),
-            slice(max(int(math.floor(x1)), 0), min(int(math.ceil(x2)), W)))
-
-
-def _overlap(a: tuple[slice, slice], b: tuple[slice, slice]) -> tuple[slice, slice] | None:
-    rows = slice(max(a[0].start, b[0].start), min(a[0].stop, b[0].stop))
-    cols = slice(max(a[1].start, b[1].start), min(a[1].stop, b[1].stop))
-    return (rows, cols) if rows.stop > rows.start and cols.stop > cols.start else None
-
-
-def mask_nms(visible: np.ndarray, scores, thresh: float,
-             regions: list[tuple[slice, slice]] | None = None) -> list[int]:
-    """Indices kept, by decreasing score: an instance is dropped when its visible mask has IoU >
-    `thresh` with that of a kept, higher-scoring one. visible: N x H x W bool; `regions` (the
-    part of the frame each mask can occupy) only make it faster."""
-    n = len(visible)
-    if regions is None:
-        regions = [(slice(0, visible.shape[1]), slice(0, visible.shape[2]))] * n
-    area = [np.count_nonzero(visible[i][regions[i]]) for i in range(n)]
-    kept: list[int] = []
-    for i in sorted(range(n), key=lambda i: -float(scores[i])):
-        ok = True
-        for j in kept:
-            both = _overlap(regions[i], regions[j])
-            if both is None:
-                continue
-            inter = np.count_nonzero(visible[i][both] & visible[j][both])
-            union = area[i] + area[j] - inter
-            if union and inter / union > thresh:
-                ok = False
-                break
-        if ok:
-            kept.append(i)
-    return kept
 
 
 class LearnedSegmenter:
@@ -98,22 +55,12 @@ class LearnedSegmenter:
                                 self.rgbd)
             out = self.model([image])[0]
         masks = out["masks"].numpy()
-        size = masks.shape[1:]
         scores, labels = out["scores"].tolist(), out["labels"].tolist()
-        cand, regions = [], []
-        for i, box in enumerate(out["boxes"].tolist()):
-            region = box_region(box, size)
-            crop = masks[i][region]
-            n_vis, n_occ = np.count_nonzero(crop == 1), np.count_nonzero(crop == 2)
-            if n_vis and n_vis / (n_vis + n_occ) > self.min_visible_ratio:
-                cand.append(i)
-                regions.append(region)
-        visible = masks[cand] == 1
-        keep = mask_nms(visible, [scores[i] for i in cand], self.mask_nms_thresh, regions)
+        keep = robot_filter(masks, scores, out["boxes"].tolist(), self.min_visible_ratio,
+                            self.mask_nms_thresh)
         instances = []
-        for k in keep:
-            i = cand[k]
-            vis, occ = visible[k], masks[i] == 2
+        for i in keep:
+            vis, occ = masks[i] == VISIBLE, masks[i] == OCCLUDED
             instances.append(Instance(label=labels[i], name=self.class_names[labels[i]],
                                       score=scores[i], bbox=mask_bbox(vis | occ), visible=vis,
                                       occluded=occ))

@@ -3,7 +3,8 @@
 Makes a training run's model the one the package ships: writes perception/weights/
 occlusion_segmentation.pt (the weights in half precision, model config, class names and training
 record, without the optimizer state) and test_metrics.json (its figures on the held-out test set, beside the
-ground truth's ceiling there), both atomically."""
+ground truth's ceiling there), both atomically. `test` holds the figures of `perception.evaluate`'s
+default decoding, `test_raw` those of the raw detections."""
 from __future__ import annotations
 
 import argparse
@@ -17,7 +18,8 @@ from perception.checkpoint import (CheckpointError, load_model, read_checkpoint,
                                    sha256_of)
 from perception.cli import apply_threads
 from perception.data import OcclusionDataset, read_class_names
-from perception.evaluate import evaluate_model, write_json
+from perception.decoding import RAW, SCORED
+from perception.evaluate import evaluate_decodings, write_json
 from perception.experiments import ceiling
 from perception.shipped import SHIPPED_CHECKPOINT, SHIPPED_METRICS
 
@@ -65,8 +67,9 @@ def ship(run: Path, test: Path, checkpoint: str = "best.pt", dest: Path = SHIPPE
                          f"may carry")
     shipped, _, _ = load_model(dest)
     t0 = time.time()
-    result = evaluate_model(shipped, OcclusionDataset(test, rgbd=shipped.config.rgbd),
-                            progress=progress)
+    results = evaluate_decodings(shipped, OcclusionDataset(test, rgbd=shipped.config.rgbd),
+                                 {"scored": SCORED, "raw": RAW}, progress=progress)
+    result = results["scored"]
     record = {"checkpoint": dest.name, "sha256": sha256_of(dest), "size_mb": round(size_mb, 2),
               "source": str(src), "source_sha256": sha256_of(src), "iter": blob.get("iter"),
               "train_config": blob.get("train_config"),
@@ -74,6 +77,7 @@ def ship(run: Path, test: Path, checkpoint: str = "best.pt", dest: Path = SHIPPE
               "init": lineage,
               "test_data": str(test), "n_frames": result["n_frames"],
               "n_piles": len(result["piles"]), "test": result["mean"],
+              "test_decoding": SCORED.to_dict(), "test_raw": results["raw"]["mean"],
               "ceiling": ceiling(test),
               "pile_mpq": {p: r["mpq"] for p, r in result["piles"].items()},
               "eval_seconds": round(time.time() - t0, 1)}

@@ -24,6 +24,7 @@ from perception.checkpoint import (CheckpointError, load_init_weights, load_torc
                                    read_checkpoint, save_checkpoint, sha256_of)
 from perception.cli import apply_threads
 from perception.data import OcclusionDataset, list_frames, read_class_names, split_piles
+from perception.decoding import RAW
 from perception.evaluate import evaluate_model, json_safe, write_json
 from perception.model import ModelConfig, OcclusionSegmentationModel
 
@@ -190,7 +191,8 @@ def train(cfg: TrainConfig, resume: bool = False, progress: bool = True) -> dict
             bar.set_postfix(loss=f"{rec['loss']:.3f}")
             sums, n_sum, t_log = {}, 0, time.time()
         if val_set is not None and (done % cfg.eval_every == 0 or done == cfg.iters):
-            result = evaluate_model(model, val_set)
+            # raw detections, as every stage of the shipped model was selected
+            result = evaluate_model(model, val_set, decoding=RAW)
             mpq = result["mean"]["mpq"]
             _append_log(log, {"iter": done, "val": result["mean"]})
             if not math.isnan(mpq) and mpq > best_mpq:

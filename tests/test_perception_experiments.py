@@ -10,7 +10,8 @@ import torch
 from perception import experiments
 from perception.checkpoint import load_model, read_checkpoint
 from perception.data import OcclusionDataset
-from perception.evaluate import write_json
+from perception.decoding import RAW, SCORED
+from perception.evaluate import evaluate_model, write_json
 from perception.ship import ship
 from perception.synthetic import TOY_MODEL_CONFIG, write_toy_dataset
 from perception.train import TrainConfig, train
@@ -100,6 +101,12 @@ def test_shipping_drops_the_optimizer_and_records_the_test_figures(toy, tmp_path
     saved = json.loads(metrics.read_text())
     assert saved == json.loads(json.dumps(saved)) and saved["sha256"] == record["sha256"]
     assert saved["n_frames"] == 4 and 0.0 < saved["ceiling"]["mpq"] < 1.0
+    # the default decoding's figures, and the raw detections' from the same pass
+    assert saved["test_decoding"] == SCORED.to_dict()
+    test_set = OcclusionDataset(toy / "test")
+    for key, decoding in (("test", SCORED), ("test_raw", RAW)):
+        again = evaluate_model(model, test_set, decoding=decoding)["mean"]
+        assert saved[key]["mpq"] == pytest.approx(again["mpq"], nan_ok=True), key
 
 
 def test_a_run_can_start_from_another_runs_weights(toy, tmp_path, one_thread):

@@ -8,6 +8,7 @@ import pytest
 
 from perception.checkpoint import load_model
 from perception.data import OcclusionDataset
+from perception.decoding import RAW
 from perception.evaluate import evaluate_model
 from perception.synthetic import TOY_MODEL_CONFIG, write_toy_dataset
 from perception.train import TrainConfig, train
@@ -32,8 +33,11 @@ def test_overfits_four_frames(four_frames, tmp_path, one_thread, sem_lambda):
     model, names, blob = load_model(run / "best.pt")
     assert (model.semantic_head is None) == (sem_lambda == 0)
     assert blob["iter"] == result["best_iter"]
-    scores = evaluate_model(model, OcclusionDataset(four_frames))["mean"]
+    # validation scores the raw detections; the robot's filters keep the learned ones
+    scores = evaluate_model(model, OcclusionDataset(four_frames), decoding=RAW)["mean"]
     assert scores["mpq"] == pytest.approx(result["best_mpq"])
+    scored = evaluate_model(model, OcclusionDataset(four_frames))["mean"]
+    assert scored["mpq"] >= 0.80, scored
     print(f"\nmPQ {scores['mpq']:.3f} at iteration {result['best_iter']}")
     assert scores["mpq"] >= 0.80, scores
     if sem_lambda:

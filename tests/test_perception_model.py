@@ -14,7 +14,8 @@ from perception.metrics import panoptic_quality
 from perception.model import ModelConfig, OcclusionSegmentationModel
 from perception.model.occlsegm import INSTANCE_LOSSES, SEMANTIC_LOSSES
 from perception.model.transform import Transform, normalise_depth
-from perception.segmenter import LearnedSegmenter, mask_nms
+from perception.decoding import RAW, SCORED, mask_nms
+from perception.segmenter import LearnedSegmenter
 from perception.synthetic import toy_frame, write_toy_dataset
 from perception.train import TrainConfig, main as train_main, train
 from scenes.observation import Observation
@@ -427,6 +428,7 @@ def test_evaluate_command_line(toy_data, tmp_path, capsys):
                           str(pred_dir)]) == 0
     result = json.loads(capsys.readouterr().out)
     assert set(result["piles"]) == {"pile_000000", "pile_000001"} and result["n_frames"] == 4
+    assert result["decoding"] == SCORED.to_dict()
     for k in ("mpq", "msq", "mdq", "map", "miou_vis", "miou_occ"):
         assert k in result["mean"]
     ds = OcclusionDataset(toy_data)
@@ -443,6 +445,18 @@ def test_evaluate_command_line(toy_data, tmp_path, capsys):
                 frames.append(({"labels": p["labels"], "scores": p["scores"],
                                 "masks": p["masks"]}, {"labels": g["labels"], "masks": g["masks"]}))
         assert panoptic_quality(frames)["mpq"] == pytest.approx(reported["mpq"], nan_ok=True)
+    # --raw: every detection over the score threshold is scored, as it came
+    assert evaluate_main(["--checkpoint", str(tmp_path / "m.pt"), "--data", str(toy_data),
+                          "--json", "--score-thresh", "0", "--raw", "--save-predictions",
+                          str(tmp_path / "raw")]) == 0
+    raw = json.loads(capsys.readouterr().out)
+    assert raw["decoding"] == RAW.to_dict()
+    n_raw = n_scored = 0
+    for ref in ds.refs:
+        with np.load(tmp_path / "raw" / ref.pile / ref.path.name) as r, \
+                np.load(pred_dir / ref.pile / ref.path.name) as s:
+            n_raw, n_scored = n_raw + len(r["labels"]), n_scored + len(s["labels"])
+    assert n_raw > n_scored  # an untrained model's many overlapping boxes: the filters drop some
     assert evaluate_main(["--checkpoint", str(tmp_path / "missing.pt"), "--data",
                           str(toy_data)]) == 2
     err = capsys.readouterr().err

@@ -1,10 +1,11 @@
 """The model shipped in the package, on piles it has never seen: fresh piles are simulated here,
 from a seed far from those of the training and test sets, and scored with the paper's mPQ. A
 broken checkpoint, or a broken link anywhere from the simulator's frames to the model's masks,
-fails this test. The floor sits well under the figure measured on the 60-pile test set
-(perception/weights/test_metrics.json, mPQ 44.6; 40.6 on these three piles), since three piles
-vary more, and well above what an untrained or broken model scores (0) or the first model shipped
-(24.2 on the test set)."""
+fails this test. The piles are scored as `perception.evaluate` scores by default, on the
+detections the robot keeps (perception/decoding.py): 48.2 on the 60-pile test set, 44.7 on these
+three piles (40.9 and 44.3 with every detection scored). The floor sits well under that, since
+three piles vary more (and vary across CPUs: the physics is chaotic), and well above what an
+untrained or broken model scores (0) or the first model shipped (24.2 on the test set, raw)."""
 import json
 
 import numpy as np
@@ -21,7 +22,7 @@ from scenes import generate
 
 FRESH_SEED = 7_000_001  # training piles come from seed 0, test piles from seed 1
 FRESH_PILES = 3
-FRESH_MPQ_FLOOR = 0.34
+FRESH_MPQ_FLOOR = 0.38
 
 
 @pytest.fixture(scope="module")

@@ -1,0 +1,137 @@
+"""From the model's detections to the instances that are picked and scored.
+
+The model gives up to 100 detections per frame, each with a 0/1/2 mask (background / visible /
+occluded). The original robot kept only some of them (`robot_filter`): those with more than a
+tenth of their mask visible, and of two whose visible masks overlap by IoU > 0.3, the one that
+scores higher. The planner reads the instances so kept.
+
+Scoring (`Decoding`, used by `perception.evaluate`) applies the same filters and one rule more:
+an occluded region smaller than 5% of its object is dropped. The metric counts such a region
+0 unless it is drawn nearly pixel for pixel (most are thin strips along a contact), and an
+empty region against an empty truth 0.5. The planner keeps these regions: a small predicted
+occluded region is the evidence that something touches the object, and random picking orders
+by it (docs/RESULTS.md: fully visible objects drawn 2 to 10% hidden failed more often)."""
+from __future__ import annotations
+
+import math
+from dataclasses import asdict, dataclass
+
+import numpy as np
+
+from perception.data import OCCLUDED, VISIBLE
+
+MIN_VISIBLE_RATIO = 0.1  # visible / (visible + occluded) must exceed this (the original robot)
+MASK_NMS_THRESH = 0.3  # on visible masks, across classes (the original robot)
+# Scoring only: on the shipped model's 30 validation piles, +1.3 ± 0.2 mPQ (better on 24)
+# at 5%; 3% and 7% scored the same within 0.1.
+MIN_OCCLUDED_FRACTION = 0.05
+
+
+def box_region(box, size: tuple[int, int]) -> tuple[slice, slice]:
+    """The rows and columns of the pixels a box touches (where its pasted mask can be non-zero)."""
+    y1, x1, y2, x2 = (float(v) for v in box)
+    H, W = size
+    return (slice(max(int(math.floor(y1)), 0), min(int(math.ceil(y2)), H)),
+            slice(max(int(math.floor(x1)), 0), min(int(math.ceil(x2)), W)))
+
+
+def _overlap(a: tuple[slice, slice], b: tuple[slice, slice]) -> tuple[slice, slice] | None:
+    rows = slice(max(a[0].start, b[0].start), min(a[0].stop, b[0].stop))
+    cols = slice(max(a[1].start, b[1].start), min(a[1].stop, b[1].stop))
+    return (rows, cols) if rows.stop > rows.start and cols.stop > cols.start else None
+
+
+def mask_nms(visible: np.ndarray, scores, thresh: float,
+             regions: list[tuple[slice, slice]] | None = None) -> list[int]:
+    """Indices kept, by decreasing score: an instance is dropped when its visible mask has IoU >
+    `thresh` with that of a kept, higher-scoring one. visible: N x H x W bool; `regions` (the
+    part of the frame each mask can occupy) only make it faster."""
+    n = len(visible)
+    if regions is None:
+        regions = [(slice(0, visible.shape[1]), slice(0, visible.shape[2]))] * n
+    area = [np.count_nonzero(visible[i][regions[i]]) for i in range(n)]
+    kept: list[int] = []
+    for i in sorted(range(n), key=lambda i: -float(scores[i])):
+        ok = True
+        for j in kept:
+            both = _overlap(regions[i], regions[j])
+            if both is None:
+                continue
+            inter = np.count_nonzero(visible[i][both] & visible[j][both])
+            union = area[i] + area[j] - inter
+            if union and inter / union > thresh:
+                ok = False
+                break
+        if ok:
+            kept.append(i)
+    return kept
+
+
+def robot_filter(masks: np.ndarray, scores, boxes, min_visible_ratio: float | None = MIN_VISIBLE_RATIO,
+                 mask_nms_thresh: float | None = MASK_NMS_THRESH) -> list[int]:
+    """Indices of the detections the original robot kept, by decreasing score. masks: N x H x W
+    0/1/2; boxes (N x 4, y1 x1 y2 x2 px) bound where each mask can be non-zero. A detection needs
+    a visible pixel and visible / (visible + occluded) > `min_visible_ratio`; then `mask_nms` on
+    the visible masks. None skips a step (the visible pixel is then not required either)."""
+    size = masks.shape[1:]
+    regions = [box_region(b, size) for b in boxes]
+    cand = list(range(len(masks)))
+    if min_visible_ratio is not None:
+        cand = []
+        for i, region in enumerate(regions):
+            crop = masks[i][region]
+            n_vis, n_occ = np.count_nonzero(crop == VISIBLE), np.count_nonzero(crop == OCCLUDED)
+            if n_vis and n_vis / (n_vis + n_occ) > min_visible_ratio:
+                cand.append(i)
+    if mask_nms_thresh is None:
+        return sorted(cand, key=lambda i: -float(scores[i]))
+    keep = mask_nms(masks[cand] == VISIBLE, [scores[i] for i in cand], mask_nms_thresh,
+                    [regions[i] for i in cand])
+    return [cand[k] for k in keep]
+
+
+def drop_small_occluded(masks: np.ndarray, min_fraction: float) -> np.ndarray:
+    """A copy of the N x H x W 0/1/2 masks in which every occluded region smaller than
+    `min_fraction` of its mask (visible + occluded) is background."""
+    out = masks.copy()
+    if min_fraction <= 0 or len(out) == 0:
+        return out
+    n_occ = (out == OCCLUDED).sum(axis=(1, 2))
+    n_all = (out > 0).sum(axis=(1, 2))
+    for i in np.nonzero((n_occ > 0) & (n_occ < min_fraction * n_all))[0]:
+        out[i][out[i] == OCCLUDED] = 0
+    return out
+
+
+@dataclass(frozen=True)
+class Decoding:
+    """What is done to a frame's detections before they are scored. None skips a filter."""
+
+    min_visible_ratio: float | None = MIN_VISIBLE_RATIO
+    mask_nms_thresh: float | None = MASK_NMS_THRESH
+    min_occluded_fraction: float = MIN_OCCLUDED_FRACTION
+
+    def __call__(self, pred: dict) -> dict:
+        """`pred` (labels, scores, boxes, masks as numpy arrays, and any semantic maps) with
+        the detections left out that the filters drop, by decreasing score, and the small
+        occluded regions dropped."""
+        if (self.min_visible_ratio is None and self.mask_nms_thresh is None
+                and self.min_occluded_fraction <= 0):
+            return dict(pred)
+        keep = np.asarray(robot_filter(pred["masks"], pred["scores"], pred["boxes"],
+                                       self.min_visible_ratio, self.mask_nms_thresh), dtype=int)
+        out = dict(pred)
+        for k in ("labels", "scores", "boxes"):
+            out[k] = pred[k][keep]
+        out["masks"] = drop_small_occluded(pred["masks"][keep], self.min_occluded_fraction)
+        return out
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+
+# The detections as the model gives them: the paper's evaluation, and Tables A and B's.
+RAW = Decoding(min_visible_ratio=None, mask_nms_thresh=None, min_occluded_fraction=0.0)
+# The instances the robot would keep, the small occluded regions dropped: perception.evaluate's
+# default.
+SCORED = Decoding()
