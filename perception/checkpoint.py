@@ -86,7 +86,10 @@ def load_model(path: Path) -> tuple[OcclusionSegmentationModel, list[str], dict]
 # their own initialisation) and a depth channel added to an RGB input (its weights in conv1
 # start at zero); every other weight is loaded.
 INIT_MAY_CHANGE = ("min_size", "max_size", "mask_size", "mask_fine_stride", "mask_fine_hidden",
-                   "rgbd")
+                   "rgbd",
+                   # how training samples proposals and ROIs: no weight depends on them
+                   "rpn_batch", "rpn_pre_nms_train", "rpn_post_nms_train", "roi_batch",
+                   "roi_pos_fraction")
 STEM = "backbone.conv1.weight"  # the one weight that reads the input's channels
 
 

@@ -248,7 +248,8 @@ def main(argv=None) -> int:
     p.add_argument("--pretrained", type=Path, help="torchvision-layout ResNet state_dict "
                    "(needs --norm frozen_bn and --width 64)")
     p.add_argument("--init", type=Path, help="start from the weights of this checkpoint (same "
-                   "model flags, except that --set may change min_size, max_size and mask_size), "
+                   "model flags, except that --set may change the input size, the mask head, rgbd and "
+                   "how ROIs are sampled), "
                    "e.g. to train the shipped model further")
     p.add_argument("--iters", type=int, default=TrainConfig.iters)
     p.add_argument("--lr", type=float, default=TrainConfig.lr)

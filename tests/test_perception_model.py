@@ -77,6 +77,12 @@ def test_a_28_pixel_mask_head_grown_from_a_14_pixel_one_starts_as_its_nearest_up
     # is refused, naming the setting
     larger = OcclusionSegmentationModel(ModelConfig(**{**SMALL, "min_size": 240}, mask_size=28))
     assert load_init_weights(larger, blob, "small.pt") == new
+    # so may how training samples its ROIs: the same weights, loaded exactly
+    sampled = OcclusionSegmentationModel(ModelConfig(**{**SMALL, "roi_batch": 64},
+                                                     mask_size=28, roi_pos_fraction=0.5))
+    assert load_init_weights(sampled, blob, "small.pt") == new
+    assert torch.equal(sampled.state_dict()["roi_heads.cls_score.weight"],
+                       small.state_dict()["roi_heads.cls_score.weight"])
     wider = OcclusionSegmentationModel(ModelConfig(**{**SMALL, "width": 16}, mask_size=28))
     with pytest.raises(CheckpointError, match="small.pt: .* differs .* in width"):
         load_init_weights(wider, blob, "small.pt")
