@@ -2,8 +2,8 @@
 from a seed far from those of the training and test sets, and scored with the paper's mPQ. A
 broken checkpoint, or a broken link anywhere from the simulator's frames to the model's masks,
 fails this test. The piles are scored as `perception.evaluate` scores by default, on the
-detections the robot keeps (perception/decoding.py): 48.2 on the 60-pile test set, 44.7 on these
-three piles (40.9 and 44.3 with every detection scored). The floor sits well under that, since
+detections the robot keeps (perception/decoding.py): 48.8 on the 60-pile test set, 47.8 on these
+three piles (45.0 and 42.9 with every detection scored; stage 6: 48.2 and 44.7). The floor sits well under that, since
 three piles vary more (and vary across CPUs: the physics is chaotic), and well above what an
 untrained or broken model scores (0) or the first model shipped (24.2 on the test set, raw)."""
 import json
@@ -58,7 +58,8 @@ def test_the_shipped_model_segments_fresh_piles(fresh_piles):
 
 def test_the_learned_segmenter_defaults_to_the_shipped_model(fresh_piles):
     # At the robot's score threshold (0.5) this model finds about four objects per frame, nearly
-    # always ones that are there (measured on these piles: 37 of 37 frames, 159 of 159 right).
+    # always ones that are there (measured on these piles: stage 6, 37 of 37 frames and 159 of
+    # 159 right; stage 7, on an AVX2-only machine's 36 frames of them, 36 of 36 and 159 of 159).
     segmenter = LearnedSegmenter()
     assert segmenter.checkpoint == SHIPPED_CHECKPOINT
     dataset = OcclusionDataset(fresh_piles)
