@@ -19,9 +19,7 @@ from dataclasses import asdict, dataclass
 import numpy as np
 
 from perception.data import OCCLUDED, VISIBLE
-
-MIN_VISIBLE_RATIO = 0.1  # visible / (visible + occluded) must exceed this (the original robot)
-MASK_NMS_THRESH = 0.3  # on visible masks, across classes (the original robot)
+from perception.types import MASK_NMS_THRESH, MIN_VISIBLE_RATIO
 # Scoring only: on the shipped model's 30 validation piles, +1.3 ± 0.2 mPQ (better on 24)
 # at 5%; 3% and 7% scored the same within 0.1.
 MIN_OCCLUDED_FRACTION = 0.05
@@ -90,10 +88,11 @@ def robot_filter(masks: np.ndarray, scores, boxes, min_visible_ratio: float | No
     return [cand[k] for k in keep]
 
 
-def drop_small_occluded(masks: np.ndarray, min_fraction: float) -> np.ndarray:
-    """A copy of the N x H x W 0/1/2 masks in which every occluded region smaller than
-    `min_fraction` of its mask (visible + occluded) is background."""
-    out = masks.copy()
+def drop_small_occluded(masks: np.ndarray, min_fraction: float, in_place: bool = False
+                        ) -> np.ndarray:
+    """The N x H x W 0/1/2 masks with every occluded region smaller than `min_fraction` of its
+    mask (visible + occluded) made background: a copy, or `masks` itself when `in_place`."""
+    out = masks if in_place else masks.copy()
     if min_fraction <= 0 or len(out) == 0:
         return out
     n_occ = (out == OCCLUDED).sum(axis=(1, 2))
@@ -123,7 +122,9 @@ class Decoding:
         out = dict(pred)
         for k in ("labels", "scores", "boxes"):
             out[k] = pred[k][keep]
-        out["masks"] = drop_small_occluded(pred["masks"][keep], self.min_occluded_fraction)
+        # Indexing by `keep` already copies the masks.
+        out["masks"] = drop_small_occluded(pred["masks"][keep], self.min_occluded_fraction,
+                                           in_place=True)
         return out
 
     def to_dict(self) -> dict:

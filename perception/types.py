@@ -9,6 +9,11 @@ import numpy as np
 from scenes.observation import Observation
 from scenes.masks import mask_bbox  # noqa: F401  (re-exported: part of the interface)
 
+# The original robot's filters on detections, applied by the learned segmenter
+# (perception.decoding.robot_filter) and by the planner to any segmenter's output (picker.filters).
+MIN_VISIBLE_RATIO = 0.1  # keep instances with visible / (visible + occluded) above this
+MASK_NMS_THRESH = 0.3  # of two whose visible masks overlap by a larger IoU, the lower score goes
+
 
 @dataclass(frozen=True)
 class Instance:

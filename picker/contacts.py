@@ -15,7 +15,8 @@ import cv2
 import numpy as np
 
 from picker.occlusion import Masked
-from picker.suction_point import _median, _pixel_points
+from picker.suction_point import _median
+from scenes.observation import backproject_pixels
 
 INNER_BAND_PX = 2  # the object's own surface: its visible pixels this close to its border
 OUTER_BAND_PX = 3  # the neighbour's surface: its visible pixels this close outside the border
@@ -37,7 +38,7 @@ def _shrink(mask: np.ndarray, px: int) -> np.ndarray:
 def _median_height(band: np.ndarray, r0: int, c0: int, depth, K, cam_pose) -> float:
     """Median world z of the pixels of a band given in a window whose corner is (r0, c0)."""
     rows, cols = np.nonzero(band)
-    return _median(_pixel_points(depth, K, cam_pose, rows + r0, cols + c0)[:, 2])
+    return _median(backproject_pixels(depth, K, cam_pose, rows + r0, cols + c0)[:, 2])
 
 
 def neighbour_rise(i: int, instances: Sequence[Masked], depth: np.ndarray, K: np.ndarray,

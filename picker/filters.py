@@ -7,12 +7,10 @@ from typing import Sequence
 
 import numpy as np
 
-from perception.types import Instance
+from perception.types import MASK_NMS_THRESH, MIN_VISIBLE_RATIO, Instance
 from picker.suction_point import BinGeometry, crop_intrinsics
 from scenes.observation import backproject_pixels
 
-MIN_VISIBLE_RATIO = 0.1  # keep instances with visible / (visible + occluded) above this
-MASK_NMS_IOU = 0.3  # of two instances whose visible masks overlap more, the lower score goes
 MIN_INSIDE_BIN = 0.1  # drop instances with more than 90% of their visible pixels outside the bin
 INSIDE_SAMPLE_PX = 400  # about this many visible pixels sampled to judge whether an instance lies in the bin
 
@@ -77,7 +75,7 @@ def filter_instances(instances: Sequence[Instance], depth: np.ndarray, K: np.nda
     order = sorted(kept, key=lambda i: (-instances[i].score, i))
     survivors: list[int] = []
     for i in order:
-        if all(_visible_iou(instances[i], instances[j], n_visible[i], n_visible[j]) <= MASK_NMS_IOU
+        if all(_visible_iou(instances[i], instances[j], n_visible[i], n_visible[j]) <= MASK_NMS_THRESH
                for j in survivors):
             survivors.append(i)
     return sorted(survivors)

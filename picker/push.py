@@ -24,7 +24,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from picker.suction_point import BinGeometry, CUP_RADIUS_M, _pixel_points
+from picker.suction_point import BinGeometry, CUP_RADIUS_M
+from scenes.observation import backproject_pixels
 
 TOP_BAND_M = 0.01  # seen points this close below the highest are the object's top
 MIN_HEIGHT_M = 0.04  # objects lower than this above the bin's floor are not pushed over
@@ -85,7 +86,7 @@ def plan_topple(visible: np.ndarray, depth: np.ndarray, K: np.ndarray, cam_pose:
     ok = np.isfinite(depth[rows, cols]) & (depth[rows, cols] > 0)
     if np.count_nonzero(ok) < 10:
         return []
-    pts = _pixel_points(depth, K, cam_pose, rows[ok], cols[ok])
+    pts = backproject_pixels(depth, K, cam_pose, rows[ok], cols[ok])
     z_top = float(pts[:, 2].max())
     height = z_top - bin_geometry.floor_z
     if height < params.min_height_m:
@@ -94,7 +95,7 @@ def plan_topple(visible: np.ndarray, depth: np.ndarray, K: np.ndarray, cam_pose:
     centre = top_pts[:, :2].mean(axis=0)
     z_stroke = max(z_top - params.below_top_m, bin_geometry.floor_z + MIN_STROKE_Z_M)
     grid = np.indices(depth.shape)[:, ::SCENE_STRIDE_PX, ::SCENE_STRIDE_PX].reshape(2, -1)
-    scene = _pixel_points(depth, K, cam_pose, grid[0], grid[1])
+    scene = backproject_pixels(depth, K, cam_pose, grid[0], grid[1])
     scene = scene[np.isfinite(scene).all(axis=1)]
     reach = params.cup_radius_m + FREE_MARGIN_M
     wall = params.cup_radius_m + params.wall_margin_m

@@ -16,6 +16,8 @@ import cv2
 import numpy as np
 import open3d as o3d
 
+from scenes.observation import backproject_pixels
+
 CLUSTER_TOLERANCE_M = 0.02  # Euclidean clustering distance of the original
 CLUSTER_MIN_POINTS = 10  # smallest cluster of the original, in depth pixels
 MAX_TILT_DEG = 30.0  # steepest surface approached along its normal
@@ -145,18 +147,10 @@ def _median(values: np.ndarray) -> float:
     return float(part[k]) if n % 2 else float((part[k - 1] + part[k]) / 2.0)
 
 
-def _pixel_points(depth: np.ndarray, K: np.ndarray, cam_pose: np.ndarray, rows: np.ndarray,
-                  cols: np.ndarray) -> np.ndarray:
-    """World points (N×3) of the pixels (rows, cols): `backproject` of pixels given by index."""
-    z = depth[rows, cols].astype(np.float64)
-    cam = np.stack([(cols - K[0, 2]) * z / K[0, 0], (rows - K[1, 2]) * z / K[1, 1], z], axis=1)
-    return cam @ cam_pose[:3, :3].T + cam_pose[:3, 3]
-
-
 def project_point(point: np.ndarray, K: np.ndarray, cam_pose: np.ndarray
                   ) -> tuple[tuple[int, int], float] | None:
     """((row, col), depth in m) of the pixel a world point falls on, the inverse of
-    `_pixel_points`; None for a point behind the camera."""
+    `backproject_pixels`; None for a point behind the camera."""
     R, t = cam_pose[:3, :3], cam_pose[:3, 3]
     x, y, z = R.T @ (np.asarray(point, float) - t)
     if z <= 1e-6:
@@ -225,7 +219,7 @@ def find_suction_point(depth: np.ndarray, K: np.ndarray, cam_pose: np.ndarray,
     stride = _grid_stride(mask, d, Kc, params.point_spacing_m, params.max_points)
     samples, weight = _block_samples(mask, stride)
     rows, cols = np.nonzero(samples)
-    points = _pixel_points(d, Kc, cam_pose, rows, cols)
+    points = backproject_pixels(d, Kc, cam_pose, rows, cols)
     keep = largest_cluster(points, params.cluster_tolerance_m, params.cluster_min_points,
                            weights=weight[rows, cols])
     if keep.size == 0:
@@ -243,7 +237,7 @@ def find_suction_point(depth: np.ndarray, K: np.ndarray, cam_pose: np.ndarray,
     if not fine.any():
         fine = member
     px = np.argwhere(fine)
-    pts = _pixel_points(d, Kc, cam_pose, px[:, 0], px[:, 1])
+    pts = backproject_pixels(d, Kc, cam_pose, px[:, 0], px[:, 1])
     centroid = pts.mean(axis=0)
 
     clear = params.cup_radius_m + params.wall_margin_m
@@ -388,7 +382,7 @@ def _lip_on(depth: np.ndarray, K: np.ndarray, cam_pose: np.ndarray, member: np.n
     offsets = np.array([(0, 0), (0, 1), (0, -1), (1, 0), (-1, 0)])
     r = (rows[None, :] + offsets[:, :1]).ravel()
     c = (cols[None, :] + offsets[:, 1:]).ravel()
-    here, right, left, down, up = _pixel_points(depth, K, cam_pose, r, c).reshape(5, -1, 3)
+    here, right, left, down, up = backproject_pixels(depth, K, cam_pose, r, c).reshape(5, -1, 3)
     n_seen = _cross(right - left, down - up)
     n_seen /= np.maximum(np.linalg.norm(n_seen, axis=1, keepdims=True), 1e-12)
     gap = np.abs(np.sum((probes - here) * n_seen, axis=1))
@@ -515,7 +509,7 @@ def _window_points(depth: np.ndarray, K: np.ndarray, cam_pose: np.ndarray, mask:
     r, c = int(pixel[0]), int(pixel[1])
     r0, c0 = max(r - half, 0), max(c - half, 0)
     px = np.argwhere(mask[r0:r + half + 1, c0:c + half + 1]) + [r0, c0]
-    return _pixel_points(depth, K, cam_pose, px[:, 0], px[:, 1]), px
+    return backproject_pixels(depth, K, cam_pose, px[:, 0], px[:, 1]), px
 
 
 def _plane_fit(points: np.ndarray, towards: np.ndarray) -> tuple[np.ndarray, float]:

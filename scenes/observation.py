@@ -55,7 +55,5 @@ def backproject_pixels(depth: np.ndarray, K: np.ndarray, cam_pose: np.ndarray, v
                        u: np.ndarray) -> np.ndarray:
     """World points (N×3) of the pixels at rows v and columns u."""
     z = depth[v, u].astype(np.float64)
-    x = (u - K[0, 2]) * z / K[0, 0]
-    y = (v - K[1, 2]) * z / K[1, 1]
-    pts = np.stack([x, y, z, np.ones_like(z)], axis=1)
-    return (pts @ cam_pose.T)[:, :3]
+    cam = np.stack([(u - K[0, 2]) * z / K[0, 0], (v - K[1, 2]) * z / K[1, 1], z], axis=1)
+    return cam @ cam_pose[:3, :3].T + cam_pose[:3, 3]

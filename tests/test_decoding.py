@@ -94,6 +94,9 @@ def test_small_occluded_regions_are_dropped_by_hand():
     assert (out[0, 0, 10:14] == 0).all()  # background, not visible: the object is smaller
     assert np.array_equal(out[1:], masks[1:])
     assert np.array_equal(drop_small_occluded(masks, 0.0), masks)
+    mine = masks.copy()
+    assert drop_small_occluded(mine, 0.05, in_place=True) is mine
+    assert np.array_equal(mine, out)
 
 
 def test_raw_decoding_leaves_the_detections_as_they_are():
