@@ -100,11 +100,13 @@ class FrameRef:
 
 
 def list_frames(root: Path) -> list[FrameRef]:
-    """All frames of a dataset directory, sorted by pile then frame."""
+    """All frames of a dataset directory, sorted by pile then frame. Hidden folders are skipped:
+    `scenes.generate` writes a pile as `.<pile>.partial` and renames it when it is whole."""
     root = Path(root)
     if not root.is_dir():
         raise FileNotFoundError(f"{root}: no such dataset directory")
-    refs = [FrameRef(p.parent.name, p) for p in sorted(root.glob("*/*.npz"))]
+    refs = [FrameRef(p.parent.name, p) for p in sorted(root.glob("*/*.npz"))
+            if not p.parent.name.startswith(".")]
     if not refs:
         raise FileNotFoundError(f"{root}: no frames (expected {root}/<pile>/<frame>.npz)")
     return refs

@@ -54,6 +54,14 @@ def test_dataset_reads_piles_and_splits_by_pile(tmp_path):
     assert len(target["boxes"]) == len(target["labels"]) == len(target["masks"])
 
 
+def test_a_pile_still_being_written_is_not_read(tmp_path):
+    # scenes.generate writes each pile as .<pile>.partial and renames it when it is whole; a
+    # training or evaluation started meanwhile must not read half a pile.
+    write_toy_dataset(tmp_path, n_piles=2, frames_per_pile=2, n_fg=5, seed=1)
+    (tmp_path / "pile_000001").rename(tmp_path / ".pile_000001.partial")
+    assert {r.pile for r in OcclusionDataset(tmp_path).refs} == {"pile_000000"}
+
+
 def test_training_drops_instances_without_visible_pixels():
     f = toy_frame(np.random.default_rng(0), [1, 2])
     f["masks"][0][f["masks"][0] == 1] = 2  # instance 0 now fully hidden
