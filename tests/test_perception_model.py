@@ -172,13 +172,56 @@ def test_mirrored_masks_on_a_mirror_symmetric_image_mirror_with_their_boxes(fine
     assert not torch.allclose(plain[0], plain[1].flip(-1), atol=1e-3)  # not symmetric alone
     dets = [{"boxes": boxes, "labels": labels, "mask_probs": plain.clone()},
             {"boxes": boxes[:0], "labels": labels[:0], "mask_probs": plain[:0]}]
-    model._add_mirrored_masks(torch.cat([batch, batch]), dets)
+    model._add_mirrored_masks(torch.cat([batch, batch]), dets, ("h",))
     averaged = dets[0]["mask_probs"]
     assert torch.allclose(averaged[0], averaged[1].flip(-1), atol=1e-5)
     assert torch.allclose(averaged[2], averaged[2].flip(-1), atol=1e-5)
     assert torch.allclose(averaged[0], 0.5 * (plain[0] + plain[1].flip(-1)), atol=1e-5)
     assert torch.allclose(averaged.sum(1), torch.ones(3, 28, 28), atol=1e-5)  # still a softmax
     assert len(dets[1]["mask_probs"]) == 0
+
+
+def test_masks_averaged_over_all_three_mirrors_mirror_with_their_boxes():
+    # The same on an image that is its own mirror left-right and top-bottom: a box and its
+    # three mirror images get each other's averaged masks, mirrored, and each average is the
+    # mean of the four plain masks mirrored back. A box centred on both axes gets a mask
+    # symmetric in both.
+    torch.manual_seed(1)
+    model = OcclusionSegmentationModel(ModelConfig(**SMALL, mask_size=28, mask_fine_stride=4)).eval()
+    with torch.no_grad():
+        model.roi_heads.mask_fine.out.weight.normal_()
+    q = torch.rand(3, 96, 128)
+    top = torch.cat([q, q.flip(-1)], dim=-1)
+    batch = torch.cat([top, top.flip(-2)], dim=-2)[None]  # 192 x 256
+    hp, wp = batch.shape[-2:]
+    y1, x1, y2, x2 = 20.0, 30.0, 80.0, 100.0
+    boxes = torch.tensor([[y1, x1, y2, x2], [y1, wp - x2, y2, wp - x1],
+                          [hp - y2, x1, hp - y1, x2], [hp - y2, wp - x2, hp - y1, wp - x1],
+                          [56.0, 88.0, 136.0, 168.0]])  # a box, its h, v and hv mirrors, one centred
+    labels = torch.tensor([3, 3, 3, 3, 1])
+    plain = model.roi_heads.mask_probs(model.backbone.levels(batch), boxes, labels)
+    dets = [{"boxes": boxes, "labels": labels, "mask_probs": plain.clone()}]
+    model._add_mirrored_masks(batch, dets, ("h", "v", "hv"))
+    avg = dets[0]["mask_probs"]
+    assert torch.allclose(avg[1], avg[0].flip(-1), atol=1e-5)
+    assert torch.allclose(avg[2], avg[0].flip(-2), atol=1e-5)
+    assert torch.allclose(avg[3], avg[0].flip(-2, -1), atol=1e-5)
+    mean = (plain[0] + plain[1].flip(-1) + plain[2].flip(-2) + plain[3].flip(-2, -1)) / 4
+    assert torch.allclose(avg[0], mean, atol=1e-5)
+    assert torch.allclose(avg[4], avg[4].flip(-1), atol=1e-5)
+    assert torch.allclose(avg[4], avg[4].flip(-2), atol=1e-5)
+    assert not torch.allclose(plain[4], plain[4].flip(-2), atol=1e-3)
+
+
+def test_mirrors_are_named_and_checked():
+    model = OcclusionSegmentationModel(ModelConfig(**SMALL))
+    assert model.mask_mirrors == () and not model.flip_masks
+    model.set_inference(flip_masks=True)
+    assert model.mask_mirrors == ("h",) and model.flip_masks
+    model.set_inference(mask_mirrors=("h", "v", "hv"))
+    assert model.mask_mirrors == ("h", "v", "hv")
+    with pytest.raises(ValueError, match="unknown mirrors.*valid"):
+        model.set_inference(mask_mirrors=("d",))
 
 
 def test_checkpoint_round_trip(tmp_path):

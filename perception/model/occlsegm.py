@@ -33,6 +33,10 @@ def as_image_tensor(img, channels: int = 3) -> torch.Tensor:
     return img
 
 
+# Mirrors of the image for test-time augmentation, by the tensor dimensions they reverse.
+MIRRORS = {"h": (-1,), "v": (-2,), "hv": (-2, -1)}
+
+
 class OcclusionSegmentationModel(nn.Module):
     """Training mode: `model(images, targets)` -> dict of named losses. Eval mode: `model(images)`
     -> one dict per image: boxes (N x 4, y1 x1 y2 x2 px), labels (N, 1..n_fg), scores (N), masks
@@ -55,9 +59,9 @@ class OcclusionSegmentationModel(nn.Module):
         self.roi_heads = RoIHeads(config, c4, self.backbone.stride)
         self.semantic_head = SemanticHead(config) if config.semantic else None
         self.predict_semantic = True  # eval: also return the semantic maps (costs time)
-        # eval: average each detection's mask with the one predicted on the mirrored image
-        # (test-time augmentation: a second pass of the backbone and the mask head)
-        self.flip_masks = False
+        # eval: average each detection's mask with those predicted on mirrored copies of the
+        # image (test-time augmentation: one more pass of the backbone and the mask head each)
+        self.mask_mirrors: tuple[str, ...] = ()
 
     def total_loss(self, losses: dict[str, torch.Tensor]) -> torch.Tensor:
         """l = l_ins + lambda * l_sem."""
@@ -68,11 +72,19 @@ class OcclusionSegmentationModel(nn.Module):
 
     def set_inference(self, score_thresh: float | None = None, nms_thresh: float | None = None,
                       max_detections: int | None = None, proposals: int | None = None,
-                      flip_masks: bool | None = None) -> None:
+                      flip_masks: bool | None = None,
+                      mask_mirrors: tuple[str, ...] | None = None) -> None:
         """Override the evaluation settings (the robot uses a higher score threshold; a mAP
-        evaluation may want more proposals than the fast default)."""
+        evaluation may want more proposals than the fast default). `flip_masks` averages the
+        masks with the left-right mirror's; `mask_mirrors` names the mirrors averaged, of
+        MIRRORS."""
         if flip_masks is not None:
-            self.flip_masks = flip_masks
+            self.mask_mirrors = ("h",) if flip_masks else ()
+        if mask_mirrors is not None:
+            unknown = set(mask_mirrors) - set(MIRRORS)
+            if unknown:
+                raise ValueError(f"unknown mirrors {sorted(unknown)}; valid: {sorted(MIRRORS)}")
+            self.mask_mirrors = tuple(mask_mirrors)
         if proposals is not None:
             self.rpn.post_nms_test = proposals
         h = self.roi_heads
@@ -91,8 +103,8 @@ class OcclusionSegmentationModel(nn.Module):
         proposals, losses = self.rpn(features, sizes, targets)
         detections, roi_losses = self.roi_heads(levels, proposals, sizes, targets)
         losses.update(roi_losses)
-        if not self.training and self.flip_masks:
-            self._add_mirrored_masks(batch, detections)
+        if not self.training and self.mask_mirrors:
+            self._add_mirrored_masks(batch, detections, self.mask_mirrors)
         sem = None
         if self.semantic_head is not None and (self.training or self.predict_semantic):
             hp, wp = batch.shape[-2:]
@@ -104,21 +116,35 @@ class OcclusionSegmentationModel(nn.Module):
             return losses
         return self._postprocess(detections, sem, sizes, scales, original_sizes)
 
+    @property
+    def flip_masks(self) -> bool:
+        return bool(self.mask_mirrors)
+
     @torch.no_grad()
-    def _add_mirrored_masks(self, batch: torch.Tensor, detections: list[dict]) -> None:
-        """Each detection's mask probabilities averaged with those of its box mirrored in the
-        mirrored batch, mirrored back. The whole padded width is mirrored: it is a multiple of
-        every level's stride, so that cell j of a level covers the mirror image of what cell
-        n − 1 − j covers."""
-        wp = batch.shape[-1]
-        levels = self.backbone.levels(batch.flip(-1))
-        for i, det in enumerate(detections):
-            b = det["boxes"]
-            if len(b) == 0:
-                continue
-            mirrored = torch.stack([b[:, 0], wp - b[:, 3], b[:, 2], wp - b[:, 1]], dim=1)
-            probs = self.roi_heads.mask_probs(levels, mirrored, det["labels"], i).flip(-1)
-            det["mask_probs"] = 0.5 * (det["mask_probs"] + probs)
+    def _add_mirrored_masks(self, batch: torch.Tensor, detections: list[dict],
+                            mirrors: tuple[str, ...]) -> None:
+        """Each detection's mask probabilities averaged with those of its box mirrored in each
+        mirrored batch, mirrored back. The whole padded image is mirrored: its sides are
+        multiples of every level's stride, so that cell j of a level covers the mirror image of
+        what cell n − 1 − j covers."""
+        hp, wp = batch.shape[-2:]
+        sums = [det["mask_probs"].clone() for det in detections]
+        for name in mirrors:
+            dims = MIRRORS[name]
+            levels = self.backbone.levels(batch.flip(dims))
+            for i, det in enumerate(detections):
+                if len(det["boxes"]) == 0:
+                    continue
+                y1, x1, y2, x2 = det["boxes"].unbind(1)
+                if -1 in dims:
+                    x1, x2 = wp - x2, wp - x1
+                if -2 in dims:
+                    y1, y2 = hp - y2, hp - y1
+                mirrored = torch.stack([y1, x1, y2, x2], dim=1)
+                probs = self.roi_heads.mask_probs(levels, mirrored, det["labels"], i)
+                sums[i] += probs.flip(dims)
+        for det, s in zip(detections, sums):
+            det["mask_probs"] = s / (1 + len(mirrors))
 
     @torch.no_grad()
     def _postprocess(self, detections, sem, sizes, scales, original_sizes):
