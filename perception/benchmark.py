@@ -94,8 +94,8 @@ def main(argv=None) -> int:
                    help="untrained model: a model config field other than the default")
     p.add_argument("--json", action="store_true")
     p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--no-flip-masks", action="store_true",
-                   help="without the robot's second, mirrored pass for the masks")
+    p.add_argument("--no-mirrors", "--no-flip-masks", action="store_true",
+                   help="without the robot's second pass for the masks, on the mirrored image")
     args = p.parse_args(argv)
     if args.threads < 1 or args.frames < 1 or args.repeats < 1 or args.train_iters < 0:
         p.error("--threads, --frames and --repeats must be >= 1, --train-iters >= 0")
@@ -110,14 +110,14 @@ def main(argv=None) -> int:
                 ckpt = Path(tmp) / "untrained.pt"
                 save_checkpoint(ckpt, model, ["__background__"] +
                                 [f"class_{i}" for i in range(1, 41)])
-            seg = LearnedSegmenter(ckpt, flip_masks=not args.no_flip_masks)
+            seg = LearnedSegmenter(ckpt, **({"mask_mirrors": ()} if args.no_mirrors else {}))
             if args.checkpoint is None:
                 seg.model.set_inference(score_thresh=0.0, max_detections=args.detections)
                 seg.min_visible_ratio = -1.0  # keep every detection through the filters
             result = {"model_config": seg.model.config.to_dict(), "threads": args.threads,
                       "frame_size": list(frames[0]["img"].shape[:2]),
                       "checkpoint": str(args.checkpoint) if args.checkpoint else None,
-                      "flip_masks": seg.model.flip_masks,
+                      "mask_mirrors": list(seg.model.mask_mirrors),
                       "cpu": platform.processor() or platform.machine(), "seed": args.seed}
             result.update(bench_segment(seg, frames, args.repeats))
             if args.train_iters:
@@ -132,7 +132,8 @@ def main(argv=None) -> int:
         print(json.dumps(result))
     else:
         c = result["model_config"]
-        masks = "mirrored (the robot's)" if result["flip_masks"] else "not mirrored"
+        masks = (f"averaged with mirrors {','.join(result['mask_mirrors'])} (the robot's)"
+                 if result["mask_mirrors"] else "not mirrored")
         print(f"model: ResNet-{c['depth']} C4, width {c['width']}, input {c['min_size']}x"
               f"{c['max_size']}, {args.threads} threads, load average "
               f"{result['load_average_1min']:.1f}; masks {masks}")

@@ -1,4 +1,4 @@
-"""python -m perception.evaluate --data DIR [--checkpoint CKPT] [--raw] [--json] [--save-predictions DIR]
+"""python -m perception.evaluate --data DIR [--checkpoint CKPT] [--mirrors hv] [--raw] [--json] [--save-predictions DIR]
 
 mPQ (with mSQ, mDQ, mAP@0.5 and the semantic visible / occluded mIoU) of a checkpoint on a dataset,
 per pile and averaged over piles, as the original averaged over videos. The detections scored are
@@ -24,6 +24,8 @@ from perception.checkpoint import CheckpointError, load_model
 from perception.cli import apply_threads
 from perception.data import OcclusionDataset, boxes_of, read_class_names, semantic_targets
 from perception.decoding import RAW, SCORED, Decoding
+from perception.model.occlsegm import MIRRORS
+from perception.segmenter import ROBOT_MASK_MIRRORS
 from perception.shipped import SHIPPED_CHECKPOINT
 
 METRIC_KEYS = ("mpq", "msq", "mdq", "map", "msq_vis", "msq_occ", "miou_vis", "miou_occ")
@@ -147,6 +149,15 @@ def _table(result: dict) -> str:
     return "\n".join(rows)
 
 
+def _mirrors(text: str) -> tuple[str, ...]:
+    names = tuple(dict.fromkeys(m.strip() for m in text.split(",") if m.strip()))
+    unknown = [m for m in names if m not in MIRRORS]
+    if unknown or not names:
+        raise argparse.ArgumentTypeError(f"unknown mirror {','.join(unknown) or repr(text)}; "
+                                         f"valid: {', '.join(MIRRORS)}, comma-separated")
+    return names
+
+
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(prog="python -m perception.evaluate",
                                 description=__doc__.split("\n")[2])
@@ -161,8 +172,12 @@ def main(argv=None) -> int:
                    help="detection score threshold (default: the checkpoint's, 0.05)")
     p.add_argument("--proposals", type=int, default=None,
                    help="RPN proposals per frame (default: the checkpoint's, 64)")
+    p.add_argument("--mirrors", type=_mirrors, default=(), metavar="M[,M...]",
+                   help="average each mask with those predicted on these mirrors of the image: "
+                        f"{', '.join(MIRRORS)} (left-right, top-bottom, both); the robot's: "
+                        f"{','.join(ROBOT_MASK_MIRRORS)} (default: none, one pass as the paper)")
     p.add_argument("--flip-masks", action="store_true",
-                   help="average each mask with the one predicted on the mirrored image")
+                   help="the same as --mirrors h (the robot's from stage 5 to 7)")
     p.add_argument("--raw", action="store_true",
                    help="score the model's detections as they are, as the paper did (default: "
                         "those the robot keeps, occluded regions under "
@@ -183,8 +198,9 @@ def main(argv=None) -> int:
         return 2
     if args.proposals is not None and args.proposals < 1:
         p.error("--proposals must be >= 1")
+    mirrors = tuple(dict.fromkeys(args.mirrors + (("h",) if args.flip_masks else ())))
     model.set_inference(score_thresh=args.score_thresh, proposals=args.proposals,
-                        flip_masks=args.flip_masks)
+                        mask_mirrors=mirrors)
     if args.save_predictions is not None:
         args.save_predictions.mkdir(parents=True, exist_ok=True)
         (args.save_predictions / "class_names.txt").write_text("\n".join(class_names) + "\n")
@@ -197,7 +213,7 @@ def main(argv=None) -> int:
         return 2
     result["checkpoint"] = str(args.checkpoint)
     result["data"] = str(args.data)
-    result["flip_masks"] = args.flip_masks
+    result["mask_mirrors"] = list(mirrors)
     if args.json:
         print(json.dumps(json_safe(result)))
     else:

@@ -8,15 +8,18 @@ import torch
 
 from perception.checkpoint import load_model
 from perception.data import OCCLUDED, VISIBLE, model_image
-from perception.decoding import MASK_NMS_THRESH, MIN_VISIBLE_RATIO, robot_filter
+from perception.decoding import robot_filter
 from perception.shipped import SHIPPED_CHECKPOINT
-from perception.types import Instance, mask_bbox
+from perception.types import MASK_NMS_THRESH, MIN_VISIBLE_RATIO, Instance, mask_bbox
 
 ROBOT_SCORE_THRESH = 0.5
 ROBOT_NMS_THRESH = 0.3  # per class, on boxes
-# Masks averaged with those of the mirrored image: on the shipped model's 30 validation piles,
-# mPQ +0.97 ± 0.23 (better on 27), for a second pass of the backbone and the mask head.
-ROBOT_FLIP_MASKS = True
+# Masks averaged with those of the image turned by 180 degrees (mirrored both ways), for a second
+# pass of the backbone and the mask head. On stage 7's 30 validation piles, scored: +0.29 ± 0.12
+# mPQ over the left-right mirror (better on 21), the robot's from stage 5 to 7, which had added
+# +0.97 ± 0.23 to stage 5's raw mPQ. All three mirrors gave +0.40 ± 0.08 for two passes more, too
+# slow for the latency floor (docs/RESULTS.md).
+ROBOT_MASK_MIRRORS = ("hv",)
 
 
 class LearnedSegmenter:
@@ -27,8 +30,8 @@ class LearnedSegmenter:
     processes on a small machine, one thread each avoids oversubscription, which slows every
     call many times over.
 
-    With `flip_masks`, each mask is averaged with the one the model predicts on the mirrored
-    image (a second pass of the backbone and the mask head).
+    Each mask is averaged with those the model predicts on the `mask_mirrors` of the image (of
+    perception.model.MIRRORS; one more pass of the backbone and the mask head each).
 
     Without a checkpoint, the model shipped in the package is used. A missing, truncated or
     foreign checkpoint raises perception.checkpoint.CheckpointError with
@@ -37,13 +40,13 @@ class LearnedSegmenter:
     def __init__(self, checkpoint: Path | str | None = None, score_thresh: float = ROBOT_SCORE_THRESH,
                  nms_thresh: float = ROBOT_NMS_THRESH, mask_nms_thresh: float = MASK_NMS_THRESH,
                  min_visible_ratio: float = MIN_VISIBLE_RATIO, threads: int | None = None,
-                 flip_masks: bool = ROBOT_FLIP_MASKS):
+                 mask_mirrors: tuple[str, ...] = ROBOT_MASK_MIRRORS):
         if threads is not None:  # process-wide: one per worker process when several run at once
             torch.set_num_threads(threads)
         self.checkpoint = Path(checkpoint) if checkpoint else SHIPPED_CHECKPOINT
         self.model, self.class_names, _ = load_model(self.checkpoint)
         self.model.set_inference(score_thresh=score_thresh, nms_thresh=nms_thresh,
-                                 flip_masks=flip_masks)
+                                 mask_mirrors=mask_mirrors)
         self.model.predict_semantic = False  # the planner needs the instances only
         self.rgbd = self.model.config.rgbd  # the depth image is a fourth input channel
         self.mask_nms_thresh = mask_nms_thresh

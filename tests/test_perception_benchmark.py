@@ -7,12 +7,12 @@ import pytest
 from perception import benchmark
 
 
-@pytest.mark.parametrize("flag, mirrored", [([], True), (["--no-flip-masks"], False)])
-def test_benchmark_json_says_which_segmenter_it_timed(capsys, flag, mirrored):
+@pytest.mark.parametrize("flag, mirrors", [([], ["hv"]), (["--no-mirrors"], [])])
+def test_benchmark_json_says_which_segmenter_it_timed(capsys, flag, mirrors):
     code = benchmark.main(["--json", "--frames", "1", "--repeats", "1", "--train-iters", "0",
                            "--detections", "3", "--threads", "1", *flag])
     figures = json.loads(capsys.readouterr().out)
-    assert code == 0 and figures["flip_masks"] is mirrored
+    assert code == 0 and figures["mask_mirrors"] == mirrors
     assert figures["n_calls"] == 1 and figures["segment_ms_mean"] > 0
     assert figures["latency_ok"] == (figures["segment_ms_mean"] < figures["latency_floor_ms"])
 

@@ -215,9 +215,7 @@ def test_masks_averaged_over_all_three_mirrors_mirror_with_their_boxes():
 
 def test_mirrors_are_named_and_checked():
     model = OcclusionSegmentationModel(ModelConfig(**SMALL))
-    assert model.mask_mirrors == () and not model.flip_masks
-    model.set_inference(flip_masks=True)
-    assert model.mask_mirrors == ("h",) and model.flip_masks
+    assert model.mask_mirrors == ()
     model.set_inference(mask_mirrors=("h", "v", "hv"))
     assert model.mask_mirrors == ("h", "v", "hv")
     with pytest.raises(ValueError, match="unknown mirrors.*valid"):
@@ -340,8 +338,8 @@ def test_learned_segmenter_filters_like_the_robot(tmp_path):
     save_checkpoint(tmp_path / "m.pt", OcclusionSegmentationModel(ModelConfig(**SMALL)), names)
     seg = LearnedSegmenter(tmp_path / "m.pt")
     assert seg.model.roi_heads.score_thresh == 0.5 and seg.model.roi_heads.nms_thresh == 0.3
-    assert seg.model.flip_masks  # the robot averages masks with the mirrored image's
-    assert not LearnedSegmenter(tmp_path / "m.pt", flip_masks=False).model.flip_masks
+    assert seg.model.mask_mirrors == ("hv",)  # the robot averages masks with the turned image's
+    assert LearnedSegmenter(tmp_path / "m.pt", mask_mirrors=()).model.mask_mirrors == ()
     H, W = 20, 30
     masks = torch.zeros((4, H, W), dtype=torch.uint8)
     masks[0, 2:10, 2:10] = 1  # fully visible
@@ -506,10 +504,26 @@ def test_evaluate_command_line(toy_data, tmp_path, capsys):
                 np.load(pred_dir / ref.pile / ref.path.name) as s:
             n_raw, n_scored = n_raw + len(r["labels"]), n_scored + len(s["labels"])
     assert n_raw > n_scored  # an untrained model's many overlapping boxes: the filters drop some
+    assert result["mask_mirrors"] == []
+    # --mirrors: the masks change, the detections do not (the same boxes, scored raw)
+    assert evaluate_main(["--checkpoint", str(tmp_path / "m.pt"), "--data", str(toy_data),
+                          "--json", "--score-thresh", "0", "--raw", "--mirrors", "hv,h",
+                          "--save-predictions", str(tmp_path / "mirrored")]) == 0
+    assert json.loads(capsys.readouterr().out)["mask_mirrors"] == ["hv", "h"]
+    masks_differ = False
+    for ref in ds.refs:
+        with np.load(tmp_path / "raw" / ref.pile / ref.path.name) as r, \
+                np.load(tmp_path / "mirrored" / ref.pile / ref.path.name) as m:
+            assert np.array_equal(r["labels"], m["labels"]) and np.allclose(r["scores"], m["scores"])
+            masks_differ |= not np.array_equal(r["masks"], m["masks"])
+    assert masks_differ
     assert evaluate_main(["--checkpoint", str(tmp_path / "missing.pt"), "--data",
                           str(toy_data)]) == 2
     err = capsys.readouterr().err
     assert "missing.pt" in err and len(err.strip().splitlines()) == 1
+    with pytest.raises(SystemExit) as exc:
+        evaluate_main(["--data", str(toy_data), "--mirrors", "h,d"])
+    assert exc.value.code == 2 and "unknown mirror d; valid: h, v, hv" in capsys.readouterr().err
 
 
 @pytest.mark.parametrize("depth", [34, 50])
@@ -563,7 +577,7 @@ def test_an_rgbd_model_grown_from_an_rgb_checkpoint_starts_as_it_and_then_reads_
     # the robot's segmenter feeds it the observation's depth image
     names = ["__background__"] + [f"c{i}" for i in range(1, 6)]
     save_checkpoint(tmp_path / "rgbd.pt", rgbd_model, names)
-    seg = LearnedSegmenter(tmp_path / "rgbd.pt", score_thresh=0.0, flip_masks=False)
+    seg = LearnedSegmenter(tmp_path / "rgbd.pt", score_thresh=0.0, mask_mirrors=())
     obs = _NoTruth(rgb=f["img"], depth=f["depth"], K=np.eye(3), cam_pose=np.eye(4))
     with torch.no_grad():
         want = rgbd_model.eval()([image])[0]

@@ -72,14 +72,10 @@ class OcclusionSegmentationModel(nn.Module):
 
     def set_inference(self, score_thresh: float | None = None, nms_thresh: float | None = None,
                       max_detections: int | None = None, proposals: int | None = None,
-                      flip_masks: bool | None = None,
                       mask_mirrors: tuple[str, ...] | None = None) -> None:
         """Override the evaluation settings (the robot uses a higher score threshold; a mAP
-        evaluation may want more proposals than the fast default). `flip_masks` averages the
-        masks with the left-right mirror's; `mask_mirrors` names the mirrors averaged, of
-        MIRRORS."""
-        if flip_masks is not None:
-            self.mask_mirrors = ("h",) if flip_masks else ()
+        evaluation may want more proposals than the fast default). `mask_mirrors` names the
+        mirrors of the image (of MIRRORS) whose masks are averaged with the image's own."""
         if mask_mirrors is not None:
             unknown = set(mask_mirrors) - set(MIRRORS)
             if unknown:
@@ -115,10 +111,6 @@ class OcclusionSegmentationModel(nn.Module):
         if self.training:
             return losses
         return self._postprocess(detections, sem, sizes, scales, original_sizes)
-
-    @property
-    def flip_masks(self) -> bool:
-        return bool(self.mask_mirrors)
 
     @torch.no_grad()
     def _add_mirrored_masks(self, batch: torch.Tensor, detections: list[dict],
