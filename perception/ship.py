@@ -4,7 +4,9 @@ Makes a training run's model the one the package ships: writes perception/weight
 occlusion_segmentation.pt (the weights in half precision, model config, class names and training
 record, without the optimizer state) and test_metrics.json (its figures on the held-out test set, beside the
 ground truth's ceiling there), both atomically. `test` holds the figures of `perception.evaluate`'s
-default decoding, `test_raw` those of the raw detections."""
+default decoding, `test_raw` those of the raw detections, both of one pass of the model as the
+paper evaluated; `test_robot` those of the default decoding with the robot's mirrored masks
+(`perception.segmenter.ROBOT_MASK_MIRRORS`), what the planner sees."""
 from __future__ import annotations
 
 import argparse
@@ -21,6 +23,7 @@ from perception.data import OcclusionDataset, read_class_names
 from perception.decoding import RAW, SCORED
 from perception.evaluate import evaluate_decodings, write_json
 from perception.experiments import ceiling
+from perception.segmenter import ROBOT_MASK_MIRRORS
 from perception.shipped import SHIPPED_CHECKPOINT, SHIPPED_METRICS
 
 MAX_SHIPPED_MB = 50.0  # what a package may carry
@@ -67,9 +70,12 @@ def ship(run: Path, test: Path, checkpoint: str = "best.pt", dest: Path = SHIPPE
                          f"may carry")
     shipped, _, _ = load_model(dest)
     t0 = time.time()
-    results = evaluate_decodings(shipped, OcclusionDataset(test, rgbd=shipped.config.rgbd),
-                                 {"scored": SCORED, "raw": RAW}, progress=progress)
+    test_set = OcclusionDataset(test, rgbd=shipped.config.rgbd)
+    results = evaluate_decodings(shipped, test_set, {"scored": SCORED, "raw": RAW},
+                                 progress=progress)
     result = results["scored"]
+    shipped.set_inference(mask_mirrors=ROBOT_MASK_MIRRORS)
+    robot = evaluate_decodings(shipped, test_set, {"scored": SCORED}, progress=progress)["scored"]
     record = {"checkpoint": dest.name, "sha256": sha256_of(dest), "size_mb": round(size_mb, 2),
               "source": str(src), "source_sha256": sha256_of(src), "iter": blob.get("iter"),
               "train_config": blob.get("train_config"),
@@ -78,6 +84,7 @@ def ship(run: Path, test: Path, checkpoint: str = "best.pt", dest: Path = SHIPPE
               "test_data": str(test), "n_frames": result["n_frames"],
               "n_piles": len(result["piles"]), "test": result["mean"],
               "test_decoding": SCORED.to_dict(), "test_raw": results["raw"]["mean"],
+              "test_robot": robot["mean"], "robot_mask_mirrors": list(ROBOT_MASK_MIRRORS),
               "ceiling": ceiling(test),
               "pile_mpq": {p: r["mpq"] for p, r in result["piles"].items()},
               "eval_seconds": round(time.time() - t0, 1)}
@@ -102,7 +109,8 @@ def main(argv=None) -> int:
     t, c = record["test"], record["ceiling"]
     print(f"shipped {record['source']} (iter {record['iter']}, {record['size_mb']} MB): "
           f"test mPQ {100 * t['mpq']:.1f} (ceiling {100 * c['mpq']:.1f}, "
-          f"{t['mpq'] / c['mpq']:.2f} of it) on {record['n_frames']} frames")
+          f"{t['mpq'] / c['mpq']:.2f} of it) on {record['n_frames']} frames; with the robot's "
+          f"mirrored masks {100 * record['test_robot']['mpq']:.1f}")
     return 0
 
 
