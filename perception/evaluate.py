@@ -177,7 +177,7 @@ def main(argv=None) -> int:
                         f"{', '.join(MIRRORS)} (left-right, top-bottom, both); the robot's: "
                         f"{','.join(ROBOT_MASK_MIRRORS)} (default: none, one pass as the paper)")
     p.add_argument("--flip-masks", action="store_true",
-                   help="the same as --mirrors h (the robot's from stage 5 to 7)")
+                   help="the same as --mirrors h")
     p.add_argument("--raw", action="store_true",
                    help="score the model's detections as they are, as the paper did (default: "
                         "those the robot keeps, occluded regions under "

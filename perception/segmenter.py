@@ -14,12 +14,11 @@ from perception.types import MASK_NMS_THRESH, MIN_VISIBLE_RATIO, Instance, mask_
 
 ROBOT_SCORE_THRESH = 0.5
 ROBOT_NMS_THRESH = 0.3  # per class, on boxes
-# Masks averaged with those of the image turned by 180 degrees (mirrored both ways), for a second
-# pass of the backbone and the mask head. On stage 7's 30 validation piles, scored: +0.29 ± 0.12
-# mPQ over the left-right mirror (better on 21), the robot's from stage 5 to 7, which had added
-# +0.97 ± 0.23 to stage 5's raw mPQ. All three mirrors gave +0.40 ± 0.08 for two passes more, too
-# slow for the latency floor (docs/RESULTS.md).
-ROBOT_MASK_MIRRORS = ("hv",)
+# Masks averaged with those of the left-right mirror, for a second pass of the backbone and the
+# mask head: on stage 5's 30 validation piles, raw mPQ +0.97 ± 0.23. The 180-degree turn instead
+# did as well on stage 7's test set (+0.12 ± 0.11) and picked no better; all three mirrors gave
+# +0.32 ± 0.11 for two passes more, over the latency floor (docs/RESULTS.md, "Which mirrors").
+ROBOT_MASK_MIRRORS = ("h",)
 
 
 class LearnedSegmenter:

@@ -7,7 +7,7 @@ import pytest
 from perception import benchmark
 
 
-@pytest.mark.parametrize("flag, mirrors", [([], ["hv"]), (["--no-mirrors"], [])])
+@pytest.mark.parametrize("flag, mirrors", [([], ["h"]), (["--no-mirrors"], [])])
 def test_benchmark_json_says_which_segmenter_it_timed(capsys, flag, mirrors):
     code = benchmark.main(["--json", "--frames", "1", "--repeats", "1", "--train-iters", "0",
                            "--detections", "3", "--threads", "1", *flag])

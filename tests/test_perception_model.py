@@ -338,7 +338,7 @@ def test_learned_segmenter_filters_like_the_robot(tmp_path):
     save_checkpoint(tmp_path / "m.pt", OcclusionSegmentationModel(ModelConfig(**SMALL)), names)
     seg = LearnedSegmenter(tmp_path / "m.pt")
     assert seg.model.roi_heads.score_thresh == 0.5 and seg.model.roi_heads.nms_thresh == 0.3
-    assert seg.model.mask_mirrors == ("hv",)  # the robot averages masks with the turned image's
+    assert seg.model.mask_mirrors == ("h",)  # the robot averages masks with the mirror image's
     assert LearnedSegmenter(tmp_path / "m.pt", mask_mirrors=()).model.mask_mirrors == ()
     H, W = 20, 30
     masks = torch.zeros((4, H, W), dtype=torch.uint8)
