@@ -1,4 +1,4 @@
-"""python -m perception.evaluate --data DIR [--checkpoint CKPT] [--mirrors hv] [--raw] [--json] [--save-predictions DIR]
+"""python -m perception.evaluate --data DIR [--checkpoint CKPT] [--mirrors h,v,hv] [--raw] [--json] [--save-predictions DIR]
 
 mPQ (with mSQ, mDQ, mAP@0.5 and the semantic visible / occluded mIoU) of a checkpoint on a dataset,
 per pile and averaged over piles, as the original averaged over videos. The detections scored are
