@@ -24,7 +24,7 @@ from picker.outcomes import (SOURCE_BIN, AttemptFacts, Outcome, Verdict, above_r
                              container_of, containers, match_instance, truth_obstacles)
 from picker.push import Push, PushParams, plan_topple
 from picker.report import pack_frame
-from picker.strategies import CARDBOARD_BOX, DESTINATION_BIN, Decision, decide
+from picker.strategies import CARDBOARD_BOX, DESTINATION_BIN, Decision, decide, last_resort_picking
 from picker.suction_point import (BinGeometry, SuctionParams, SuctionPoint, approach_variants,
                                   find_suction_point, project_point)
 from picker.trials import TrialConfig, UsageError, pile_pool, target_spec
@@ -302,40 +302,57 @@ def run_task(world, segmenter: Segmenter, arm: Arm, spec: TaskSpec,
         def label_of(i: int) -> int:
             return instances[i].label
 
-        choice = choose(decision, suction_of, arm,
-                        variants=lambda sp: approach_variants(sp, spec.suction.seal_max_tilt_deg),
-                        elsewhere=elsewhere, label_of=label_of)
-        steep_cone = False
-        if choice.considered == 0 and spec.steep_suction is not None:
-            # Nothing can be sealed on within the usual cone of approaches: the objects left lean
-            # steeply. The same decision, with the tool tilted further, is taken when the arm can
-            # plan it; if not, this stays a frame with nothing to pick, not an attempt.
-            steep = spec.steep_suction
-            tilted = choose(decision, suction_points(steep), arm,
-                            variants=lambda sp: approach_variants(sp, steep.seal_max_tilt_deg),
-                            elsewhere=lambda i, sp: point_away(
-                                i, sp.pixel, float(obs.depth[sp.pixel]), steep),
-                            label_of=label_of)
-            if tilted.plan is not None:
-                choice, steep_cone = tilted, True
+        steep_suction_of = (suction_points(spec.steep_suction)
+                            if spec.steep_suction is not None else None)
+
+        def plan(decision: Decision) -> tuple[_Choice, bool]:
+            """The decision's first candidate the arm can plan, and whether on the wider cone."""
+            choice = choose(decision, suction_of, arm, variants=lambda sp: approach_variants(
+                sp, spec.suction.seal_max_tilt_deg), elsewhere=elsewhere, label_of=label_of)
+            if choice.considered == 0 and steep_suction_of is not None:
+                # Nothing can be sealed on within the usual cone of approaches: the objects left
+                # lean steeply. The same decision, with the tool tilted further, is taken when
+                # the arm can plan it; if not, this stays a frame with nothing to pick.
+                steep = spec.steep_suction
+                tilted = choose(decision, steep_suction_of, arm,
+                                variants=lambda sp: approach_variants(sp, steep.seal_max_tilt_deg),
+                                elsewhere=lambda i, sp: point_away(
+                                    i, sp.pixel, float(obs.depth[sp.pixel]), steep),
+                                label_of=label_of)
+                if tilted.plan is not None:
+                    return tilted, True
+            return choice, False
+
+        random_task = target is None or decision.reason == "target_not_detected"
+        choice, steep_cone = plan(decision)
         decision = choice.decision or decision
         t2, c2 = time.perf_counter(), time.process_time()
         if choice.considered == 0:
             # Nothing seen can be sealed on: no attempt is worth making. An object stood on edge
             # or leaning may be pushed over onto a face the cup can seal on, and the loop looks
-            # again; otherwise the episode ends.
+            # again.
             made, before = None, where()
             if push is not None and len(pushes) < spec.max_pushes:
                 made = _push_over(push, decision, instances, graph, obs, bin_geo, spec, pushed)
-            if made is None:
+            if made is not None:
+                world.settle()
+                after = where()  # the truth, for the record only: what the push put out of the bin
+                made["left_source"] = sorted(i for i in pile_ids if before.get(i) == SOURCE_BIN
+                                             and after.get(i) != SOURCE_BIN)
+                pushes.append(made)
+                continue
+            # Nothing to push either. Random picking may still lift an object from under what
+            # cannot be picked; otherwise the episode ends.
+            last = (last_resort_picking(instances, graph)
+                    if random_task and spec.strategy == "occlusion" else None)
+            if last is not None:
+                last = _demote(last, lambda i: failed.get(instances[i].label, 0))
+                choice, steep_cone = plan(last)
+                decision = choice.decision or last
+                t2, c2 = time.perf_counter(), time.process_time()
+            if choice.considered == 0:
                 status = "nothing_pickable"
                 break
-            world.settle()
-            after = where()  # the truth, for the record only: what the push put out of the bin
-            made["left_source"] = sorted(i for i in pile_ids if before.get(i) == SOURCE_BIN
-                                         and after.get(i) != SOURCE_BIN)
-            pushes.append(made)
-            continue
 
         before = where()
         chosen = instances[choice.index] if choice.index is not None else None

@@ -23,8 +23,9 @@ if TYPE_CHECKING:  # the type only: perception's module pulls in the simulator's
 DESTINATION_BIN = "destination_bin"
 CARDBOARD_BOX = "cardboard_box"
 STRATEGIES = ("occlusion", "naive")
-# A hidden target is tried itself, when none of its obstacles can be picked, only while most of
-# it is in view: more hidden than this, lifting it would drag more obstacle than target.
+# A hidden object is tried as a last resort (a hidden target when none of its obstacles can be
+# picked; in random picking, one that only unpickable objects lie on) only while most of it is
+# in view: more hidden than this, lifting it would drag more of what lies on it than itself.
 LAST_RESORT_MAX_OCCLUDED = 0.5
 
 Quality = Callable[[int], float]
@@ -134,6 +135,27 @@ def random_picking(instances: Sequence[Instance], graph: OcclusionGraph,
     ranked = sorted(range(len(instances)),
                     key=lambda i: (graph.occluded_ratio(i), -instances[i].score, i))
     return Decision(tuple(ranked), DESTINATION_BIN, "least_occluded")
+
+
+def last_resort_picking(instances: Sequence[Instance], graph: OcclusionGraph) -> Decision | None:
+    """What random picking may still try when none of its candidates can be picked or pushed
+    over (the loop asks, before it gives the bin up): the objects that nothing but fully visible
+    objects lie on, at most LAST_RESORT_MAX_OCCLUDED hidden; those nothing detected lies on
+    (hidden by a wall) first, then the least hidden, then by score. What lies on such an object
+    is stuck where it is, leaning on a wall or stood on edge: lifting the object from under it
+    may bring it along (a double pick) or let it slide off, where giving up would leave both in
+    the bin for good. None when there is no such object."""
+    free = set(graph.fully_visible())
+    if not free:
+        return None  # random picking's candidates were every object, least hidden first
+    under = [i for i in range(len(instances)) if i not in free
+             and set(graph.occluders(i)) <= free
+             and graph.occluded_ratio(i) <= LAST_RESORT_MAX_OCCLUDED]
+    if not under:
+        return None
+    ranked = sorted(under, key=lambda i: (bool(graph.occluders(i)), graph.occluded_ratio(i),
+                                          -instances[i].score, i))
+    return Decision(tuple(ranked), DESTINATION_BIN, "under_unpickable")
 
 
 def naive_picking(instances: Sequence[Instance], graph: OcclusionGraph | None = None,

@@ -290,10 +290,39 @@ def test_an_object_that_failed_twice_is_left_alone(world):
     records = []
     ep = run_task(world, OracleSegmenter(), arm, TaskSpec(max_attempts=20), records.append)
     tried = [r["object"] for r in records]
-    assert sorted(tried) == ["crayons", "crayons", "expo_eraser", "expo_eraser"]
-    # The book stays under the crayons: never a candidate while they lie on it.
-    assert ep["status"] == "nothing_pickable" and ep["left_in_source"] == 3
+    assert sorted(tried[:4]) == ["crayons", "crayons", "expo_eraser", "expo_eraser"]
+    # The book stays under the crayons while they may still be picked. Left alone, they hold
+    # it no longer: it is the last resort, and fails too; five failures in a row end the episode.
+    assert [(r["object"], r["reason"]) for r in records[4:]] == [
+        ("composition_book", "under_unpickable")]
+    assert ep["status"] == "stuck" and ep["left_in_source"] == 3
     assert sorted(ep["left_objects"]) == sorted(ep["objects"])
+
+
+def test_what_lies_under_an_object_that_cannot_be_picked_is_the_last_resort(world):
+    # The cup never seals on the crayons, which lie on the book: after their two failures the
+    # book is lifted from under them rather than the bin given up.
+    arm = TeleportArm(world)
+    teleport = arm.execute
+
+    def execute(plan):
+        p = np.asarray(plan[0].position)
+        hit = pb.rayTest((p + [0, 0, 0.05]).tolist(), (p - [0, 0, 0.01]).tolist(),
+                         physicsClientId=world.client)[0][0]
+        if next(o for o in world.objects if o.body_id == hit).spec.name == "crayons":
+            return PickResult(None, False, 2.0, "no seal")
+        return teleport(plan)
+
+    arm.execute = execute
+    records = []
+    ep = run_task(world, OracleSegmenter(), arm, TaskSpec(max_attempts=20), records.append)
+    outcomes = [(r["object"], r["reason"], r["outcome"]) for r in records]
+    assert sorted(outcomes[:3]) == [("crayons", "fully_visible", "grasp_failed")] * 2 + [
+        ("expo_eraser", "fully_visible", "success")]
+    assert outcomes[3] == ("composition_book", "under_unpickable", "success")
+    assert records[3]["occluded_ratio"] > 0.1  # the crayons still lay on it
+    assert len(records) == 4 and ep["status"] == "nothing_pickable"
+    assert ep["left_objects"] == ["crayons"]
 
 
 def test_a_retry_on_an_object_that_did_not_seal_goes_elsewhere_on_it(world):

@@ -8,7 +8,8 @@ import pytest
 from perception.types import Instance
 from picker.occlusion import OcclusionGraph
 from picker.strategies import (CARDBOARD_BOX, DESTINATION_BIN, _ranked_lazily, decide,
-                               naive_picking, random_picking, target_picking)
+                               last_resort_picking, naive_picking, random_picking,
+                               target_picking)
 from test_picker_occlusion import paint
 
 
@@ -239,6 +240,43 @@ def test_random_picking_never_falls_back_to_an_object_with_something_on_it():
     inst = paint((20, 20), BURIED)
     d = random_picking(inst, OcclusionGraph(inst))
     assert set(d.ranked()) == {3, 4} and d.next() is None
+
+
+def test_the_last_resort_is_what_only_unpickable_objects_lie_on():
+    # A (0) under B (1) under S (2), S fully visible: a chain like a glue-stick pack leaning on a
+    # book that lies on another. Should S be unpickable, B may go, not A (B lies on it).
+    inst = paint((20, 40), [(0, 0, 10, 20), (0, 15, 10, 30), (0, 27, 10, 30)])
+    g = OcclusionGraph(inst)
+    assert g.fully_visible() == [2] and g.occluders(1) == [2] and g.occluders(0) == [1]
+    assert g.occluded_ratio(1) == pytest.approx(30 / 150)
+    assert random_picking(inst, g).candidates == (2,)
+    last = last_resort_picking(inst, g)
+    assert last.candidates == (1,) and last.reason == "under_unpickable"
+    assert last.destination == DESTINATION_BIN and last.next() is None
+    # E (3): 29% hidden by nothing detected (a wall): nothing can come along, so it goes first
+    vis, occ = np.zeros((20, 40), bool), np.zeros((20, 40), bool)
+    vis[12:20, 0:10], occ[12:20, 10:14] = True, True
+    inst.append(Instance(4, "obj3", 1.0, (12, 0, 20, 14), vis, occ))
+    g = OcclusionGraph(inst)
+    assert g.occluders(3) == [] and 3 not in g.fully_visible()
+    assert random_picking(inst, g).candidates == (2,)  # not a candidate of random picking
+    assert last_resort_picking(inst, g).candidates == (3, 1)
+
+
+def test_no_last_resort_under_more_than_half_or_without_a_fully_visible_object():
+    # S covers 80% of B: lifting B would drag more of S than B
+    inst = paint((20, 40), [(0, 0, 10, 20), (0, 15, 10, 30), (0, 18, 10, 30)])
+    g = OcclusionGraph(inst)
+    assert g.occluded_ratio(1) == pytest.approx(0.8) and last_resort_picking(inst, g) is None
+    # nothing fully visible: random picking already had every object as a candidate
+    shape = (1, 30)
+    vis = [np.zeros(shape, bool) for _ in range(2)]
+    occ = [np.zeros(shape, bool) for _ in range(2)]
+    vis[0][0, 0:10], occ[0][0, 10:14] = True, True
+    vis[1][0, 10:20], occ[1][0, 0:4] = True, True
+    inst = [Instance(k + 1, "x", 1.0, (0, 0, 1, 30), v, o) for k, (v, o) in enumerate(zip(vis, occ))]
+    g = OcclusionGraph(inst)
+    assert g.fully_visible() == [] and last_resort_picking(inst, g) is None
 
 
 def test_the_lazy_ranking_is_the_full_sort():
