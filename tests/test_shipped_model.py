@@ -15,7 +15,7 @@ import torch
 from perception.checkpoint import load_model, read_checkpoint
 from perception.data import OcclusionDataset
 from perception.evaluate import evaluate_model
-from perception.segmenter import LearnedSegmenter
+from perception.segmenter import ROBOT_MASK_MIRRORS, LearnedSegmenter
 from perception.shipped import SHIPPED_CHECKPOINT, SHIPPED_METRICS
 from perception.ship import MAX_SHIPPED_MB, sha256_of
 from scenes import generate
@@ -42,6 +42,9 @@ def test_the_shipped_checkpoint_is_small_and_records_how_it_was_made():
     assert metrics["n_piles"] >= 40  # the size of a stable test set
     assert metrics["sha256"] == sha256_of(SHIPPED_CHECKPOINT)  # the figures are of this file
     assert 0.0 < metrics["test"]["mpq"] < metrics["ceiling"]["mpq"] < 1.0
+    # and the figures of what the planner sees: the robot's mirrors, the scored decoding
+    assert metrics["robot_mask_mirrors"] == list(ROBOT_MASK_MIRRORS)
+    assert 0.0 < metrics["test_robot"]["mpq"] < metrics["ceiling"]["mpq"]
 
 
 def test_the_shipped_model_segments_fresh_piles(fresh_piles):
