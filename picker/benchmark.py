@@ -9,6 +9,10 @@ the same object at the same suction point), so the slower ones waited on somethi
 figures are the mean and the largest of those per-pile minima (wall clock; the floor is judged
 on their mean), with the CPU time and the shares of the decision (filters, graph, decision,
 suction points) and of the arm's planner (IK, trajectories, collision checks) of the same plans.
+A pile whose first pick is random picking's last resort is counted apart (`last_resort_*`): it
+is reached only after the usual decision, the wider cone and the pushes found nothing, so its
+plan holds all of those (some 140 ms), and it is as rare in the task loop as it is common
+among first frames.
 
 Exit status 1 when the floor is missed, 2 on bad arguments.
 """
@@ -22,6 +26,7 @@ import sys
 import numpy as np
 
 from picker.episode import run_episode
+from picker.strategies import UNDER_UNPICKABLE
 from picker.trials import FLOOR_PLAN_MS, TrialConfig, UsageError, episode_seed
 
 TIMES = ("plan_ms", "plan_cpu_ms", "decide_ms", "motion_plan_ms")
@@ -48,16 +53,29 @@ def bench(config: TrialConfig, piles: int, repeats: int) -> dict:
         fastest = min(runs, key=lambda r: r["plan_ms"])
         per_pile.append({k: fastest[k] for k in TIMES}
                         | {"plan_ms_min": min(r["plan_ms"] for r in runs),
-                           "plan_ms_max": max(r["plan_ms"] for r in runs)})
+                           "plan_ms_max": max(r["plan_ms"] for r in runs),
+                           "last_resort": fastest["reason"] == UNDER_UNPICKABLE})
     out = {"task": config.task, "perception": config.perception, "seed": config.seed,
            "piles": piles, "planned": planned, "repeats": repeats,
            "deterministic": deterministic, "load_average": os.getloadavg()[0]}
-    if per_pile:
-        out.update({f"mean_{k}": float(np.mean([p[k] for p in per_pile])) for k in TIMES})
-        out["max_plan_ms"] = float(max(p["plan_ms"] for p in per_pile))
+    return out | summarise(per_pile)
+
+
+def summarise(per_pile: list[dict]) -> dict:
+    """The figures of the piles' fastest plans (each a dict of TIMES, plan_ms_min, plan_ms_max
+    and last_resort): the means over the usual plans, the floor judged on them, and the last
+    resort's plans apart."""
+    usual = [p for p in per_pile if not p["last_resort"]]
+    rest = [p for p in per_pile if p["last_resort"]]
+    out: dict = {"last_resort_piles": len(rest)}
+    if rest:
+        out["last_resort_mean_plan_ms"] = float(np.mean([p["plan_ms"] for p in rest]))
+    if usual:
+        out.update({f"mean_{k}": float(np.mean([p[k] for p in usual])) for k in TIMES})
+        out["max_plan_ms"] = float(max(p["plan_ms"] for p in usual))
         # how far the repeats of one pile spread: what a single measurement can be off by
         out["mean_repeat_spread_ms"] = float(np.mean([p["plan_ms_max"] - p["plan_ms_min"]
-                                                      for p in per_pile]))
+                                                      for p in usual]))
         out["floor_plan_ms"] = FLOOR_PLAN_MS
         out["floor_met"] = out["mean_plan_ms"] <= FLOOR_PLAN_MS
     return out
@@ -87,8 +105,9 @@ def main(argv=None) -> int:
         return 2
     if args.json:
         print(json.dumps(result))
-    elif result["planned"] == 0:
-        print("no pile had anything to plan")
+    elif "mean_plan_ms" not in result:
+        print("no pile planned anything but the last resort" if result["planned"]
+              else "no pile had anything to plan")
     else:
         r = result
         print(f"{r['planned']} of {r['piles']} piles planned {r['repeats']} times each "
@@ -99,6 +118,10 @@ def main(argv=None) -> int:
               f"{FLOOR_PLAN_MS:.0f} ms {'met' if r['floor_met'] else 'MISSED'}); decision "
               f"{r['mean_decide_ms']:.1f} ms, arm's planner {r['mean_motion_plan_ms']:.1f} ms; "
               f"repeats of a pile spread by {r['mean_repeat_spread_ms']:.1f} ms on average")
+    if result["last_resort_piles"] and not args.json:
+        print(f"of the piles planned, {result['last_resort_piles']} planned random picking's "
+              f"last resort, after the pushes: {result['last_resort_mean_plan_ms']:.1f} ms mean "
+              f"(not in the plan time above)")
     if not result["deterministic"]:
         return 1
     return 0 if result.get("floor_met", True) else 1

@@ -27,6 +27,7 @@ STRATEGIES = ("occlusion", "naive")
 # picked; in random picking, one that only unpickable objects lie on) only while most of it is
 # in view: more hidden than this, lifting it would drag more of what lies on it than itself.
 LAST_RESORT_MAX_OCCLUDED = 0.5
+UNDER_UNPICKABLE = "under_unpickable"  # the reason of random picking's last resort
 
 Quality = Callable[[int], float]
 Raised = Callable[[int], bool]
@@ -155,7 +156,7 @@ def last_resort_picking(instances: Sequence[Instance], graph: OcclusionGraph) ->
         return None
     ranked = sorted(under, key=lambda i: (bool(graph.occluders(i)), graph.occluded_ratio(i),
                                           -instances[i].score, i))
-    return Decision(tuple(ranked), DESTINATION_BIN, "under_unpickable")
+    return Decision(tuple(ranked), DESTINATION_BIN, UNDER_UNPICKABLE)
 
 
 def naive_picking(instances: Sequence[Instance], graph: OcclusionGraph | None = None,

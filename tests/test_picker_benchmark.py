@@ -3,7 +3,7 @@ import json
 
 import pytest
 
-from picker.benchmark import main
+from picker.benchmark import main, summarise
 
 
 def test_the_benchmark_plans_each_pile_the_same_way_every_time(capsys):
@@ -18,6 +18,26 @@ def test_the_benchmark_plans_each_pile_the_same_way_every_time(capsys):
                                               abs=1.5e-3 + 1e-9)
     assert 0.0 < r["mean_plan_ms"] <= r["max_plan_ms"]
     assert r["mean_repeat_spread_ms"] >= 0.0 and r["floor_plan_ms"] == 20.0
+    assert r["last_resort_piles"] == 0  # the first frames of piles 0 and 1 plan the usual way
+
+
+def _pile(plan_ms, last_resort=False, spread=2.0):
+    return {"plan_ms": plan_ms, "plan_cpu_ms": plan_ms, "decide_ms": plan_ms / 2,
+            "motion_plan_ms": plan_ms / 2, "plan_ms_min": plan_ms, "plan_ms_max": plan_ms + spread,
+            "last_resort": last_resort}
+
+
+def test_a_last_resort_plan_is_counted_apart_from_the_usual_ones():
+    # two usual plans of 18 and 22 ms, one last resort of 140 ms after the pushes
+    s = summarise([_pile(18.0), _pile(140.0, last_resort=True, spread=9.0), _pile(22.0)])
+    assert s["mean_plan_ms"] == pytest.approx(20.0) and s["max_plan_ms"] == 22.0
+    assert s["mean_decide_ms"] == pytest.approx(10.0) and s["mean_repeat_spread_ms"] == 2.0
+    assert s["floor_met"] is True  # 20 ms: at the floor, which the last resort's 140 would miss
+    assert s["last_resort_piles"] == 1 and s["last_resort_mean_plan_ms"] == 140.0
+    only = summarise([_pile(140.0, last_resort=True)])
+    assert only == {"last_resort_piles": 1, "last_resort_mean_plan_ms": 140.0}
+    assert summarise([_pile(25.0)])["floor_met"] is False
+    assert summarise([]) == {"last_resort_piles": 0}
 
 
 @pytest.mark.parametrize("argv, message", [
