@@ -1,7 +1,8 @@
 """The picking demo and its trial statistics.
 
   python run_demo.py random [--seed S] [--objects N] [--perception learned|oracle]
-                            [--checkpoint PATH] [--strategy occlusion|naive] [--gui] [--out DIR]
+                            [--checkpoint PATH] [--strategy occlusion|naive] [--last-resort]
+                            [--gui] [--out DIR]
   python run_demo.py target --object green_book [same options]
   python run_demo.py stats --task random|target [--object NAME] --episodes K [--seed S]
                            [--workers W] [--strategy occlusion,naive] [--out DIR] [--resume] [--json]
@@ -53,6 +54,10 @@ def build_parser() -> argparse.ArgumentParser:
                        help="occlusion | naive" + (", or both: occlusion,naive" if many_strategies
                                                    else "") + " (default occlusion)")
         p.add_argument("--out", type=Path, default=None, help="folder for the records")
+        p.add_argument("--last-resort", action="store_true",
+                       help="random picking lifts an object from under those it cannot pick or "
+                            "push over, rather than give the bin up: fewer objects left behind, "
+                            "more double picks")
 
     for name, text in (("random", "clear a pile into the destination bin"),
                        ("target", "dig out one object and put it into the cardboard box")):
@@ -114,7 +119,7 @@ def demo(args) -> int:
     config = TrialConfig(task=args.command, episodes=1, seed=args.seed, n_objects=args.objects,
                          strategy=args.strategy, perception=args.perception,
                          target=args.object if args.command == "target" else None,
-                         checkpoint=args.checkpoint)
+                         checkpoint=args.checkpoint, last_resort=args.last_resort)
     _check_perception(config)
     from picker.episode import run_episode
     target = config.target
@@ -158,7 +163,8 @@ def stats(args) -> int:
         raise UsageError("--strategy takes one name or distinct names joined by commas")
     configs = {s: TrialConfig(task=task, episodes=args.episodes, seed=args.seed,
                               n_objects=args.objects, strategy=s, perception=args.perception,
-                              target=args.object, checkpoint=args.checkpoint)
+                              target=args.object, checkpoint=args.checkpoint,
+                              last_resort=args.last_resort)
                for s in strategies}
     if args.workers < 1:
         raise UsageError(f"--workers must be at least 1, got {args.workers}")

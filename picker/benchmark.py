@@ -91,6 +91,8 @@ def main(argv=None) -> int:
     p.add_argument("--object", default="green_book", help="the target (with --task target)")
     p.add_argument("--perception", default="oracle", choices=("oracle", "learned"),
                    help="default oracle: the plan time without the model's")
+    p.add_argument("--last-resort", action="store_true",
+                   help="random picking's last resort (as `run_demo.py stats --last-resort`)")
     p.add_argument("--json", action="store_true")
     args = p.parse_args(argv)
     if args.piles < 1 or args.repeats < 1:
@@ -98,7 +100,8 @@ def main(argv=None) -> int:
     try:
         config = TrialConfig(task=args.task, episodes=args.piles, seed=args.seed,
                              perception=args.perception,
-                             target=args.object if args.task == "target" else None)
+                             target=args.object if args.task == "target" else None,
+                             last_resort=args.last_resort)
         result = bench(config, args.piles, args.repeats)
     except UsageError as err:
         print(f"picker.benchmark: error: {err}", file=sys.stderr)

@@ -97,6 +97,10 @@ class TaskSpec:
     # (as on a conveyor), counted as delivered. The cell's destination bin holds fewer objects
     # than a pile has; without this, later objects would spill over its walls.
     swap_full_totes: bool = True
+    # When no fully visible object can be picked or pushed over, random picking lifts an object
+    # from under them (`last_resort_picking`) rather than give the bin up: fewer objects left
+    # behind, more double picks. Off by default, as in the original system.
+    last_resort: bool = False
     suction: SuctionParams = field(default_factory=SuctionParams)
     # When nothing can be sealed on with `suction`, the decision is tried again with this
     # (a wider cone of approaches for steep surfaces); None: not tried.
@@ -342,9 +346,9 @@ def run_task(world, segmenter: Segmenter, arm: Arm, spec: TaskSpec,
                 pushes.append(made)
                 continue
             # Nothing to push either. Random picking may still lift an object from under what
-            # cannot be picked; otherwise the episode ends.
+            # cannot be picked, when the task allows it; otherwise the episode ends.
             last = (last_resort_picking(instances, graph)
-                    if random_task and spec.strategy == "occlusion" else None)
+                    if spec.last_resort and random_task and spec.strategy == "occlusion" else None)
             if last is not None:
                 last = _demote(last, lambda i: failed.get(instances[i].label, 0))
                 choice, steep_cone = plan(last)
@@ -572,5 +576,5 @@ def run_episode(config: TrialConfig, index: int, seed: int, emit: Callable[[dict
                         # only when nothing else can be sealed on
                         suction=suction_params(steep=target is not None),
                         steep_suction=None if target is not None else suction_params(steep=True),
-                        push=push_params())
+                        push=push_params(), last_resort=config.last_resort)
         return {**record, **run_task(world, segmenter, arm, spec, emit)}

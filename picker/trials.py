@@ -82,6 +82,9 @@ class TrialConfig:
     perception: str = "learned"  # the shipped model; "oracle" reads the simulator's truth
     target: str | None = None  # catalog name of the target (target task)
     checkpoint: str | None = None  # the learned perception's model; None: the shipped one
+    # random picking's last resort (`picker.strategies.last_resort_picking`): fewer objects left
+    # in the bin, for more double picks
+    last_resort: bool = False
 
     def __post_init__(self):
         if self.task not in TASKS:

@@ -290,18 +290,31 @@ def test_an_object_that_failed_twice_is_left_alone(world):
     records = []
     ep = run_task(world, OracleSegmenter(), arm, TaskSpec(max_attempts=20), records.append)
     tried = [r["object"] for r in records]
+    assert sorted(tried) == ["crayons", "crayons", "expo_eraser", "expo_eraser"]
+    # The book stays under the crayons: never a candidate while they lie on it.
+    assert ep["status"] == "nothing_pickable" and ep["left_in_source"] == 3
+    assert sorted(ep["left_objects"]) == sorted(ep["objects"])
+
+
+def test_with_the_last_resort_the_book_under_what_was_left_alone_is_tried(world):
+    arm = TeleportArm(world)
+    arm.execute = lambda plan: PickResult(None, False, 2.0, "no seal")
+    records = []
+    ep = run_task(world, OracleSegmenter(), arm, TaskSpec(max_attempts=20, last_resort=True),
+                  records.append)
+    tried = [r["object"] for r in records]
     assert sorted(tried[:4]) == ["crayons", "crayons", "expo_eraser", "expo_eraser"]
-    # The book stays under the crayons while they may still be picked. Left alone, they hold
-    # it no longer: it is the last resort, and fails too; five failures in a row end the episode.
+    # The crayons, left alone, hold the book no longer: it is the last resort, and fails too;
+    # five failures in a row end the episode.
     assert [(r["object"], r["reason"]) for r in records[4:]] == [
         ("composition_book", "under_unpickable")]
     assert ep["status"] == "stuck" and ep["left_in_source"] == 3
-    assert sorted(ep["left_objects"]) == sorted(ep["objects"])
 
 
 def test_what_lies_under_an_object_that_cannot_be_picked_is_the_last_resort(world):
     # The cup never seals on the crayons, which lie on the book: after their two failures the
-    # book is lifted from under them rather than the bin given up.
+    # book is lifted from under them rather than the bin given up (`last_resort`; without it,
+    # the test above).
     arm = TeleportArm(world)
     teleport = arm.execute
 
@@ -315,7 +328,8 @@ def test_what_lies_under_an_object_that_cannot_be_picked_is_the_last_resort(worl
 
     arm.execute = execute
     records = []
-    ep = run_task(world, OracleSegmenter(), arm, TaskSpec(max_attempts=20), records.append)
+    ep = run_task(world, OracleSegmenter(), arm, TaskSpec(max_attempts=20, last_resort=True),
+                  records.append)
     outcomes = [(r["object"], r["reason"], r["outcome"]) for r in records]
     assert sorted(outcomes[:3]) == [("crayons", "fully_visible", "grasp_failed")] * 2 + [
         ("expo_eraser", "fully_visible", "success")]

@@ -53,6 +53,11 @@ def test_a_folder_holding_another_run_is_refused(tmp_path, capsys):
     assert run_demo.main(["stats", "--task", "random", "--episodes", "1", "--out", str(out),
                           "--perception", "oracle", "--resume"]) == 2
     assert "other settings (strategy)" in capsys.readouterr().err
+    # a run recorded before the last resort was a setting is one without it
+    assert run_demo.main(["stats", "--task", "random", "--episodes", "1", "--out", str(out),
+                          "--perception", "oracle", "--strategy", "naive", "--last-resort",
+                          "--resume"]) == 2
+    assert "other settings (last_resort)" in capsys.readouterr().err
 
 
 def test_the_process_exits_2_before_the_simulator_loads():
