@@ -99,7 +99,7 @@ class TaskSpec:
     swap_full_totes: bool = True
     # When no fully visible object can be picked or pushed over, random picking lifts an object
     # from under them (`last_resort_picking`) rather than give the bin up: fewer objects left
-    # behind, more double picks. Off by default, as in the original system.
+    # behind, more double picks: off by default, as with the oracle they go over its floor of 1%.
     last_resort: bool = False
     suction: SuctionParams = field(default_factory=SuctionParams)
     # When nothing can be sealed on with `suction`, the decision is tried again with this
