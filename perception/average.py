@@ -45,17 +45,16 @@ def average_state_dicts(state_dicts: list[dict], names: list[str]) -> dict:
 
 def average_checkpoints(paths: list[Path], out: Path) -> dict:
     """Write the average of the checkpoints `paths` to `out`; returns its record of sources."""
-    blobs = [read_checkpoint(p) for p in paths]
+    # the first checkpoint is loaded as a model (which checks it fits); the others are read only
+    model, class_names, first = load_model(paths[0])
+    blobs = [first] + [read_checkpoint(p) for p in paths[1:]]
     names = [str(p) for p in paths]
-    config = ModelConfig.from_dict(dict(blobs[0]["model_config"]))
     for name, blob in zip(names[1:], blobs[1:]):
-        if ModelConfig.from_dict(dict(blob["model_config"])) != config:
+        if ModelConfig.from_dict(dict(blob["model_config"])) != model.config:
             raise CheckpointError(f"{name}: its model config differs from {names[0]}'s")
-        if list(blob["class_names"]) != list(blobs[0]["class_names"]):
+        if list(blob["class_names"]) != class_names:
             raise CheckpointError(f"{name}: its class names differ from {names[0]}'s")
-    weights = average_state_dicts([b["model"] for b in blobs], names)
-    model, class_names, _ = load_model(paths[0])
-    model.load_state_dict(weights)
+    model.load_state_dict(average_state_dicts([b["model"] for b in blobs], names))
     sources = [{"path": name, "sha256": sha256_of(p)} for name, p in zip(names, paths)]
     save_checkpoint(out, model, class_names, averaged_from=sources)
     return {"out": str(out), "averaged_from": sources}
