@@ -24,10 +24,13 @@ def suction_params(settings: SuctionSettings | None = None,
     """The suction-point search sized for the arm's cup; with `steep`, surfaces too steep for
     the usual cone of approaches are met on a wider one (STEEP_MAX_TILT_DEG)."""
     s = settings or SuctionSettings()
-    # The whole of the cup's face must find the surface: the simulated lip is checked about the
-    # point where the cup first touches, which may lie off its axis, up to its rim.
+    # At the suction point the whole of the cup's face must find the surface (`lip_radius_m`):
+    # the simulated lip is checked about the point where the cup first touches, which may lie
+    # off its axis, up to its rim. Where that first touch is found (`first_touch_seals`), the
+    # lip's own circle is checked (`touch_lip_radius_m`).
     params = SuctionParams(cup_radius_m=s.cup_radius_m, seal_max_tilt_deg=s.max_tilt_deg,
-                           lip_radius_m=s.cup_radius_m, lip_gap_m=s.lip_gap_m)
+                           lip_radius_m=s.cup_radius_m, lip_gap_m=s.lip_gap_m,
+                           touch_lip_radius_m=s.lip_radius_fraction * s.cup_radius_m)
     return replace(params, steep_max_tilt_deg=STEEP_MAX_TILT_DEG) if steep else params
 
 

@@ -26,7 +26,8 @@ from picker.push import Push, PushParams, plan_topple
 from picker.report import pack_frame
 from picker.strategies import CARDBOARD_BOX, DESTINATION_BIN, Decision, decide, last_resort_picking
 from picker.suction_point import (BinGeometry, SuctionParams, SuctionPoint, approach_variants,
-                                  find_suction_point, project_point)
+                                  find_suction_point, first_touch_seals, project_point,
+                                  surface_mask)
 from picker.trials import TrialConfig, UsageError, pile_pool, target_spec
 
 MAX_PLANS = 6  # motion plans asked for in one decision before the attempt is unreachable
@@ -122,11 +123,11 @@ class _Choice:
 
 def choose(decision: Decision, suction_of: Callable[[int], SuctionPoint | None], arm: Arm,
            max_plans: int = MAX_PLANS,
-           variants: Callable[[SuctionPoint], list[np.ndarray]] = lambda sp: [sp.approach],
+           variants: Callable[[int, SuctionPoint], list[np.ndarray]] = lambda i, sp: [sp.approach],
            elsewhere: Callable[[int, SuctionPoint], SuctionPoint | None] | None = None,
            label_of: Callable[[int], int | None] = lambda i: None) -> _Choice:
     """The first candidate, in the decision's order, whose suction point can seal and that the
-    arm can plan along one of its `variants` of approach (at most `max_plans` plans). A candidate
+    arm can plan along one of its `variants(i, point)` of approach (at most `max_plans` plans). A candidate
     whose suction point the planner expects not to seal (quality 0: too oblique, something in
     the cup's way, the lip over an edge) is never tried. When the arm can plan no approach at a
     candidate's point, `elsewhere(i, point)` may offer one more point on the same object, away
@@ -139,7 +140,7 @@ def choose(decision: Decision, suction_of: Callable[[int], SuctionPoint | None],
     choice = _Choice()
 
     def plan_at(i: int, sp: SuctionPoint) -> bool:
-        for approach in variants(sp):
+        for approach in variants(i, sp):
             if choice.tried >= max_plans:
                 return False
             option = sp if approach is sp.approach else replace(sp, approach=approach)
@@ -306,20 +307,32 @@ def run_task(world, segmenter: Segmenter, arm: Arm, spec: TaskSpec,
         def label_of(i: int) -> int:
             return instances[i].label
 
+        def variants(params: SuctionParams) -> Callable[[int, SuctionPoint], list[np.ndarray]]:
+            """The approaches to try at instance i's suction point: its own, then the less
+            tilted one when the cup, coming that way, would also seal where it first touches."""
+            def of(i: int, sp: SuctionPoint) -> list[np.ndarray]:
+                first, *others = approach_variants(sp, params.seal_max_tilt_deg)
+                if not others:
+                    return [first]
+                member = surface_mask(instances[i].visible, obs.depth, params)
+                return [first, *(a for a in others if first_touch_seals(
+                    obs.depth, obs.K, obs.cam_pose, member, sp.position, a, sp.pixel, params))]
+            return of
+
         steep_suction_of = (suction_points(spec.steep_suction)
                             if spec.steep_suction is not None else None)
 
         def plan(decision: Decision) -> tuple[_Choice, bool]:
             """The decision's first candidate the arm can plan, and whether on the wider cone."""
-            choice = choose(decision, suction_of, arm, variants=lambda sp: approach_variants(
-                sp, spec.suction.seal_max_tilt_deg), elsewhere=elsewhere, label_of=label_of)
+            choice = choose(decision, suction_of, arm, variants=variants(spec.suction),
+                            elsewhere=elsewhere, label_of=label_of)
             if choice.considered == 0 and steep_suction_of is not None:
                 # Nothing can be sealed on within the usual cone of approaches: the objects left
                 # lean steeply. The same decision, with the tool tilted further, is taken when
                 # the arm can plan it; if not, this stays a frame with nothing to pick.
                 steep = spec.steep_suction
                 tilted = choose(decision, steep_suction_of, arm,
-                                variants=lambda sp: approach_variants(sp, steep.seal_max_tilt_deg),
+                                variants=variants(steep),
                                 elsewhere=lambda i, sp: point_away(
                                     i, sp.pixel, float(obs.depth[sp.pixel]), steep),
                                 label_of=label_of)

@@ -41,6 +41,9 @@ OBSTACLE_MARGIN_M = 0.005  # gap kept around the cup's lip
 OBSTACLE_TOLERANCE_M = 0.008  # a surface this much above the suction point is in the way
 OBSTACLE_HEIGHT_M = 0.08  # how far up the tool's path is checked
 FLATNESS_SCALE_M = 0.002  # RMS deviation from a plane at which quality falls to 1/e
+TOUCH_DEPTH_M = 0.0005  # seen points this close to the cup's first touch, along its axis, touch too
+TOUCH_FACE_RADIUS_M = 0.006  # the face under a touching point: its seen points this close
+TOUCH_POINTS = 40  # touching points tried for a face, nearest the cup's axis first
 
 
 @dataclass(frozen=True)
@@ -80,6 +83,8 @@ class SuctionPoint:
     n_points: int  # depth pixels of the kept cluster
     obstructed: bool = False  # something stands in the cup's way (then quality is 0)
     lip_on: bool = True  # the lip's circle lies on the seen surface all round (else quality 0)
+    # where the cup first touches the surface, on a face it can seal on (else quality 0)
+    touch_seals: bool = True
 
     @property
     def tilt_deg(self) -> float:
@@ -113,6 +118,8 @@ class SuctionParams:
     lip_radius_m: float = LIP_RADIUS_M
     lip_gap_m: float = LIP_GAP_M
     lip_probes: int = LIP_PROBES
+    # radius of the lip's own circle, checked where the cup first touches (`first_touch_seals`)
+    touch_lip_radius_m: float = LIP_RADIUS_M
     obstacle_margin_m: float = OBSTACLE_MARGIN_M
     obstacle_tolerance_m: float = OBSTACLE_TOLERANCE_M
     obstacle_height_m: float = OBSTACLE_HEIGHT_M
@@ -125,6 +132,12 @@ def _erode(mask: np.ndarray, px: int) -> np.ndarray:
     kernel = np.ones((2 * px + 1, 2 * px + 1), np.uint8)
     eroded = cv2.erode(mask.astype(np.uint8), kernel, borderValue=0).astype(bool)
     return eroded if eroded.any() else mask
+
+
+def surface_mask(visible: np.ndarray, depth: np.ndarray, params: SuctionParams) -> np.ndarray:
+    """The pixels of a visible mask whose depth the suction point trusts: seen (finite,
+    positive) and off the mask's border, where the depth mixes two surfaces."""
+    return _erode(visible & np.isfinite(depth) & (depth > 0), params.mask_erode_px)
 
 
 def _grid_stride(mask: np.ndarray, depth: np.ndarray, K: np.ndarray, spacing_m: float,
@@ -212,8 +225,7 @@ def find_suction_point(depth: np.ndarray, K: np.ndarray, cam_pose: np.ndarray,
     r1, c1 = int(rows_any[-1]) + 1, int(cols_any[-1]) + 1
     d = depth[r0:r1, c0:c1]
     Kc = crop_intrinsics(K, r0, c0)
-    mask = visible[r0:r1, c0:c1] & np.isfinite(d) & (d > 0)
-    mask = _erode(mask, params.mask_erode_px)
+    mask = surface_mask(visible[r0:r1, c0:c1], d, params)
     if not mask.any():
         return None
     stride = _grid_stride(mask, d, Kc, params.point_spacing_m, params.max_points)
@@ -333,6 +345,7 @@ def _evaluate(depth, K, cam_pose, d, Kc, member, position, pixel, offset, bin_ge
     full_px = (pr + int(offset[0]), pc + int(offset[1]))
     obstructed = _obstructed(depth, K, cam_pose, position, approach, full_px, params)
     lip_on = _lip_on(d, Kc, cam_pose, member, position, normal, params)
+    touch_seals = first_touch_seals(d, Kc, cam_pose, member, position, approach, (pr, pc), params)
 
     # Quality: the cup seals best on a flat, level surface that fills its whole lip, and not at
     # all when it meets the surface more obliquely than its lip allows, or when something stands
@@ -342,11 +355,12 @@ def _evaluate(depth, K, cam_pose, d, Kc, member, position, pixel, offset, bin_ge
     expected = np.pi * params.cup_radius_m**2 * max(normal[2], 0.2) / pixel_m**2
     fill = float(min(1.0, len(local) / expected))
     seals = (_misalign_deg(approach, normal) <= params.seal_max_tilt_deg and not obstructed
-             and lip_on)
+             and lip_on and touch_seals)
     quality = float(seals * max(normal[2], 0.0) * np.exp(-rms / FLATNESS_SCALE_M) * fill)
     return SuctionPoint(position=np.asarray(position, float), normal=normal, approach=approach,
                         pixel=full_px, quality=quality, flatness_rms_m=rms, cup_fill=fill,
-                        n_points=n_cluster_px, obstructed=obstructed, lip_on=lip_on)
+                        n_points=n_cluster_px, obstructed=obstructed, lip_on=lip_on,
+                        touch_seals=touch_seals)
 
 
 def _misalign_deg(approach: np.ndarray, normal: np.ndarray) -> float:
@@ -387,6 +401,55 @@ def _lip_on(depth: np.ndarray, K: np.ndarray, cam_pose: np.ndarray, member: np.n
     n_seen /= np.maximum(np.linalg.norm(n_seen, axis=1, keepdims=True), 1e-12)
     gap = np.abs(np.sum((probes - here) * n_seen, axis=1))
     return bool(np.all(gap <= params.lip_gap_m))
+
+
+def first_touch_seals(depth: np.ndarray, K: np.ndarray, cam_pose: np.ndarray,
+                      member: np.ndarray, position: np.ndarray, approach: np.ndarray,
+                      pixel: tuple[int, int], params: SuctionParams) -> bool:
+    """Whether the cup, coming down `approach` onto `position` (at `pixel` of the image `depth`
+    with intrinsics K), seals where it first touches the object's seen surface (`member`).
+
+    The cup's face is a rigid disc, and it stops where it first meets the surface: on a ridge
+    between two faces, on an edge, or on the crest of a curved top, that is not where its axis
+    meets the surface, and the lip may hang in the air beyond. Of the seen points the face then
+    touches (within TOUCH_DEPTH_M of the first, along the axis), the one nearest the axis whose
+    face is within the seal's tilt of the axis holds the lip: a circle of the lip's radius about
+    the axis, in that face's plane, must lie within the lip's compliance of the seen surface all
+    round. On a ridge the face touches nothing but the ridge line, whose points lie on two faces
+    at once, both too steep or with half the circle off the surface."""
+    axis = -np.asarray(approach, float)
+    r, c = int(pixel[0]), int(pixel[1])
+    reach = params.cup_radius_m + params.lip_gap_m
+    half = int(np.ceil(reach * K[0, 0] / max(float(depth[r, c]) - reach, 1e-3))) + 1
+    # every other pixel (0.7 mm apart at this camera's 1 m): dense enough to find the touch
+    pts, _ = _window_points(depth, K, cam_pose, member, (r, c), half, step=2)
+    rel = pts - position
+    along = rel @ axis
+    radial = np.linalg.norm(rel - along[:, None] * axis, axis=1)
+    under = radial <= params.cup_radius_m
+    if not under.any():
+        return False
+    touching = np.flatnonzero(under & (along >= along[under].max() - TOUCH_DEPTH_M))
+    cos_max = np.cos(np.radians(params.seal_max_tilt_deg))
+    for k in touching[np.argsort(radial[touching])][:TOUCH_POINTS]:
+        face = pts[np.linalg.norm(pts - pts[k], axis=1) <= TOUCH_FACE_RADIUS_M]
+        if len(face) < 3:
+            continue
+        normal, _ = _plane_fit(face, towards=axis)
+        if normal @ axis < cos_max:
+            continue  # too steep for the lip where it touches: the next touching point
+        # the lip's circle about the axis, in this face's plane
+        centre = position + axis * float((pts[k] - position) @ normal) / float(axis @ normal)
+        ref = np.array([1.0, 0.0, 0.0]) if abs(normal[0]) < 0.9 else np.array([0.0, 1.0, 0.0])
+        u = _cross(normal, ref)
+        u /= np.linalg.norm(u)
+        v = _cross(normal, u)
+        angles = 2.0 * np.pi * np.arange(params.lip_probes) / params.lip_probes
+        probes = centre + params.touch_lip_radius_m * (np.outer(np.cos(angles), u)
+                                                       + np.outer(np.sin(angles), v))
+        gaps = _gap_to_surface(depth, K, cam_pose, member, probes, params.lip_gap_m)
+        return bool(np.all(gaps <= params.lip_gap_m))
+    return False
 
 
 def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
@@ -504,12 +567,34 @@ def crop_intrinsics(K: np.ndarray, r0: int, c0: int) -> np.ndarray:
 
 
 def _window_points(depth: np.ndarray, K: np.ndarray, cam_pose: np.ndarray, mask: np.ndarray,
-                   pixel: tuple[int, int], half: int) -> tuple[np.ndarray, np.ndarray]:
-    """World points and (row, col) pixels of the mask in the (2·half + 1)² window at `pixel`."""
+                   pixel: tuple[int, int], half: int, step: int = 1
+                   ) -> tuple[np.ndarray, np.ndarray]:
+    """World points and (row, col) pixels of the mask in the (2·half + 1)² window at `pixel`
+    (on every `step`-th row and column)."""
     r, c = int(pixel[0]), int(pixel[1])
     r0, c0 = max(r - half, 0), max(c - half, 0)
-    px = np.argwhere(mask[r0:r + half + 1, c0:c + half + 1]) + [r0, c0]
+    px = np.argwhere(mask[r0:r + half + 1:step, c0:c + half + 1:step]) * step + [r0, c0]
     return backproject_pixels(depth, K, cam_pose, px[:, 0], px[:, 1]), px
+
+
+def _gap_to_surface(depth: np.ndarray, K: np.ndarray, cam_pose: np.ndarray, mask: np.ndarray,
+                    points: np.ndarray, reach_m: float) -> np.ndarray:
+    """Distance (m) from each world point to the nearest seen point of the mask, searched among
+    the pixels around the point's own pixel that a surface within `reach_m` can project to;
+    inf where the mask has none there."""
+    cam = (points - cam_pose[:3, 3]) @ cam_pose[:3, :3]  # world -> camera: Rᵀ (p - t)
+    rows = np.round(K[1, 1] * cam[:, 1] / cam[:, 2] + K[1, 2]).astype(int)
+    cols = np.round(K[0, 0] * cam[:, 0] / cam[:, 2] + K[0, 2]).astype(int)
+    w = int(np.ceil(reach_m * K[0, 0] / max(float(cam[:, 2].min()) - reach_m, 1e-3)))
+    dr, dc = np.mgrid[-w:w + 1, -w:w + 1].reshape(2, 1, -1)
+    rr, cc = rows[:, None] + dr, cols[:, None] + dc
+    h, wd = mask.shape
+    inside = (rr >= 0) & (rr < h) & (cc >= 0) & (cc < wd)
+    rr, cc = np.where(inside, rr, 0), np.where(inside, cc, 0)
+    seen = inside & mask[rr, cc]
+    near = backproject_pixels(depth, K, cam_pose, rr.ravel(), cc.ravel()).reshape(*rr.shape, 3)
+    d2 = np.where(seen, ((near - points[:, None, :]) ** 2).sum(axis=-1), np.inf)
+    return np.sqrt(d2.min(axis=1))
 
 
 def _plane_fit(points: np.ndarray, towards: np.ndarray) -> tuple[np.ndarray, float]:

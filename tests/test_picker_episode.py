@@ -180,13 +180,13 @@ def test_choose_skips_what_cannot_seal_tries_less_tilted_approaches_then_the_fal
     arm = ScriptedArm(lambda sp, dest: sp.approach[2] < -0.98)  # within about 11° of vertical
     fallback = Decision((2,), "cardboard_box", "target", 2)
     d = Decision((0, 1), "destination_bin", "clear_target", 2, fallback=fallback)
-    c = choose(d, points.get, arm, variants=approach_variants)
+    c = choose(d, points.get, arm, variants=lambda i, sp: approach_variants(sp))
     assert c.index == 1 and c.decision is d and c.tried == 2
     assert c.suction.approach[2] == pytest.approx(-np.cos(np.radians(10.0)))  # 25° − 15°
     assert [sp is points[0] for sp, _ in arm.asked] == [False, False]
     # When no obstacle can be planned, the target itself is picked.
     arm = ScriptedArm(lambda sp, dest: dest == "cardboard_box")
-    c = choose(d, points.get, arm, variants=approach_variants)
+    c = choose(d, points.get, arm, variants=lambda i, sp: approach_variants(sp))
     assert c.index == 2 and c.decision is fallback and c.plan == "plan"
     # Nothing worth a plan anywhere: considered stays 0, the loop gives up.
     c = choose(Decision((0,), "destination_bin", "x"), points.get, arm)

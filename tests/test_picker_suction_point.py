@@ -4,8 +4,8 @@ import numpy as np
 import pytest
 
 from picker.suction_point import (BinGeometry, SuctionParams, _cross, approach_direction,
-                                  approach_variants, find_suction_point, largest_cluster,
-                                  project_point)
+                                  approach_variants, find_suction_point, first_touch_seals,
+                                  largest_cluster, project_point)
 from scenes.camera import Camera
 
 CAM = Camera()
@@ -315,3 +315,68 @@ def test_bin_clearance_is_the_distance_to_the_nearest_wall_by_hand():
     xy = np.array([[0.1, 0.2], [0.35, 0.15], [-0.05, 0.1], [0.2, 0.15]])
     assert np.allclose(geo.clearance_xy(xy), [0.1, 0.05, -0.05, 0.15])
     assert np.allclose(geo.clearance_xy(np.array([0.39, 0.01])), [0.01])
+
+
+# The arm's cup (motion.SuctionSettings): radius 19 mm, the lip's circle 0.9 of that, 5 mm of
+# compliance, 20° of tilt.
+ARM_CUP = SuctionParams(cup_radius_m=0.019, lip_radius_m=0.019, touch_lip_radius_m=0.0171,
+                        lip_gap_m=0.005, seal_max_tilt_deg=20.0)
+
+
+def roof_depth(ridge_z, slope_deg):
+    """A roof whose ridge runs along world x at y = 0, height ridge_z, each side falling at
+    slope_deg: a convex solid, which a ray enters where it crosses the later of its two planes."""
+    a = np.radians(slope_deg)
+    p0 = np.array([0.5, 0.0, ridge_z])
+    (t1, _), (t2, _) = (plane_depth(p0, [0.0, side * np.sin(a), np.cos(a)]) for side in (1, -1))
+    t = np.maximum(t1, t2)
+    return t, ORIGIN + rays() * t[..., None]
+
+
+def touch(depth, mask, position, approach):
+    pixel, _ = project_point(position, K, POSE)
+    return first_touch_seals(depth, K, POSE, mask, np.asarray(position, float),
+                             unit(approach), pixel, ARM_CUP)
+
+
+def test_the_cup_seals_where_it_first_touches_a_face_within_its_tilt():
+    p0 = np.array([0.5, 0.0, 0.05])
+    depth, hits = plane_depth(p0, [0.0, 0.0, 1.0])
+    mask = (np.abs(hits[..., 0] - 0.5) < 0.06) & (np.abs(hits[..., 1]) < 0.06)
+    assert touch(depth, mask, p0, [0, 0, -1])
+    # A face tilted by 25°: met 15° off its normal the lip still seals (20° allowed), met
+    # straight down, 25° off, it does not.
+    n = np.array([0.0, np.sin(np.radians(25.0)), np.cos(np.radians(25.0))])
+    depth, hits = plane_depth(p0, n)
+    mask = (np.abs(hits[..., 0] - 0.5) < 0.06) & (np.abs(hits[..., 1]) < 0.06)
+    ten = [0.0, -np.sin(np.radians(10.0)), -np.cos(np.radians(10.0))]
+    assert touch(depth, mask, p0, ten)
+    assert not touch(depth, mask, p0, [0, 0, -1])
+
+
+def test_on_a_ridge_the_cup_rests_on_the_ridge_line_and_its_lip_hangs_off():
+    depth, hits = roof_depth(0.06, 30.0)
+    mask = (np.abs(hits[..., 0] - 0.5) < 0.06) & (np.abs(hits[..., 1]) < 0.06)
+    ridge = np.array([0.5, 0.0, 0.06])
+    # Straight down onto the ridge: the lip's circle, level at the ridge's height, lies
+    # 17.1 mm · sin 30° = 8.6 mm above each face where it crosses the slope's line.
+    assert not touch(depth, mask, ridge, [0, 0, -1])
+    # 30 mm down one face (more than the lip's radius from the ridge), along its normal: seals.
+    a = np.radians(30.0)
+    n = np.array([0.0, np.sin(a), np.cos(a)])
+    on_face = ridge + 0.03 * np.array([0.0, np.cos(a), -np.sin(a)])
+    assert touch(depth, mask, on_face, -n)
+    # 8 mm down the face, the lip crosses the ridge: the cup's face touches the ridge first.
+    near_ridge = ridge + 0.008 * np.array([0.0, np.cos(a), -np.sin(a)])
+    assert not touch(depth, mask, near_ridge, -n)
+
+
+@pytest.mark.parametrize("radius, seals", [(0.040, True), (0.022, False)])
+def test_on_a_curved_top_the_lip_must_reach_the_surface_within_its_compliance(radius, seals):
+    # The lip's circle, level at the crest, lies sqrt(R² + ρ²) − R from the cylinder where it
+    # crosses it: 3.5 mm for R = 40 mm, 5.9 mm for R = 22 mm (ρ = 17.1 mm, 5 mm allowed).
+    axis_point = np.array([0.5, 0.0, 0.03])
+    depth, hits = cylinder_depth(axis_point, radius)
+    mask = np.isfinite(depth) & (np.abs(hits[..., 0] - 0.5) < 0.08)
+    crest = axis_point + [0.0, 0.0, radius]
+    assert touch(depth, mask, crest, [0, 0, -1]) is seals
