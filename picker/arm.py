@@ -19,18 +19,23 @@ from picker.suction_point import STEEP_MAX_TILT_DEG, SuctionParams, SuctionPoint
 from scenes.catalog import ObjectSpec, by_id
 
 
-def suction_params(settings: SuctionSettings | None = None,
-                   steep: bool = False) -> SuctionParams:
+def suction_params(settings: SuctionSettings | None = None, steep: bool = False,
+                   arm: ArmSettings | None = None) -> SuctionParams:
     """The suction-point search sized for the arm's cup; with `steep`, surfaces too steep for
     the usual cone of approaches are met on a wider one (STEEP_MAX_TILT_DEG)."""
     s = settings or SuctionSettings()
+    # The transfer is slowed until a held object's swing takes at most the arm's inertial share
+    # of the cup's peel moment; the rest is left to its weight, hanging off the grasp.
+    share = (arm or ArmSettings()).inertial_moment_share
+    weight_moment = None if s.max_moment_nm is None else (1.0 - share) * s.max_moment_nm
     # At the suction point the whole of the cup's face must find the surface (`lip_radius_m`):
     # the simulated lip is checked about the point where the cup first touches, which may lie
     # off its axis, up to its rim. Where that first touch is found (`first_touch_seals`), the
     # lip's own circle is checked (`touch_lip_radius_m`).
     params = SuctionParams(cup_radius_m=s.cup_radius_m, seal_max_tilt_deg=s.max_tilt_deg,
                            lip_radius_m=s.cup_radius_m, lip_gap_m=s.lip_gap_m,
-                           touch_lip_radius_m=s.lip_radius_fraction * s.cup_radius_m)
+                           touch_lip_radius_m=s.lip_radius_fraction * s.cup_radius_m,
+                           weight_moment_nm=weight_moment)
     return replace(params, steep_max_tilt_deg=STEEP_MAX_TILT_DEG) if steep else params
 
 

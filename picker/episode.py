@@ -29,6 +29,7 @@ from picker.suction_point import (BinGeometry, SuctionParams, SuctionPoint, appr
                                   find_suction_point, first_touch_seals, project_point,
                                   surface_mask)
 from picker.trials import TrialConfig, UsageError, pile_pool, target_spec
+from scenes.catalog import by_id
 
 MAX_PLANS = 6  # motion plans asked for in one decision before the attempt is unreachable
 ELSEWHERE_RADIUS_M = 0.04  # a second suction point on an object lies at least this far from a
@@ -260,12 +261,17 @@ def run_task(world, segmenter: Segmenter, arm: Arm, spec: TaskSpec,
             break
         graph = OcclusionGraph(instances)
 
+        def mass_kg(i: int) -> float:
+            """The catalog's mass of instance i's class: how far off its centroid it may hang."""
+            return by_id(instances[i].label).mass_kg
+
         def point_away(i: int, pixel: tuple[int, int], depth_m: float,
                        params: SuctionParams = spec.suction) -> SuctionPoint | None:
             """A suction point on instance i at least ELSEWHERE_RADIUS_M from `pixel`."""
             radius_px = ELSEWHERE_RADIUS_M * obs.K[0, 0] / depth_m
             return find_suction_point(obs.depth, obs.K, obs.cam_pose, instances[i].visible,
-                                      bin_geo, params, avoid=(pixel, radius_px))
+                                      bin_geo, params, avoid=(pixel, radius_px),
+                                      mass_kg=mass_kg(i))
 
         def suction_points(params: SuctionParams) -> Callable[[int], SuctionPoint | None]:
             """Instance index -> its suction point (searched once), away from where the cup
@@ -280,7 +286,8 @@ def run_task(world, segmenter: Segmenter, arm: Arm, spec: TaskSpec,
                     sp = None if seen is None else point_away(i, *seen, params)
                     cache[i] = (sp if sp is not None and sp.quality > 0.0 else
                                 find_suction_point(obs.depth, obs.K, obs.cam_pose,
-                                                   instances[i].visible, bin_geo, params))
+                                                   instances[i].visible, bin_geo, params,
+                                                   mass_kg=mass_kg(i)))
                 return cache[i]
             return suction_of
 

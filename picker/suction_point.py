@@ -16,6 +16,7 @@ import cv2
 import numpy as np
 import open3d as o3d
 
+from scenes.catalog import GRAVITY_M_S2
 from scenes.observation import backproject_pixels
 
 CLUSTER_TOLERANCE_M = 0.02  # Euclidean clustering distance of the original
@@ -120,6 +121,11 @@ class SuctionParams:
     lip_probes: int = LIP_PROBES
     # radius of the lip's own circle, checked where the cup first touches (`first_touch_seals`)
     touch_lip_radius_m: float = LIP_RADIUS_M
+    # The moment (N·m) about the grasp that a held object's weight may take of the cup's peel
+    # moment: told the object's mass, the search keeps the cup within this moment over its
+    # weight of the seen surface's centroid, horizontally (its centre of mass, as far as the
+    # camera sees). None: anywhere on the object.
+    weight_moment_nm: float | None = None
     obstacle_margin_m: float = OBSTACLE_MARGIN_M
     obstacle_tolerance_m: float = OBSTACLE_TOLERANCE_M
     obstacle_height_m: float = OBSTACLE_HEIGHT_M
@@ -211,11 +217,14 @@ def largest_cluster(points: np.ndarray, tolerance_m: float, min_size: float = 1,
 def find_suction_point(depth: np.ndarray, K: np.ndarray, cam_pose: np.ndarray,
                        visible: np.ndarray, bin_geometry: BinGeometry | None = None,
                        params: SuctionParams = SuctionParams(),
-                       avoid: tuple[tuple[int, int], float] | None = None) -> SuctionPoint | None:
+                       avoid: tuple[tuple[int, int], float] | None = None,
+                       mass_kg: float | None = None) -> SuctionPoint | None:
     """The suction point on the surface seen through `visible`, or None when the mask leaves no
     usable cluster or no surface point keeps the cup clear of the bin walls. With `avoid`
     ((row, col), radius in px), the point lies farther than that from that pixel: another
-    place on the same surface, when the arm could not reach the first one."""
+    place on the same surface, when the arm could not reach the first one. With the object's
+    `mass_kg` (and `params.weight_moment_nm`), the point lies near enough to the centroid for
+    the cup to bear the object's weight there."""
     visible = np.asarray(visible, bool)
     rows_any, cols_any = np.flatnonzero(visible.any(axis=1)), np.flatnonzero(visible.any(axis=0))
     if rows_any.size == 0:
@@ -253,12 +262,17 @@ def find_suction_point(depth: np.ndarray, K: np.ndarray, cam_pose: np.ndarray,
     centroid = pts.mean(axis=0)
 
     clear = params.cup_radius_m + params.wall_margin_m
+    max_offset = (params.weight_moment_nm / (mass_kg * GRAVITY_M_S2)
+                  if mass_kg and params.weight_moment_nm is not None else None)
 
     def allowed(world_pts: np.ndarray, crop_px: np.ndarray) -> np.ndarray:
-        """Which places keep the cup clear of the walls and away from the avoided pixel."""
+        """Which places keep the cup clear of the walls, near enough to the centroid for the
+        object's weight, and away from the avoided pixel."""
         ok = np.ones(len(world_pts), bool)
         if bin_geometry is not None:
             ok &= bin_geometry.clearance_xy(world_pts[:, :2]) >= clear
+        if max_offset is not None:
+            ok &= np.linalg.norm(world_pts[:, :2] - centroid[:2], axis=1) <= max_offset
         if avoid is not None:
             (ar, ac), radius_px = avoid
             ok &= (crop_px[:, 0] + r0 - ar) ** 2 + (crop_px[:, 1] + c0 - ac) ** 2 > radius_px ** 2

@@ -10,6 +10,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+GRAVITY_M_S2 = 9.81  # what the masses below weigh under: in the world, and in the planner's sums
+
 
 @dataclass(frozen=True)
 class Part:

@@ -14,12 +14,11 @@ from scenes.assets import AssetDir
 from scenes.bodies import create_object_body
 from scenes.camera import Camera
 from scenes.observation import ObjectTruth, Observation
-from scenes.catalog import DEFAULT_PILE_SIZE, OBJECTS, ObjectSpec, by_id
+from scenes.catalog import DEFAULT_PILE_SIZE, GRAVITY_M_S2, OBJECTS, ObjectSpec, by_id
 from scenes.cell import Cell, CellLayout
 from scenes.truth import AmodalRenderer, split_masks
 
 TIME_STEP_S = 1.0 / 240.0
-GRAVITY_M_S2 = 9.81
 REST_LINEAR_SPEED_M_S = 0.01  # below this, and the angular speed below the next, a body rests
 REST_ANGULAR_SPEED_RAD_S = 0.1
 SETTLE_MAX_S = 4.0

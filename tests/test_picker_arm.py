@@ -66,3 +66,14 @@ def test_the_record_says_when_the_transfer_was_slowed(box_on_end):
     assert result.sealed == 0 and result.held_after_lift
     assert "peeled" not in result.detail
     assert result.detail.endswith(f"; carried at {share:.2f} of the usual speed")
+
+
+def test_the_suction_search_leaves_the_weight_the_moment_the_transfer_does_not_take():
+    from motion import ArmSettings, SuctionSettings
+    cup = SuctionSettings()  # peels at 30 N × 19 mm = 0.57 N·m
+    assert suction_params(cup).weight_moment_nm == pytest.approx(0.5 * 0.57)
+    assert suction_params(cup, arm=ArmSettings(inertial_moment_share=0.8)
+                          ).weight_moment_nm == pytest.approx(0.2 * 0.57)
+    assert suction_params(SuctionSettings(max_moment_nm=None)).weight_moment_nm is None
+    # the lip's own circle where the cup first touches: 0.9 of the cup's 19 mm
+    assert suction_params(cup).touch_lip_radius_m == pytest.approx(0.9 * 0.019)

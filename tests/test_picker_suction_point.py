@@ -380,3 +380,23 @@ def test_on_a_curved_top_the_lip_must_reach_the_surface_within_its_compliance(ra
     mask = np.isfinite(depth) & (np.abs(hits[..., 0] - 0.5) < 0.08)
     crest = axis_point + [0.0, 0.0, radius]
     assert touch(depth, mask, crest, [0, 0, -1]) is seals
+
+
+def test_a_heavy_object_is_held_near_its_centroid_or_not_at_all():
+    # A 12 × 12 cm level top whose middle the cup must avoid (4 cm): the next place lies about
+    # 4 cm from the centroid. The cup may take 0.285 N·m of the weight there: a 0.1 kg object
+    # may hang 29 cm off, a 0.9 kg one 3.2 cm, so that place is for the light one only.
+    p0 = np.array([0.5, 0.0, 0.05])
+    depth, hits = plane_depth(p0, [0.0, 0.0, 1.0])
+    mask = (np.abs(hits[..., 0] - 0.5) < 0.06) & (np.abs(hits[..., 1]) < 0.06)
+    params = SuctionParams(weight_moment_nm=0.285)
+    centre = find_suction_point(depth, K, POSE, mask, params=params, mass_kg=0.9)
+    assert centre is not None and np.linalg.norm(centre.position - p0) < 0.004
+    avoid = (centre.pixel, 0.04 * K[0, 0] / float(depth[centre.pixel]))
+    light = find_suction_point(depth, K, POSE, mask, params=params, avoid=avoid, mass_kg=0.1)
+    assert light is not None and 0.035 < np.linalg.norm(light.position[:2] - p0[:2]) < 0.05
+    assert find_suction_point(depth, K, POSE, mask, params=params, avoid=avoid,
+                              mass_kg=0.9) is None
+    # without the moment, or without the mass, the weight sets no bound
+    assert find_suction_point(depth, K, POSE, mask, avoid=avoid, mass_kg=0.9) is not None
+    assert find_suction_point(depth, K, POSE, mask, params=params, avoid=avoid) is not None
