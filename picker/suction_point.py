@@ -45,6 +45,8 @@ FLATNESS_SCALE_M = 0.002  # RMS deviation from a plane at which quality falls to
 TOUCH_DEPTH_M = 0.0005  # seen points this close to the cup's first touch, along its axis, touch too
 TOUCH_FACE_RADIUS_M = 0.006  # the face under a touching point: its seen points this close
 TOUCH_POINTS = 40  # touching points tried for a face, nearest the cup's axis first
+FLAT_PATCH_RMS_M = 0.0005  # a patch under the cup this flat (RMS from its plane)...
+FLAT_PATCH_FILL = 0.95  # ...and filling this much of the cup's disc is a plane the cup touches
 
 
 @dataclass(frozen=True)
@@ -359,7 +361,6 @@ def _evaluate(depth, K, cam_pose, d, Kc, member, position, pixel, offset, bin_ge
     full_px = (pr + int(offset[0]), pc + int(offset[1]))
     obstructed = _obstructed(depth, K, cam_pose, position, approach, full_px, params)
     lip_on = _lip_on(d, Kc, cam_pose, member, position, normal, params)
-    touch_seals = first_touch_seals(d, Kc, cam_pose, member, position, approach, (pr, pc), params)
 
     # Quality: the cup seals best on a flat, level surface that fills its whole lip, and not at
     # all when it meets the surface more obliquely than its lip allows, or when something stands
@@ -368,8 +369,15 @@ def _evaluate(depth, K, cam_pose, d, Kc, member, position, pixel, offset, bin_ge
     pixel_m = float(d[pr, pc]) / float(Kc[0, 0])
     expected = np.pi * params.cup_radius_m**2 * max(normal[2], 0.2) / pixel_m**2
     fill = float(min(1.0, len(local) / expected))
-    seals = (_misalign_deg(approach, normal) <= params.seal_max_tilt_deg and not obstructed
-             and lip_on and touch_seals)
+    misalign = _misalign_deg(approach, normal)
+    # A plane that fills the cup's disc, met well within the lip's tilt, is where the cup first
+    # touches, and its lip lies on it: the full check is for ridges, edges and curved tops (on
+    # the 1,405 places searched for 550 oracle picks, it never judged such a plane otherwise).
+    on_plane = (rms <= FLAT_PATCH_RMS_M and fill >= FLAT_PATCH_FILL
+                and misalign <= params.seal_max_tilt_deg - STEEP_MARGIN_DEG)
+    touch_seals = on_plane or first_touch_seals(d, Kc, cam_pose, member, position, approach,
+                                                (pr, pc), params)
+    seals = misalign <= params.seal_max_tilt_deg and not obstructed and lip_on and touch_seals
     quality = float(seals * max(normal[2], 0.0) * np.exp(-rms / FLATNESS_SCALE_M) * fill)
     return SuctionPoint(position=np.asarray(position, float), normal=normal, approach=approach,
                         pixel=full_px, quality=quality, flatness_rms_m=rms, cup_fill=fill,
