@@ -400,3 +400,17 @@ def test_a_heavy_object_is_held_near_its_centroid_or_not_at_all():
     # without the moment, or without the mass, the weight sets no bound
     assert find_suction_point(depth, K, POSE, mask, avoid=avoid, mass_kg=0.9) is not None
     assert find_suction_point(depth, K, POSE, mask, params=params, avoid=avoid) is not None
+
+
+def test_the_search_leaves_a_ridge_for_a_face_the_lip_can_lie_on():
+    # Under the centroid of a symmetric roof lies its ridge, where the cup would rest on the
+    # ridge line (the test above): the search moves down one face, far enough for the lip's
+    # circle, in that face's plane, to pass over the ridge by no more than its compliance allows
+    # (5 mm above the other face, falling at 60° to this one: 5.8 mm past the ridge).
+    depth, hits = roof_depth(0.06, 30.0)
+    mask = (np.abs(hits[..., 0] - 0.5) < 0.06) & (np.abs(hits[..., 1]) < 0.06)
+    sp = find_suction_point(depth, K, POSE, mask, params=ARM_CUP)
+    assert sp is not None and sp.quality > 0.0 and sp.touch_seals
+    down_slope = abs(sp.position[1]) / np.cos(np.radians(30.0))
+    assert down_slope > 0.0171 - 0.0058
+    assert sp.tilt_deg > 15.0  # the normal of a face, not the ridge's level average
