@@ -120,6 +120,7 @@ class _Choice:
     considered: int = 0  # candidates worth a plan
     motion_plan_s: float = 0.0  # wall time spent in the arm's planner
     decision: Decision | None = None  # the decision acted on (a fallback, maybe)
+    unplannable: list[int] = field(default_factory=list)  # candidates the arm could not plan
 
 
 def choose(decision: Decision, suction_of: Callable[[int], SuctionPoint | None], arm: Arm,
@@ -157,12 +158,15 @@ def choose(decision: Decision, suction_of: Callable[[int], SuctionPoint | None],
 
     def plan_candidate(i: int, sp: SuctionPoint) -> bool:
         choice.considered += 1
+        asked = choice.tried
         if plan_at(i, sp):
             return True
         if elsewhere is not None and choice.tried < max_plans:
             other = elsewhere(i, sp)
             if other is not None and other.quality > 0.0 and plan_at(i, other):
                 return True
+        if choice.tried > asked:  # not merely past MAX_PLANS
+            choice.unplannable.append(i)
         return False
 
     unlikely: list[tuple[int, SuctionPoint]] = []
@@ -186,6 +190,7 @@ def choose(decision: Decision, suction_of: Callable[[int], SuctionPoint | None],
         other.tried += choice.tried
         other.considered += choice.considered
         other.motion_plan_s += choice.motion_plan_s
+        other.unplannable[:0] = choice.unplannable
         if other.plan is not None or choice.considered == 0:
             return other
     choice.decision = decision
@@ -461,9 +466,14 @@ def run_task(world, segmenter: Segmenter, arm: Arm, spec: TaskSpec,
                 status = "target_lost"
                 break
         if verdict.outcome is Outcome.UNREACHABLE:
-            # Nothing moved, so the next look would see the same and plan the same: give up.
-            status = "unreachable"
-            break
+            # Nothing moved: the next look sees the same. The objects the arm could not plan
+            # are left alone, so that it plans the others, which the decision's MAX_PLANS may
+            # not have reached; with none left to plan, give up.
+            if not choice.unplannable:
+                status = "unreachable"
+                break
+            for i in choice.unplannable:
+                failed[instances[i].label] = MAX_TRIES_PER_OBJECT
         if failures_in_a_row >= spec.max_failures_in_a_row:
             status = "stuck"
             break

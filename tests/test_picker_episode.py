@@ -94,15 +94,45 @@ def test_absent_target_ends_as_target_not_found(world):
 
 
 def test_an_arm_that_reaches_nothing_gives_up_at_once(world):
-    # Nothing moves after an unreachable attempt: looking again would plan the same.
+    # Nothing moves after an unreachable attempt: the objects the arm could not plan are left
+    # alone, and the book under the crayons is no candidate while they lie on it.
     records = []
     ep = run_task(world, OracleSegmenter(), TeleportArm(world, reachable=False),
                   TaskSpec(max_attempts=10), records.append)
     assert [r["outcome"] for r in records] == ["unreachable"]
     # every candidate worth a plan was tried, at a second place as well
     assert records[0]["candidates_tried"] == 4
-    assert ep["status"] == "unreachable" and ep["left_in_source"] == 3
+    assert ep["status"] == "nothing_pickable" and ep["left_in_source"] == 3
     assert "frame" in records[0]  # failures keep their decision frame
+
+
+def test_after_an_unreachable_attempt_an_object_not_yet_planned_is_picked():
+    # Four objects apart on the floor, each fully visible; the arm refuses its first MAX_PLANS
+    # plans. They cover three objects (a point and a second point each); the fourth, not yet
+    # planned, is picked on the next look, and the three are left alone.
+    from picker.episode import MAX_PLANS
+    w = World()
+    for name, xy in (("expo_eraser", (0.36, -0.10)), ("scotch_sponges", (0.36, 0.10)),
+                     ("mouse_traps", (0.62, -0.10)), ("glue_sticks", (0.62, 0.10))):
+        w.add_object(resolve(name), (*xy, 0.03))
+    w.settle()
+    arm = TeleportArm(w)
+    plans = {"n": 0}
+    plan = arm.plan
+
+    def refuse_at_first(suction, destination, label=None):
+        plans["n"] += 1
+        return None if plans["n"] <= MAX_PLANS else plan(suction, destination, label)
+    arm.plan = refuse_at_first
+    records = []
+    try:
+        ep = run_task(w, OracleSegmenter(), arm, TaskSpec(max_attempts=10), records.append)
+    finally:
+        w.close()
+    assert [r["outcome"] for r in records] == ["unreachable", "success"]
+    assert records[0]["candidates_tried"] == MAX_PLANS
+    assert len(arm.picked) == 1 and ep["left_in_source"] == 3
+    assert ep["status"] == "nothing_pickable"
 
 
 def test_an_arm_that_never_seals_is_stuck_after_failures_in_a_row(world):
