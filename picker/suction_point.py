@@ -38,6 +38,7 @@ LIP_PROBES = 16  # points of that circle checked
 LIP_FIT_SLACK = 0.85  # a place is tried when it lies this fraction of the lip's radius inside
 MAX_DEPTH_STEP_M = 0.002  # depth change between neighbouring pixels beyond which a surface
 # turns edge-on (about 67° from facing the camera, at this camera's pixel size)
+CHAMFER_MIN_STEP = 0.955  # px: OpenCV's 3×3 distance transform per pixel of a straight step
 OBSTACLE_MARGIN_M = 0.005  # gap kept around the cup's lip
 OBSTACLE_TOLERANCE_M = 0.008  # a surface this much above the suction point is in the way
 OBSTACLE_HEIGHT_M = 0.08  # how far up the tool's path is checked
@@ -293,20 +294,33 @@ def find_suction_point(depth: np.ndarray, K: np.ndarray, cam_pose: np.ndarray,
     # How far each pixel lies from the edges of the object's seen surface (the mask's border,
     # and steps in depth such as a box's side faces seen edge-on): the lip's circle can only fit
     # where that is about its radius. Cheap, and only used to order the places tried.
-    step = np.zeros(d.shape, np.float32)
-    step[:-1] = np.abs(np.diff(d, axis=0))
-    step[:, :-1] = np.maximum(step[:, :-1], np.abs(np.diff(d, axis=1)))
-    smooth = member & (step < MAX_DEPTH_STEP_M)
-    inside_px = cv2.distanceTransform(smooth.astype(np.uint8), cv2.DIST_L2, 3)
+    def need_px(px: np.ndarray) -> np.ndarray:
+        """The distance from the edges (px) at which the lip's circle may fit at each pixel."""
+        return (LIP_FIT_SLACK * params.lip_radius_m * Kc[0, 0]
+                / d[px[:, 0], px[:, 1]].astype(np.float64)).astype(np.float32)
+
+    inside_px: list[np.ndarray] = []  # the whole crop's distances, once the grid needs them
 
     def lip_may_fit(px: np.ndarray) -> np.ndarray:
         """For each (row, col) of px (N×2), whether the lip's circle may fit there."""
-        need_px = LIP_FIT_SLACK * params.lip_radius_m * Kc[0, 0] / d[px[:, 0], px[:, 1]].astype(
-            np.float64)
-        return inside_px[px[:, 0], px[:, 1]] >= need_px.astype(np.float32)
+        if not inside_px:
+            inside_px.append(_edge_distance_px(d, member, (0, d.shape[0], 0, d.shape[1])))
+        return inside_px[0][px[:, 0], px[:, 1]] >= need_px(px)
+
+    def lip_may_fit_at(pixel: np.ndarray) -> bool:
+        """lip_may_fit of one pixel, from the distances of a window around it only: the 3×3
+        chamfer distance is at least CHAMFER_MIN_STEP per pixel of the larger offset, so edges
+        outside a window that wide cannot bring the distance under the need."""
+        need = float(need_px(pixel[None])[0])
+        half = int(np.ceil(need / CHAMFER_MIN_STEP)) + 1
+        r, c = int(pixel[0]), int(pixel[1])
+        box = (max(r - half, 0), min(r + half + 1, d.shape[0]),
+               max(c - half, 0), min(c + half + 1, d.shape[1]))
+        window = _edge_distance_px(d, member, box)
+        return bool(window[r - box[0], c - box[2]] >= np.float32(need))
 
     first = None
-    if lip_may_fit(near_px[j:j + 1])[0]:
+    if lip_may_fit_at(near_px[j]):
         first = _evaluate(depth, K, cam_pose, d, Kc, member, near[j], tuple(near_px[j]),
                           (r0, c0), bin_geometry, params, n_cluster_px)
         if first.quality > 0.0:
@@ -331,6 +345,20 @@ def find_suction_point(depth: np.ndarray, K: np.ndarray, cam_pose: np.ndarray,
         first = _evaluate(depth, K, cam_pose, d, Kc, member, near[j], tuple(near_px[j]),
                           (r0, c0), bin_geometry, params, n_cluster_px)
     return first  # no place tried can seal: quality 0
+
+
+def _edge_distance_px(d: np.ndarray, member: np.ndarray, box: tuple[int, int, int, int]
+                      ) -> np.ndarray:
+    """For the pixels of the box (row0, row1, col0, col1) of the depth image d: the 3×3
+    chamfer distance (px) to the nearest pixel off the seen surface: out of `member`, or where
+    the depth steps by more than MAX_DEPTH_STEP_M to the next row or column."""
+    r0, r1, c0, c1 = box
+    sub = d[r0:min(r1 + 1, d.shape[0]), c0:min(c1 + 1, d.shape[1])]  # with the next row, column
+    step = np.zeros(sub.shape, np.float32)
+    step[:-1] = np.abs(np.diff(sub, axis=0))
+    step[:, :-1] = np.maximum(step[:, :-1], np.abs(np.diff(sub, axis=1)))
+    smooth = member[r0:r1, c0:c1] & (step[:r1 - r0, :c1 - c0] < MAX_DEPTH_STEP_M)
+    return cv2.distanceTransform(smooth.astype(np.uint8), cv2.DIST_L2, 3)
 
 
 def _evaluate(depth, K, cam_pose, d, Kc, member, position, pixel, offset, bin_geometry,
