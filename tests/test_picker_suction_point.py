@@ -3,7 +3,8 @@ cylinder whose surfaces and normals are known in closed form."""
 import numpy as np
 import pytest
 
-from picker.suction_point import (BinGeometry, SuctionParams, _cross, approach_direction,
+from picker.suction_point import (CHAMFER_MIN_STEP, BinGeometry, SuctionParams, _cross,
+                                  _edge_distance_px, approach_direction,
                                   approach_variants, find_suction_point, first_touch_seals,
                                   largest_cluster, project_point)
 from scenes.camera import Camera
@@ -414,3 +415,22 @@ def test_the_search_leaves_a_ridge_for_a_face_the_lip_can_lie_on():
     down_slope = abs(sp.position[1]) / np.cos(np.radians(30.0))
     assert down_slope > 0.0171 - 0.0058
     assert sp.tilt_deg > 15.0  # the normal of a face, not the ridge's level average
+
+
+def test_the_edge_distance_of_a_window_agrees_with_the_whole_image_on_the_lip_fitting():
+    # Random blobs and depth steps; at random pixels, whether the distance reaches a need is the
+    # same read from a window CHAMFER_MIN_STEP-wide about the pixel as from the whole image.
+    rng = np.random.default_rng(3)
+    for _ in range(20):
+        h, w = rng.integers(40, 90, size=2)
+        member = rng.random((h, w)) < 0.97
+        member[rng.integers(0, h, 5)[:, None], :] &= rng.random(w) < 0.5
+        d = (0.7 + 0.004 * (rng.random((h, w)) < 0.02)).astype(np.float32)
+        full = _edge_distance_px(d, member, (0, h, 0, w))
+        for _ in range(30):
+            r, c = rng.integers(0, h), rng.integers(0, w)
+            need = np.float32(rng.uniform(1.0, 12.0))
+            half = int(np.ceil(need / CHAMFER_MIN_STEP)) + 1
+            box = (max(r - half, 0), min(r + half + 1, h), max(c - half, 0), min(c + half + 1, w))
+            window = _edge_distance_px(d, member, box)
+            assert (window[r - box[0], c - box[2]] >= need) == (full[r, c] >= need)
