@@ -642,8 +642,10 @@ def _gap_to_surface(depth: np.ndarray, K: np.ndarray, cam_pose: np.ndarray, mask
     inside = (rr >= 0) & (rr < h) & (cc >= 0) & (cc < wd)
     rr, cc = np.where(inside, rr, 0), np.where(inside, cc, 0)
     seen = inside & mask[rr, cc]
-    near = backproject_pixels(depth, K, cam_pose, rr.ravel(), cc.ravel()).reshape(*rr.shape, 3)
-    d2 = np.where(seen, ((near - points[:, None, :]) ** 2).sum(axis=-1), np.inf)
+    k, j = np.nonzero(seen)  # probe, pixel of its window: only seen pixels have a depth
+    near = backproject_pixels(depth, K, cam_pose, rr[k, j], cc[k, j])
+    d2 = np.full(seen.shape, np.inf)
+    d2[k, j] = ((near - points[k]) ** 2).sum(axis=-1)
     return np.sqrt(d2.min(axis=1))
 
 
