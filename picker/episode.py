@@ -125,20 +125,22 @@ class _Choice:
 
 def choose(decision: Decision, suction_of: Callable[[int], SuctionPoint | None], arm: Arm,
            max_plans: int = MAX_PLANS,
-           variants: Callable[[int, SuctionPoint], list[np.ndarray]] = lambda i, sp: [sp.approach],
+           variants: Callable[[int, SuctionPoint], list[np.ndarray]] = (
+               lambda i, sp: [sp.approach]),
            elsewhere: Callable[[int, SuctionPoint], SuctionPoint | None] | None = None,
            label_of: Callable[[int], int | None] = lambda i: None) -> _Choice:
     """The first candidate, in the decision's order, whose suction point can seal and that the
-    arm can plan along one of its `variants(i, point)` of approach (at most `max_plans` plans). A candidate
-    whose suction point the planner expects not to seal (quality 0: too oblique, something in
-    the cup's way, the lip over an edge) is never tried. When the arm can plan no approach at a
-    candidate's point, `elsewhere(i, point)` may offer one more point on the same object, away
-    from it (a wall or the arm's own reach may be what is in the way there). A candidate whose
-    point is unlikely to seal (quality below LOW_SEAL_QUALITY) waits until the decision's other
-    candidates have been tried. `considered` of the result is 0 when no candidate was worth a
-    plan: the loop then gives up rather than make an attempt it expects to fail. When nothing
-    here can be planned, the decision's fallback is tried. `label_of(i)` is told the arm with
-    each plan."""
+    arm can plan along one of its `variants(i, point)` of approach (at most `max_plans` plans).
+    A candidate whose suction point the planner expects not to seal (quality 0: too oblique,
+    something in the cup's way, the lip over an edge) is never tried. When the arm can plan no
+    approach at a candidate's point, `elsewhere(i, point)` may offer one more point on the same
+    object, away from it (a wall or the arm's own reach may be what is in the way there). A
+    candidate whose point is unlikely to seal (quality below LOW_SEAL_QUALITY) waits until the
+    decision's other candidates have been tried. `considered` of the result is 0 when no
+    candidate was worth a plan: the loop then gives up rather than make an attempt it expects
+    to fail. When nothing here can be planned, the decision's fallback is tried; `unplannable`
+    lists the candidates asked for a plan in vain. `label_of(i)` is told the arm with each
+    plan."""
     choice = _Choice()
 
     def plan_at(i: int, sp: SuctionPoint) -> bool:

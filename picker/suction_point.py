@@ -6,7 +6,10 @@ drops stray pixels of a bleeding mask. Unlike the original, which sucked at the 
 from straight above, the cup goes to the surface point nearest the centroid, along the surface
 normal there when the surface is within 30° of horizontal; on a steeper surface, along the
 nearest direction within 30° of vertical (or straight down, as the rule was first stated). The cup
-is kept clear of the bin walls.
+is kept clear of the bin walls. A place is tried only where the cup would seal: met within its
+lip's tilt, nothing in its way, its lip on the seen surface, and sealing where its rigid face
+first touches the surface (not resting on a ridge or a curved crest); for a heavy object, near
+enough to the seen centroid for the cup to bear its weight.
 """
 from __future__ import annotations
 
@@ -471,7 +474,7 @@ def first_touch_seals(depth: np.ndarray, K: np.ndarray, cam_pose: np.ndarray,
     r, c = int(pixel[0]), int(pixel[1])
     reach = params.cup_radius_m + params.lip_gap_m
     half = int(np.ceil(reach * K[0, 0] / max(float(depth[r, c]) - reach, 1e-3))) + 1
-    # every other pixel (0.7 mm apart at this camera's 1 m): dense enough to find the touch
+    # every other pixel (1.3 mm apart at 0.7 m from this camera): dense enough to find the touch
     pts, _ = _window_points(depth, K, cam_pose, member, (r, c), half, step=2)
     rel = pts - position
     along = rel @ axis
