@@ -428,14 +428,7 @@ def _lip_on(depth: np.ndarray, K: np.ndarray, cam_pose: np.ndarray, member: np.n
     (`member`, of the image `depth` with intrinsics K) and the depth seen there is within the
     lip's compliance of the probe's. A lip over an edge or off a small or tightly curved
     surface leaks, and the cup does not seal."""
-    n = np.asarray(normal, float)
-    ref = np.array([1.0, 0.0, 0.0]) if abs(n[0]) < 0.9 else np.array([0.0, 1.0, 0.0])
-    u = _cross(n, ref)
-    u /= np.linalg.norm(u)
-    v = _cross(n, u)
-    angles = 2.0 * np.pi * np.arange(params.lip_probes) / params.lip_probes
-    rho = params.lip_radius_m
-    probes = position + rho * (np.outer(np.cos(angles), u) + np.outer(np.sin(angles), v))
+    probes = _circle(position, normal, params.lip_radius_m, params.lip_probes)
     cam = (probes - cam_pose[:3, 3]) @ cam_pose[:3, :3]  # world -> camera: Rᵀ (p - t)
     cols = np.round(K[0, 0] * cam[:, 0] / cam[:, 2] + K[0, 2]).astype(int)
     rows = np.round(K[1, 1] * cam[:, 1] / cam[:, 2] + K[1, 2]).astype(int)
@@ -493,16 +486,21 @@ def first_touch_seals(depth: np.ndarray, K: np.ndarray, cam_pose: np.ndarray,
             continue  # too steep for the lip where it touches: the next touching point
         # the lip's circle about the axis, in this face's plane
         centre = position + axis * float((pts[k] - position) @ normal) / float(axis @ normal)
-        ref = np.array([1.0, 0.0, 0.0]) if abs(normal[0]) < 0.9 else np.array([0.0, 1.0, 0.0])
-        u = _cross(normal, ref)
-        u /= np.linalg.norm(u)
-        v = _cross(normal, u)
-        angles = 2.0 * np.pi * np.arange(params.lip_probes) / params.lip_probes
-        probes = centre + params.touch_lip_radius_m * (np.outer(np.cos(angles), u)
-                                                       + np.outer(np.sin(angles), v))
+        probes = _circle(centre, normal, params.touch_lip_radius_m, params.lip_probes)
         gaps = _gap_to_surface(depth, K, cam_pose, member, probes, params.lip_gap_m)
         return bool(np.all(gaps <= params.lip_gap_m))
     return False
+
+
+def _circle(centre: np.ndarray, normal: np.ndarray, radius_m: float, n: int) -> np.ndarray:
+    """n points (n×3) evenly round a circle about `centre`, in the plane of that normal."""
+    normal = np.asarray(normal, float)
+    ref = np.array([1.0, 0.0, 0.0]) if abs(normal[0]) < 0.9 else np.array([0.0, 1.0, 0.0])
+    u = _cross(normal, ref)
+    u /= np.linalg.norm(u)
+    v = _cross(normal, u)
+    angles = 2.0 * np.pi * np.arange(n) / n
+    return centre + radius_m * (np.outer(np.cos(angles), u) + np.outer(np.sin(angles), v))
 
 
 def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
