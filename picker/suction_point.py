@@ -429,9 +429,7 @@ def _lip_on(depth: np.ndarray, K: np.ndarray, cam_pose: np.ndarray, member: np.n
     lip's compliance of the probe's. A lip over an edge or off a small or tightly curved
     surface leaks, and the cup does not seal."""
     probes = _circle(position, normal, params.lip_radius_m, params.lip_probes)
-    cam = (probes - cam_pose[:3, 3]) @ cam_pose[:3, :3]  # world -> camera: Rᵀ (p - t)
-    cols = np.round(K[0, 0] * cam[:, 0] / cam[:, 2] + K[0, 2]).astype(int)
-    rows = np.round(K[1, 1] * cam[:, 1] / cam[:, 2] + K[1, 2]).astype(int)
+    rows, cols, _ = _pixels_of(probes, K, cam_pose)
     h, w = member.shape
     if np.any((rows < 1) | (rows >= h - 1) | (cols < 1) | (cols >= w - 1)):
         return False
@@ -490,6 +488,16 @@ def first_touch_seals(depth: np.ndarray, K: np.ndarray, cam_pose: np.ndarray,
         gaps = _gap_to_surface(depth, K, cam_pose, member, probes, params.lip_gap_m)
         return bool(np.all(gaps <= params.lip_gap_m))
     return False
+
+
+def _pixels_of(points: np.ndarray, K: np.ndarray, cam_pose: np.ndarray
+               ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(rows, cols, depths in m) of the pixels world points (N×3) fall on: `project_point` for
+    many points, in front of the camera."""
+    cam = (points - cam_pose[:3, 3]) @ cam_pose[:3, :3]  # world -> camera: Rᵀ (p - t)
+    rows = np.round(K[1, 1] * cam[:, 1] / cam[:, 2] + K[1, 2]).astype(int)
+    cols = np.round(K[0, 0] * cam[:, 0] / cam[:, 2] + K[0, 2]).astype(int)
+    return rows, cols, cam[:, 2]
 
 
 def _circle(centre: np.ndarray, normal: np.ndarray, radius_m: float, n: int) -> np.ndarray:
@@ -633,10 +641,8 @@ def _gap_to_surface(depth: np.ndarray, K: np.ndarray, cam_pose: np.ndarray, mask
     """Distance (m) from each world point to the nearest seen point of the mask, searched among
     the pixels around the point's own pixel that a surface within `reach_m` can project to;
     inf where the mask has none there."""
-    cam = (points - cam_pose[:3, 3]) @ cam_pose[:3, :3]  # world -> camera: Rᵀ (p - t)
-    rows = np.round(K[1, 1] * cam[:, 1] / cam[:, 2] + K[1, 2]).astype(int)
-    cols = np.round(K[0, 0] * cam[:, 0] / cam[:, 2] + K[0, 2]).astype(int)
-    w = int(np.ceil(reach_m * K[0, 0] / max(float(cam[:, 2].min()) - reach_m, 1e-3)))
+    rows, cols, z = _pixels_of(points, K, cam_pose)
+    w = int(np.ceil(reach_m * K[0, 0] / max(float(z.min()) - reach_m, 1e-3)))
     dr, dc = np.mgrid[-w:w + 1, -w:w + 1].reshape(2, 1, -1)
     rr, cc = rows[:, None] + dr, cols[:, None] + dc
     h, wd = mask.shape
