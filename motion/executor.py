@@ -9,7 +9,9 @@ and a place position:
                guard speed up to `max_overshoot` past p; the vacuum is on; stops on the cup's first
                contact (pybullet contact points), or at the end of its travel
     seal       holds still for `seal_time` while the vacuum builds
-    lift       back along the descent line, then straight up to the transfer height
+    lift       back along the descent line, then straight up to the transfer height (near the
+               far wall, where the arm cannot hold a tilted tool that high: a joint segment from
+               the pre-pick point to straight above it, turning the tool to vertical)
     transfer   joint segment to above the place position (with everything else run while
                holding, slowed for a heavy payload the plan was told of: `Payload`)
     lower      straight down to the place position
@@ -187,6 +189,7 @@ class _PickWay:
     guard_s: float
     entry_line: Line | None
     q_above: np.ndarray  # above the pick at the transfer height (the pre-pick, when vertical)
+    turn: bool  # tilted, without an entry line: q_above points the tool down, not tilted
     q_place_above: np.ndarray
     lower_line: Line | None
 
@@ -199,7 +202,10 @@ class PickPlan:
     (tilted approach, reached by the vertical `entry_line`) to `max_overshoot` past the suction
     point. Segments meet at rest, or at speed where the path runs straight on: the approach flows
     into the first line at `entry_speed`, the lift into the transfer at `exit_speed`, the transfer
-    into the lower line at `lower_speed` (ṡ, m/s)."""
+    into the lower line at `lower_speed` (ṡ, m/s). Where the arm cannot hold the tilt up to the
+    transfer height (near the far wall), there is no entry line: the approach runs in joint space
+    to the pre-pick point, and the lift leaves it by `turn_up`, a joint segment to straight
+    above it with the tool pointing down, where the transfer starts from rest."""
 
     suction_point: np.ndarray
     approach: np.ndarray
@@ -221,6 +227,7 @@ class PickPlan:
     transfer_from_rest: JointSegment  # for a lift too short to reach exit_speed
     lower_from_rest: LineSegment | None  # the lower line after transfer_from_rest
     retreat: LineSegment | None
+    turn_up: JointSegment | None  # holding: pre-pick → above it, tool turned down (no entry line)
     planning_time_s: float  # wall-clock
     loaded_limits: JointLimits  # the joint limits of everything run while holding
     loaded_speed: float  # those limits relative to the Panda's (ArmSettings.speed included)
@@ -354,10 +361,20 @@ class Arm:
         descent = Line(robot, q_pre, p + s.max_overshoot * a,
                        collision_free_length=max(d_pre - 0.005, 0.0))
         guard_s = max(d_pre - s.guard_distance, 0.0)
-        entry_line, q_above = None, q_pre
+        entry_line, q_above, turn = None, q_pre, False
         if not vertical and z_transfer > p_pre[2] + 1e-3:
-            entry_line = Line(robot, q_pre, np.array([p_pre[0], p_pre[1], z_transfer]))
-            q_above = entry_line.q(entry_line.length)
+            p_above = np.array([p_pre[0], p_pre[1], z_transfer])
+            try:
+                entry_line = Line(robot, q_pre, p_above)
+                q_above = entry_line.q(entry_line.length)
+            except PlanningError as err:
+                # Near the far wall the arm can tilt the tool at the pre-pick point but not keep
+                # it tilted all the way up: it turns the tool in joint space instead.
+                q_above = robot.ik(_pose(p_above, DOWN), q_pre, free_yaw=True)
+                if q_above is None:
+                    raise PlanningError(f"{err}; straight above the pre-pick point, "
+                                        f"{np.round(p_above, 3)} is unreachable") from None
+                turn = True
         # above the place, top-down, and the lower line
         p_place_above = np.array([place[0], place[1], max(z_transfer, place[2])])
         q_place_above = robot.ik(_pose(p_place_above, DOWN), q_above, free_yaw=True)
@@ -368,7 +385,7 @@ class Arm:
         if p_place_above[2] - place[2] > 1e-3:
             lower_line = Line(robot, q_place_above, place)
         return _PickWay(p, a, place, q_start, d_pre, descent, guard_s, entry_line, q_above,
-                        q_place_above, lower_line)
+                        turn, q_place_above, lower_line)
 
     def _timed_pick(self, way: _PickWay, loaded_speed: float) -> PickPlan:
         """The pick along `way`, with the joint limits of everything run while holding at
@@ -394,11 +411,13 @@ class Arm:
         to_above, _, stopped = self._joint_segment(
             "approach", (q_start, 0.0), (first, s_above, -heading * entry_speed), self.limits)
         entry_speed = 0.0 if stopped else entry_speed
-        transfer, stopped_out, stopped_in = self._joint_segment(
-            "transfer", (first, s_above, heading * exit_speed), (lower_line, 0.0, lower_speed)
-            if lower_line is not None else (q_place_above, 0.0), loaded_limits)
-        exit_speed = 0.0 if stopped_out else exit_speed
-        lower_speed = 0.0 if stopped_in else lower_speed
+        transfer = None
+        if not way.turn:
+            transfer, stopped_out, stopped_in = self._joint_segment(
+                "transfer", (first, s_above, heading * exit_speed), (lower_line, 0.0, lower_speed)
+                if lower_line is not None else (q_place_above, 0.0), loaded_limits)
+            exit_speed = 0.0 if stopped_out else exit_speed
+            lower_speed = 0.0 if stopped_in else lower_speed
         # the transfer for a lift too short to reach exit_speed: from rest
         lower_speed_after_rest = 0.0
         if lower_line is not None:
@@ -411,6 +430,11 @@ class Arm:
                                                     loaded_limits)
         if rest_in:
             lower_speed_after_rest = 0.0
+        turn_up = None
+        if way.turn:  # the lift turns the tool down in joint space; the transfer starts at rest
+            turn_up, _, _ = self._joint_segment("lift", (descent.q(0.0), 0.0), (q_above, 0.0),
+                                                loaded_limits)
+            transfer, exit_speed, lower_speed = from_rest, 0.0, lower_speed_after_rest
         # every timed part that does not depend on where the cup touches
         entry = None
         v_in = entry_speed
@@ -437,8 +461,8 @@ class Arm:
                                        lower_line.s_limits(self.limits, free))
         return PickPlan(p, a, place, q_start, to_above, entry_line, descent, d_pre, guard_s,
                         entry_speed, exit_speed, transfer, lower_line, lower_speed, entry, timed,
-                        lower, from_rest, lower_from_rest, retreat, 0.0, loaded_limits,
-                        loaded_speed)
+                        lower, from_rest, lower_from_rest, retreat, turn_up, 0.0,
+                        loaded_limits, loaded_speed)
 
     def _joint_segment(self, name: str, start: tuple, end: tuple, limits: JointLimits
                        ) -> tuple[JointSegment, bool, bool]:
@@ -493,6 +517,25 @@ class Arm:
         except PlanningError:
             return None, None, None
         return [(up, 0.0, up.length, 0.0 if stopped else v_exit)], transfer, lower
+
+    def _turning_lift(self, plan: PickPlan, q_stop: np.ndarray):
+        """([(line, s_from, s_to, 0.0)], joint segment): for a plan that turns the tool (no
+        entry line), straight up from q_stop to the pre-pick point's height, then turning the
+        tool down in joint space to where `turn_up` ends; (None, None) if there is none.
+        Retracing the tilted descent instead would drag the object sideways, towards the wall
+        the tilt leans away from."""
+        p = self.robot.fk(q_stop)[:3, 3]
+        z_pre = plan.descent_line.p0[2]
+        try:
+            segs, q_top = [], q_stop
+            if z_pre - p[2] > 1e-3:
+                up = Line(self.robot, q_stop, np.array([p[0], p[1], z_pre]))
+                segs, q_top = [(up, 0.0, up.length, 0.0)], up.q(up.length)
+            turn, _, _ = self._joint_segment("lift", (q_top, 0.0), (plan.turn_up.end, 0.0),
+                                             plan.loaded_limits)
+        except PlanningError:
+            return None, None
+        return segs, turn
 
     def _rim_below(self, p: np.ndarray) -> float:
         """Rim height of the container whose opening holds p's (x, y); the table's top if none."""
@@ -649,17 +692,24 @@ class Arm:
         # lift: back along the descent line (and up the entry line), running on into the transfer
         heights = self._body_heights()
         lift = StageRecord("lift", 0.0, None, 0.0)
-        transfer, lower = plan.transfer, plan.lower
-        if plan.entry_line is None:
+        transfer, lower, turn_up = plan.transfer, plan.lower, None
+        if plan.entry_line is None and plan.turn_up is None:
             lift_segs = [(line, s_stop, 0.0, -plan.exit_speed)]
         else:
             # a tilted approach still lifts straight up: pulled along the approach axis, an
             # object is dragged sideways through its neighbours or into a wall
             lift_segs, transfer, lower = self._vertical_lift(plan, line.q(s_stop))
+            if lift_segs is None and plan.turn_up is not None:
+                transfer, lower = plan.transfer, plan.lower
+                lift_segs, turn_up = self._turning_lift(plan, line.q(s_stop))
             if lift_segs is None:  # no straight way up: back along the approach, then up
                 transfer, lower = plan.transfer, plan.lower
-                lift_segs = [(line, s_stop, 0.0, 0.0),
-                             (plan.entry_line, 0.0, plan.entry_line.length, plan.exit_speed)]
+                lift_segs = [(line, s_stop, 0.0, 0.0)]
+                if plan.entry_line is not None:
+                    lift_segs.append((plan.entry_line, 0.0, plan.entry_line.length,
+                                      plan.exit_speed))
+                else:
+                    turn_up = plan.turn_up
         for seg_line, s_from, s_to, v_to in lift_segs:
             if abs(s_to - s_from) < 1e-6:
                 continue
@@ -672,6 +722,8 @@ class Arm:
                 seg = LineSegment.plan("lift", seg_line, s_from, s_to, lim)
                 transfer, lower = plan.transfer_from_rest, plan.lower_from_rest
             _merge(lift, self._run_stage(seg))
+        if turn_up is not None:
+            _merge(lift, self._run_stage(turn_up))
         lift.held = self.gripper.grasped
         stages.append(lift)
         after = self._body_heights()

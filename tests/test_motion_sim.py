@@ -296,6 +296,37 @@ def test_the_commanded_motion_of_a_pick_stays_within_the_joint_limits(scene, til
     assert np.all(j <= robot.j_max * 1.05)
 
 
+def test_near_the_far_wall_a_tilted_pick_turns_the_tool_in_joint_space(scene):
+    # 20° off vertical, leaning away from the far wall (x 0.71): the arm can hold that tilt at
+    # the pre-pick point above the rim, but not up to the transfer height; 10° it can
+    client, arm, box, settle = scene
+    src = LAYOUT.source_bin
+    b = box([0.04, 0.04, 0.03], [0.64, 0.0, src.floor_z + 0.03])
+    settle()
+    p = np.array([0.64, 0.0, top(client, b)])
+
+    def approach(deg):
+        return np.array([-math.sin(math.radians(deg)), 0.0, -math.cos(math.radians(deg))])
+
+    mild = arm.plan_pick(p, PLACE, approach=approach(10.0))
+    assert mild is not None and mild.entry_line is not None and mild.turn_up is None
+    plan = arm.plan_pick(p, PLACE, approach=approach(20.0))
+    assert plan is not None, arm.last_plan_error
+    assert plan.entry_line is None and plan.entry is None and plan.turn_up is not None
+    z_transfer = max(c.rim_z for c in LAYOUT.containers) + ArmSettings().carry_clearance
+    up = arm.robot.fk(plan.turn_up.end)
+    assert np.allclose(up[:3, 2], [0.0, 0.0, -1.0], atol=1e-4)  # the tool points down there
+    assert abs(up[2, 3] - z_transfer) < 1e-4
+    assert np.allclose(up[:2, 3], plan.descent_line.p0[:2], atol=1e-4)  # above the pre-pick
+    assert np.allclose(plan.transfer.state(0.0)[0], plan.turn_up.end)  # starts where it ends
+    assert np.abs(plan.transfer.state(0.0)[1]).max() == 0.0  # from rest
+    rec = arm.execute(plan)
+    assert rec.sealed_body == b and rec.held_after_lift == b and rec.released == b
+    settle(0.5)
+    assert DEST.contains_xy(position(client, b)[:2])
+    assert rec.tracking_max_mm <= 2.0
+
+
 def test_the_descent_stops_when_the_arm_strikes_something(scene):
     client, arm, box, settle = scene
     target = box([0.04, 0.04, 0.01], [0.5, 0.0, 0.02], mass=0.1)
