@@ -90,8 +90,9 @@ class SuctionPoint:
     n_points: int  # depth pixels of the kept cluster
     obstructed: bool = False  # something stands in the cup's way (then quality is 0)
     lip_on: bool = True  # the lip's circle lies on the seen surface all round (else quality 0)
-    # where the cup first touches the surface, on a face it can seal on (else quality 0)
-    touch_seals: bool = True
+    # where the cup first touches the surface, on a face it can seal on (else quality 0); None
+    # when not checked, the place failing another test
+    touch_seals: bool | None = True
 
     @property
     def tilt_deg(self) -> float:
@@ -406,9 +407,12 @@ def _evaluate(depth, K, cam_pose, d, Kc, member, position, pixel, offset, bin_ge
     # the 1,405 places searched for 550 oracle picks, it never judged such a plane otherwise).
     on_plane = (rms <= FLAT_PATCH_RMS_M and fill >= FLAT_PATCH_FILL
                 and misalign <= params.seal_max_tilt_deg - STEEP_MARGIN_DEG)
-    touch_seals = on_plane or first_touch_seals(d, Kc, cam_pose, member, position, approach,
-                                                (pr, pc), params)
-    seals = misalign <= params.seal_max_tilt_deg and not obstructed and lip_on and touch_seals
+    seals = misalign <= params.seal_max_tilt_deg and not obstructed and lip_on
+    touch_seals = None  # the costliest test, made only of a place that passes the others
+    if seals:
+        touch_seals = on_plane or first_touch_seals(d, Kc, cam_pose, member, position, approach,
+                                                    (pr, pc), params)
+        seals = touch_seals
     quality = float(seals * max(normal[2], 0.0) * np.exp(-rms / FLATNESS_SCALE_M) * fill)
     return SuctionPoint(position=np.asarray(position, float), normal=normal, approach=approach,
                         pixel=full_px, quality=quality, flatness_rms_m=rms, cup_fill=fill,
