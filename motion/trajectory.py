@@ -30,6 +30,9 @@ BRANCH_JUMP_RAD_PER_M = 40.0  # a joint turning faster than this along the line 
 # 5 mm) has jumped to another IK branch
 
 
+# A fit is checked first at every this many of its check points: a polynomial off the line
+# there is off it at all of them, and is rejected without evaluating the rest.
+PRECHECK_STRIDE = 8
 S_LIMIT_STEPS_BEYOND = 3  # speeds tried below the first that leaves acceleration along a line
 
 
@@ -327,8 +330,11 @@ class Line:
             inside = (s >= lo - 1e-12) & (s <= hi + 1e-12)
             check = s_dense[(s_dense >= lo - 1e-12) & (s_dense <= hi + 1e-12)]
             x = 2.0 * (s[inside] - lo) / (hi - lo) - 1.0
+            coarse = check[::PRECHECK_STRIDE]
             for degree in range(3, min(max_degree, int(inside.sum()) - 1) + 1):
                 piece = _Piece(lo, hi, cheb.chebfit(x, qs[inside], degree))
+                if not self._follows(piece.derivatives(coarse, 0)[0], coarse):
+                    continue
                 if self._follows(piece.derivatives(check, 0)[0], check):
                     pieces.append(piece)
                     break
