@@ -227,6 +227,22 @@ def test_a_line_near_a_singularity_is_fitted_in_blended_pieces_with_smooth_deriv
     assert_within(seg, limits)
 
 
+def test_the_fits_coarse_check_only_rejects_what_the_full_check_rejects(robot, monkeypatch):
+    # the coarse check is a subset of the full one: the same pieces of the same degrees, with
+    # it and without it, on a line of one piece and on one near a singularity
+    import motion.trajectory as trajectory
+    lines = [(robot.home, np.array([0.5, 0.05, 0.05])),
+             (np.array(NEAR_SINGULAR_Q), np.array(NEAR_SINGULAR_END))]
+    for q0, end in lines:
+        checked = Line(robot, q0, end)
+        monkeypatch.setattr(trajectory, "PRECHECK_STRIDE", 1)  # every check point at once
+        full = Line(robot, q0, end)
+        monkeypatch.undo()
+        assert len(checked.pieces) == len(full.pieces)
+        for a, b in zip(checked.pieces, full.pieces):
+            assert np.array_equal(a.coef, b.coef)
+
+
 def test_the_sideways_acceleration_of_a_horizontal_line_is_its_acceleration_along_it(robot):
     # the cup points down and the tip runs along a straight horizontal line, so all of the tip's
     # acceleration lies across the tool's axis: its largest value is the profile's largest s̈
