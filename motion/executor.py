@@ -52,6 +52,10 @@ from motion.trajectory import (CartesianLimits, HoldSegment, JointLimits, JointS
 from scenes.cell import CellLayout
 
 DOWN = np.array([0.0, 0.0, -1.0])  # the top-down approach
+# Where a lift that cannot keep the tool tilted up to the transfer height turns it down: the
+# shares of the way from the pre-pick point's height up to the transfer height tried, highest
+# first (the transfer height itself is the straight lift's).
+TURN_HEIGHTS = (0.75, 0.5, 0.25, 0.0)
 
 
 @dataclass(frozen=True)
@@ -519,23 +523,45 @@ class Arm:
         return [(up, 0.0, up.length, 0.0 if stopped else v_exit)], transfer, lower
 
     def _turning_lift(self, plan: PickPlan, q_stop: np.ndarray):
-        """([(line, s_from, s_to, 0.0)], joint segment): for a plan that turns the tool (no
-        entry line), straight up from q_stop to the pre-pick point's height, then turning the
-        tool down in joint space to where `turn_up` ends; (None, None) if there is none.
-        Retracing the tilted descent instead would drag the object sideways, towards the wall
-        the tilt leans away from."""
-        p = self.robot.fk(q_stop)[:3, 3]
+        """([(line, s_from, s_to, 0.0)], turn, transfer, lower segment) for a plan that turns
+        the tool (no entry line): straight up from q_stop, still tilted, as high as the arm can
+        hold the tilt (tried at TURN_HEIGHTS of the way from the pre-pick point's height to the
+        transfer height), then a joint segment turning the tool down straight above, at the
+        transfer height, where the transfer starts from rest; Nones if there is none. Turning
+        high keeps the held object clear of the rim and its neighbours as it swings; retracing
+        the tilted descent instead drags it sideways, towards the wall the tilt leans away
+        from."""
+        s, robot = self.settings, self.robot
+        loaded = s.loaded_line.scaled(s.speed)
+        z_transfer = max(box.rim_z for box in self.layout.containers) + s.carry_clearance
+        p = robot.fk(q_stop)[:3, 3]
         z_pre = plan.descent_line.p0[2]
-        try:
-            segs, q_top = [], q_stop
-            if z_pre - p[2] > 1e-3:
-                up = Line(self.robot, q_stop, np.array([p[0], p[1], z_pre]))
-                segs, q_top = [(up, 0.0, up.length, 0.0)], up.q(up.length)
-            turn, _, _ = self._joint_segment("lift", (q_top, 0.0), (plan.turn_up.end, 0.0),
-                                             plan.loaded_limits)
-        except PlanningError:
-            return None, None
-        return segs, turn
+        low = plan.lower_line
+        end = (low, 0.0, plan.lower_speed) if low is not None else (plan.transfer.end, 0.0)
+        for share in TURN_HEIGHTS:
+            z = z_pre + share * (z_transfer - z_pre)
+            try:
+                segs, q_top = [], q_stop
+                if z - p[2] > 1e-3:
+                    up = Line(robot, q_stop, np.array([p[0], p[1], z]))
+                    segs, q_top = [(up, 0.0, up.length, 0.0)], up.q(up.length)
+                q_above = robot.ik(_pose(np.array([p[0], p[1], z_transfer]), DOWN), q_top,
+                                   free_yaw=True)
+                if q_above is None:
+                    continue
+                turn, _, _ = self._joint_segment("lift", (q_top, 0.0), (q_above, 0.0),
+                                                 plan.loaded_limits)
+                transfer, _, stopped_in = self._joint_segment("transfer", (q_above, 0.0), end,
+                                                              plan.loaded_limits)
+                lower = None
+                if low is not None:
+                    lower = LineSegment.plan("lower", low, 0.0, low.length,
+                                             low.s_limits(plan.loaded_limits, loaded),
+                                             v_from=0.0 if stopped_in else plan.lower_speed)
+            except PlanningError:
+                continue
+            return segs, turn, transfer, lower
+        return None, None, None, None
 
     def _rim_below(self, p: np.ndarray) -> float:
         """Rim height of the container whose opening holds p's (x, y); the table's top if none."""
@@ -700,8 +726,7 @@ class Arm:
             # object is dragged sideways through its neighbours or into a wall
             lift_segs, transfer, lower = self._vertical_lift(plan, line.q(s_stop))
             if lift_segs is None and plan.turn_up is not None:
-                transfer, lower = plan.transfer, plan.lower
-                lift_segs, turn_up = self._turning_lift(plan, line.q(s_stop))
+                lift_segs, turn_up, transfer, lower = self._turning_lift(plan, line.q(s_stop))
             if lift_segs is None:  # no straight way up: back along the approach, then up
                 transfer, lower = plan.transfer, plan.lower
                 lift_segs = [(line, s_stop, 0.0, 0.0)]
