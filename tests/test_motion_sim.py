@@ -298,7 +298,9 @@ def test_the_commanded_motion_of_a_pick_stays_within_the_joint_limits(scene, til
 
 def test_near_the_far_wall_a_tilted_pick_turns_the_tool_in_joint_space(scene):
     # 20° off vertical, leaning away from the far wall (x 0.71): the arm can hold that tilt at
-    # the pre-pick point above the rim, but not up to the transfer height; 10° it can
+    # the pre-pick point above the rim, but not up to the transfer height; 10° it can. The plan
+    # turns the tool above the pre-pick point; the lift, planned where the cup stops, turns it
+    # as high as it can hold the tilt.
     client, arm, box, settle = scene
     src = LAYOUT.source_bin
     b = box([0.04, 0.04, 0.03], [0.64, 0.0, src.floor_z + 0.03])
@@ -320,11 +322,29 @@ def test_near_the_far_wall_a_tilted_pick_turns_the_tool_in_joint_space(scene):
     assert np.allclose(up[:2, 3], plan.descent_line.p0[:2], atol=1e-4)  # above the pre-pick
     assert np.allclose(plan.transfer.state(0.0)[0], plan.turn_up.end)  # starts where it ends
     assert np.abs(plan.transfer.state(0.0)[1]).max() == 0.0  # from rest
-    rec = arm.execute(plan)
+    arm.trace = []
+    try:
+        rec = arm.execute(plan)
+        tips, rotations = arm.robot.fk_many(np.array(arm.trace))
+    finally:
+        arm.trace = None
     assert rec.sealed_body == b and rec.held_after_lift == b and rec.released == b
     settle(0.5)
     assert DEST.contains_xy(position(client, b)[:2])
     assert rec.tracking_max_mm <= 2.0
+    # The lift: straight up from where the cup stopped, still tilted, to well above the pre-pick
+    # point's height; then the turn, ending straight above that place with the tool down.
+    down = rotations[:, :, 2] @ np.array([0.0, 0.0, -1.0])
+    stop = int(np.argmin(tips[:, 2]))
+    straight = np.flatnonzero((np.abs(down - down[stop]) < 1e-4)
+                              & (np.abs(tips[:, :2] - tips[stop, :2]).max(axis=1) < 1e-3))
+    straight = straight[straight >= stop]
+    assert np.array_equal(straight, np.arange(stop, straight[-1] + 1))  # one stretch
+    assert tips[straight[-1], 2] > plan.descent_line.p0[2] + 0.05
+    above = np.flatnonzero((down > math.cos(math.radians(0.5)))
+                           & (np.abs(tips[:, 2] - z_transfer) < 1e-3))
+    above = above[above > straight[-1]][0]
+    assert np.abs(tips[above, :2] - tips[stop, :2]).max() < 2e-3
 
 
 def test_the_descent_stops_when_the_arm_strikes_something(scene):
