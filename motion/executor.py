@@ -9,9 +9,10 @@ and a place position:
                guard speed up to `max_overshoot` past p; the vacuum is on; stops on the cup's first
                contact (pybullet contact points), or at the end of its travel
     seal       holds still for `seal_time` while the vacuum builds
-    lift       back along the descent line, then straight up to the transfer height (near the
-               far wall, where the arm cannot hold a tilted tool that high: a joint segment from
-               the pre-pick point to straight above it, turning the tool to vertical)
+    lift       back along the descent line (top-down), or straight up from where the cup stopped
+               (tilted), to the transfer height; near the far wall, where the arm cannot hold a
+               tilted tool that high, straight up as high as it can, then a joint segment
+               turning the tool down, straight above
     transfer   joint segment to above the place position (with everything else run while
                holding, slowed for a heavy payload the plan was told of: `Payload`)
     lower      straight down to the place position
@@ -208,8 +209,9 @@ class PickPlan:
     into the first line at `entry_speed`, the lift into the transfer at `exit_speed`, the transfer
     into the lower line at `lower_speed` (ṡ, m/s). Where the arm cannot hold the tilt up to the
     transfer height (near the far wall), there is no entry line: the approach runs in joint space
-    to the pre-pick point, and the lift leaves it by `turn_up`, a joint segment to straight
-    above it with the tool pointing down, where the transfer starts from rest."""
+    to the pre-pick point, and the transfer starts from rest where `turn_up` ends, the tool
+    pointing down straight above that point. `turn_up` runs from the pre-pick point, for a lift
+    back down the descent line; the lift planned where the cup stops turns higher up."""
 
     suction_point: np.ndarray
     approach: np.ndarray
