@@ -511,18 +511,26 @@ class Arm:
         try:
             up = Line(self.robot, q_stop, np.array([p[0], p[1], z_transfer]))
             v_exit = pass_speed(up.s_limits(plan.loaded_limits, loaded), up.length)
-            low = plan.lower_line
-            end = (low, 0.0, plan.lower_speed) if low is not None else (plan.transfer.end, 0.0)
-            transfer, stopped, stopped_in = self._joint_segment(
-                "transfer", (up, up.length, v_exit), end, plan.loaded_limits)
-            lower = None
-            if low is not None:
-                lower = LineSegment.plan("lower", low, 0.0, low.length,
-                                         low.s_limits(plan.loaded_limits, loaded),
-                                         v_from=0.0 if stopped_in else plan.lower_speed)
+            transfer, stopped, lower = self._transfer_from(plan, (up, up.length, v_exit))
         except PlanningError:
             return None, None, None
         return [(up, 0.0, up.length, 0.0 if stopped else v_exit)], transfer, lower
+
+    def _transfer_from(self, plan: PickPlan, start: tuple):
+        """(transfer, start brought to rest, lower segment): the plan's transfer and lower line
+        again, from another boundary `start` ((q, 0.0) at rest or (line, s, ṡ))."""
+        s = self.settings
+        low = plan.lower_line
+        end = (low, 0.0, plan.lower_speed) if low is not None else (plan.transfer.end, 0.0)
+        transfer, stopped, stopped_in = self._joint_segment("transfer", start, end,
+                                                            plan.loaded_limits)
+        lower = None
+        if low is not None:
+            lower = LineSegment.plan("lower", low, 0.0, low.length,
+                                     low.s_limits(plan.loaded_limits,
+                                                  s.loaded_line.scaled(s.speed)),
+                                     v_from=0.0 if stopped_in else plan.lower_speed)
+        return transfer, stopped, lower
 
     def _turning_lift(self, plan: PickPlan, q_stop: np.ndarray):
         """([(line, s_from, s_to, 0.0)], turn, transfer, lower segment) for a plan that turns
@@ -534,12 +542,9 @@ class Arm:
         the tilted descent instead drags it sideways, towards the wall the tilt leans away
         from."""
         s, robot = self.settings, self.robot
-        loaded = s.loaded_line.scaled(s.speed)
         z_transfer = max(box.rim_z for box in self.layout.containers) + s.carry_clearance
         p = robot.fk(q_stop)[:3, 3]
         z_pre = plan.descent_line.p0[2]
-        low = plan.lower_line
-        end = (low, 0.0, plan.lower_speed) if low is not None else (plan.transfer.end, 0.0)
         for share in TURN_HEIGHTS:
             z = z_pre + share * (z_transfer - z_pre)
             try:
@@ -553,13 +558,7 @@ class Arm:
                     continue
                 turn, _, _ = self._joint_segment("lift", (q_top, 0.0), (q_above, 0.0),
                                                  plan.loaded_limits)
-                transfer, _, stopped_in = self._joint_segment("transfer", (q_above, 0.0), end,
-                                                              plan.loaded_limits)
-                lower = None
-                if low is not None:
-                    lower = LineSegment.plan("lower", low, 0.0, low.length,
-                                             low.s_limits(plan.loaded_limits, loaded),
-                                             v_from=0.0 if stopped_in else plan.lower_speed)
+                transfer, _, lower = self._transfer_from(plan, (q_above, 0.0))
             except PlanningError:
                 continue
             return segs, turn, transfer, lower
