@@ -352,7 +352,7 @@ class Arm:
         """The untimed part of a pick: its IK and its straight lines."""
         s, robot = self.settings, self.robot
         q_start = self.q
-        z_transfer = max(box.rim_z for box in self.layout.containers) + s.carry_clearance
+        z_transfer = self._transfer_height()
         # pre-pick: back along the approach axis until above the rim (at least min_pre_distance)
         d_pre = s.min_pre_distance
         if a[2] < -1e-6:
@@ -504,7 +504,7 @@ class Arm:
         q_stop to the transfer height, running on into a transfer; Nones if there is none."""
         s = self.settings
         loaded = s.loaded_line.scaled(s.speed)
-        z_transfer = max(box.rim_z for box in self.layout.containers) + s.carry_clearance
+        z_transfer = self._transfer_height()
         p = self.robot.fk(q_stop)[:3, 3]
         if z_transfer - p[2] < 1e-3:
             return None, None, None
@@ -541,8 +541,8 @@ class Arm:
         high keeps the held object clear of the rim and its neighbours as it swings; retracing
         the tilted descent instead drags it sideways, towards the wall the tilt leans away
         from."""
-        s, robot = self.settings, self.robot
-        z_transfer = max(box.rim_z for box in self.layout.containers) + s.carry_clearance
+        robot = self.robot
+        z_transfer = self._transfer_height()
         p = robot.fk(q_stop)[:3, 3]
         z_pre = plan.descent_line.p0[2]
         for share in TURN_HEIGHTS:
@@ -563,6 +563,10 @@ class Arm:
                 continue
             return segs, turn, transfer, lower
         return None, None, None, None
+
+    def _transfer_height(self) -> float:
+        """The tip's height during the transfer: `carry_clearance` above the highest rim."""
+        return max(box.rim_z for box in self.layout.containers) + self.settings.carry_clearance
 
     def _rim_below(self, p: np.ndarray) -> float:
         """Rim height of the container whose opening holds p's (x, y); the table's top if none."""
