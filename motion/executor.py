@@ -720,7 +720,8 @@ class Arm:
             touching = self.gripper.contacts()
             contact_body = sealed_body if sealed_body is not None else (
                 touching[0][0] if touching else None)
-        # lift: back along the descent line (and up the entry line), running on into the transfer
+        # lift: back along the descent line (top-down) or straight up (tilted; near the far wall,
+        # turning the tool down on the way), running on into the transfer
         heights = self._body_heights()
         lift = StageRecord("lift", 0.0, None, 0.0)
         transfer, lower, turn_up = plan.transfer, plan.lower, None
