@@ -177,11 +177,11 @@ def project_point(point: np.ndarray, K: np.ndarray, cam_pose: np.ndarray
                   ) -> tuple[tuple[int, int], float] | None:
     """((row, col), depth in m) of the pixel a world point falls on, the inverse of
     `backproject_pixels`; None for a point behind the camera."""
-    R, t = cam_pose[:3, :3], cam_pose[:3, 3]
-    x, y, z = R.T @ (np.asarray(point, float) - t)
-    if z <= 1e-6:
+    with np.errstate(divide="ignore", invalid="ignore"):  # a pixel behind is discarded
+        rows, cols, z = _pixels_of(np.asarray(point, float)[None], K, cam_pose)
+    if z[0] <= 1e-6:
         return None
-    return (int(round(K[1, 1] * y / z + K[1, 2])), int(round(K[0, 0] * x / z + K[0, 2]))), float(z)
+    return (int(rows[0]), int(cols[0])), float(z[0])
 
 
 def _block_samples(mask: np.ndarray, stride: int) -> tuple[np.ndarray, np.ndarray]:
