@@ -141,7 +141,7 @@ def roi_align(features: torch.Tensor, boxes: torch.Tensor, batch_index: torch.Te
     than gathering every sample, backward included.
 
     features: N x C x H x W; boxes: K x 4 (y1, x1, y2, x2, image px); batch_index: K (long).
-    Returns K x C x oh x ow.
+    Returns K x C x oh x ow, in the features' memory layout (channels-last or the default).
     """
     K = boxes.shape[0]
     _, C, H, W = features.shape
@@ -151,6 +151,8 @@ def roi_align(features: torch.Tensor, boxes: torch.Tensor, batch_index: torch.Te
     b = boxes.detach().to(features.dtype) * spatial_scale - 0.5
     wy = _interp_matrix(b[:, 0], b[:, 2], oh, sampling_ratio, H)  # K x oh x H
     wx = _interp_matrix(b[:, 1], b[:, 3], ow, sampling_ratio, W)  # K x ow x W
+    layout = (torch.channels_last if features.is_contiguous(memory_format=torch.channels_last)
+              and not features.is_contiguous() else torch.contiguous_format)
     out = features.new_zeros((K, C, oh, ow))
     for img in torch.unique(batch_index).tolist():
         sel = torch.nonzero(batch_index == img).flatten()
@@ -159,6 +161,6 @@ def roi_align(features: torch.Tensor, boxes: torch.Tensor, batch_index: torch.Te
         r = torch.bmm(t, wx[sel].transpose(1, 2))  # k x (oh C) x ow
         r = r.reshape(len(sel), oh, C, ow).permute(0, 2, 1, 3)
         if len(sel) == K:
-            return r.contiguous()
+            return r.contiguous(memory_format=layout)
         out[sel] = r
-    return out
+    return out.contiguous(memory_format=layout)

@@ -1,4 +1,5 @@
 """The model's two modes, checkpoints, torchvision weights, the segmenter and the command lines."""
+import copy
 import json
 
 import numpy as np
@@ -88,6 +89,34 @@ def test_a_28_pixel_mask_head_grown_from_a_14_pixel_one_starts_as_its_nearest_up
         load_init_weights(wider, blob, "small.pt")
     with pytest.raises(ValueError, match="mask_size must be 14 or 28"):
         ModelConfig(**SMALL, mask_size=21)
+
+
+def test_inference_runs_channels_last_with_the_numbers_of_the_default_layout():
+    torch.manual_seed(0)
+    # the shipped width: at width 8 the CPU's convolution falls back to a path that returns
+    # the default layout
+    model = OcclusionSegmentationModel(ModelConfig(**{**SMALL, "width": 24}, mask_size=28,
+                                                   mask_fine_stride=4))
+    model.set_inference(score_thresh=0.0)
+    # the same model in the default layout throughout: weights, and the backbone in training
+    # mode (group norm computes the same in either mode)
+    ref = copy.deepcopy(model).to(memory_format=torch.contiguous_format)
+    ref.eval().backbone.train()
+    assert model.backbone.conv1.weight.is_contiguous(memory_format=torch.channels_last)
+    f, _ = _frame_and_target()
+    img = torch.from_numpy(f["img"]).permute(2, 0, 1)[None].float().contiguous()
+    with torch.no_grad():
+        want = ref.backbone.levels(img)
+        seen = model.eval().backbone.levels(img)
+        for s in (4, 8, 16):
+            assert want[s].is_contiguous()
+            assert seen[s].is_contiguous(memory_format=torch.channels_last)
+            torch.testing.assert_close(seen[s], want[s], rtol=1e-4, atol=1e-4)  # float32 sums
+        out, expected = model([f["img"]])[0], ref([f["img"]])[0]
+    assert len(out["boxes"]) > 0
+    torch.testing.assert_close(out["boxes"], expected["boxes"], rtol=1e-4, atol=1e-3)
+    torch.testing.assert_close(out["scores"], expected["scores"], rtol=1e-4, atol=1e-5)
+    assert (out["masks"] != expected["masks"]).float().mean() < 1e-3
 
 
 @pytest.mark.parametrize("stride", [4, 8])

@@ -68,6 +68,20 @@ def test_roi_align_matches_brute_force_on_random_boxes():
     assert np.all(got[0] == 0)
 
 
+def test_roi_align_returns_the_features_layout_with_the_same_values():
+    rng = np.random.default_rng(1)
+    feat = torch.tensor(rng.normal(size=(2, 5, 9, 11)))
+    boxes = torch.tensor([[0.0, 0.0, 20.0, 30.0], [4.0, 8.0, 33.0, 41.0], [10.0, 2.0, 12.0, 9.0]],
+                         dtype=torch.float64)
+    for bidx in (torch.tensor([0, 0, 0]), torch.tensor([1, 0, 1])):  # one image, and two
+        want = ops.roi_align(feat, boxes, bidx, (4, 4), 0.25, 2)
+        got = ops.roi_align(feat.contiguous(memory_format=torch.channels_last), boxes, bidx,
+                            (4, 4), 0.25, 2)
+        assert want.is_contiguous()
+        assert got.is_contiguous(memory_format=torch.channels_last) and not got.is_contiguous()
+        np.testing.assert_allclose(got.numpy(), want.numpy(), atol=1e-12)
+
+
 def test_roi_align_of_a_box_on_one_cell_returns_its_value():
     # aligned convention: the box covering feature cell (2, 3) exactly, at stride 1, averages
     # samples at 0.25 / 0.75 of the cell around its centre, where the bilinear weights cancel out

@@ -164,6 +164,12 @@ class ResNetC4(nn.Module):
 
     def levels(self, x: torch.Tensor) -> dict[int, torch.Tensor]:
         """Each stage's output by its stride: {4: res2, 8: res3, 16: res4}."""
+        if not self.training:
+            # At inference the CPU's convolutions run faster on channels-last tensors (the
+            # backbone some 40%, res5 on the ROIs some 10 to 25%); the levels keep that layout,
+            # and the heads' RoIAlign returns it. Training measured the same either way, and
+            # keeps the default layout.
+            x = x.contiguous(memory_format=torch.channels_last)
         c2 = self.layer1(self.maxpool(self.relu(self.bn1(self.conv1(x)))))
         c3 = self.layer2(c2)
         return {4: c2, 8: c3, 16: self.layer3(c3)}

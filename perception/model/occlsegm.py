@@ -75,7 +75,10 @@ class OcclusionSegmentationModel(nn.Module):
                       mask_mirrors: tuple[str, ...] | None = None) -> None:
         """Override the evaluation settings (the robot uses a higher score threshold; a mAP
         evaluation may want more proposals than the fast default). `mask_mirrors` names the
-        mirrors of the image (of MIRRORS) whose masks are averaged with the image's own."""
+        mirrors of the image (of MIRRORS) whose masks are averaged with the image's own.
+        The convolutions' weights are laid out channels-last, as inference runs
+        (`ResNetC4.levels`), so that no convolution converts its weights on every call."""
+        self.to(memory_format=torch.channels_last)
         if mask_mirrors is not None:
             unknown = set(mask_mirrors) - set(MIRRORS)
             if unknown:
