@@ -109,22 +109,30 @@ class Decoding:
     min_visible_ratio: float | None = MIN_VISIBLE_RATIO
     mask_nms_thresh: float | None = MASK_NMS_THRESH
     min_occluded_fraction: float = MIN_OCCLUDED_FRACTION
+    # the kept masks completed from the objects' fitted models (perception.completion), before
+    # the small occluded regions are dropped
+    complete: bool = False
 
-    def __call__(self, pred: dict) -> dict:
+    def __call__(self, pred: dict, geometry: tuple | None = None) -> dict:
         """`pred` (labels, scores, boxes, masks as numpy arrays, and any semantic maps) with
-        the detections left out that the filters drop, by decreasing score, and the small
+        the detections left out that the filters drop, by decreasing score, the masks completed
+        (with `complete`, from the frame's `geometry`: depth, K, cam_pose), and the small
         occluded regions dropped."""
         if (self.min_visible_ratio is None and self.mask_nms_thresh is None
-                and self.min_occluded_fraction <= 0):
+                and self.min_occluded_fraction <= 0 and not self.complete):
             return dict(pred)
         keep = np.asarray(robot_filter(pred["masks"], pred["scores"], pred["boxes"],
                                        self.min_visible_ratio, self.mask_nms_thresh), dtype=int)
         out = dict(pred)
         for k in ("labels", "scores", "boxes"):
             out[k] = pred[k][keep]
-        # Indexing by `keep` already copies the masks.
-        out["masks"] = drop_small_occluded(pred["masks"][keep], self.min_occluded_fraction,
-                                           in_place=True)
+        masks = pred["masks"][keep]  # indexing by `keep` already copies the masks
+        if self.complete:
+            if geometry is None:
+                raise ValueError("completing the masks needs the frame's depth, K and cam_pose")
+            from perception.completion import complete_masks  # open3d, only when asked for
+            masks = complete_masks(masks, out["labels"], *geometry)
+        out["masks"] = drop_small_occluded(masks, self.min_occluded_fraction, in_place=True)
         return out
 
     def to_dict(self) -> dict:
@@ -136,3 +144,6 @@ RAW = Decoding(min_visible_ratio=None, mask_nms_thresh=None, min_occluded_fracti
 # The instances the robot would keep, the small occluded regions dropped: perception.evaluate's
 # default.
 SCORED = Decoding()
+# The robot's instances with their masks completed from the fitted object models; no occluded
+# region dropped, as the completed ones are drawn from the geometry (docs/RESULTS.md).
+COMPLETED = Decoding(min_occluded_fraction=0.0, complete=True)

@@ -23,7 +23,7 @@ from perception import metrics
 from perception.checkpoint import CheckpointError, load_model
 from perception.cli import apply_threads
 from perception.data import OcclusionDataset, boxes_of, read_class_names, semantic_targets
-from perception.decoding import RAW, SCORED, Decoding
+from perception.decoding import COMPLETED, RAW, SCORED, Decoding
 from perception.model.occlsegm import MIRRORS
 from perception.segmenter import ROBOT_MASK_MIRRORS
 from perception.shipped import SHIPPED_CHECKPOINT
@@ -115,8 +115,15 @@ def evaluate_decodings(model, dataset: OcclusionDataset, decodings: dict[str, De
             img, target, ref = dataset[i]
             raw = predict_frame(model, img)
             gt = {"labels": target["labels"].numpy(), "masks": target["masks"].numpy()}
+            geometry = None
+            if any(d.complete for d in decodings.values()):
+                frame = dataset.frame(i)
+                if not all(k in frame for k in ("depth", "K", "cam_pose")):
+                    raise ValueError(f"{ref.path}: completing the masks needs the frame's "
+                                     "depth, K and cam_pose")
+                geometry = (frame["depth"], frame["K"], frame["cam_pose"])
             for name, decode in decodings.items():
-                pred = decode(raw)
+                pred = decode(raw, geometry)
                 pq_frames[name].append(({k: pred[k] for k in ("labels", "scores", "masks")}, gt))
                 if save_dir is not None and name == first:
                     save_prediction(Path(save_dir) / ref.pile / ref.path.name, img, pred)
@@ -182,8 +189,13 @@ def main(argv=None) -> int:
                    help="score the model's detections as they are, as the paper did (default: "
                         "those the robot keeps, occluded regions under "
                         f"{100 * SCORED.min_occluded_fraction:g}%% of the object dropped)")
+    p.add_argument("--complete", action="store_true",
+                   help="complete the kept masks from the objects' models fitted to the depth "
+                        "image (perception.completion; some seconds per frame)")
     p.add_argument("--threads", type=int, default=None, help="torch CPU threads")
     args = p.parse_args(argv)
+    if args.complete and args.raw:
+        p.error("--complete applies to the detections the robot keeps, not to --raw")
     apply_threads(p, args.threads)
     try:
         model, class_names, _ = load_model(args.checkpoint)
@@ -207,7 +219,8 @@ def main(argv=None) -> int:
     try:
         result = evaluate_model(model, dataset, progress=not args.json,
                                 save_dir=args.save_predictions,
-                                decoding=RAW if args.raw else SCORED)
+                                decoding=RAW if args.raw else
+                                COMPLETED if args.complete else SCORED)
     except ValueError as e:
         print(f"perception.evaluate: error: {e}", file=sys.stderr)
         return 2
@@ -219,6 +232,8 @@ def main(argv=None) -> int:
     else:
         print(_table(result))
         how = ("the raw detections" if args.raw else
+               "the detections the robot keeps, masks completed from the fitted object models"
+               if args.complete else
                "the detections the robot keeps, occluded regions under "
                f"{100 * SCORED.min_occluded_fraction:g}% dropped")
         print(f"{result['n_frames']} frames, {len(result['piles'])} piles, {how}; figures in "
