@@ -37,10 +37,16 @@ COARSE_POINTS = 1000  # visible points of the coarse ICP from every start (200: 
 # 0.65 mean occluded IoU on two test frames with true visible masks)
 FINE_POINTS = 1000  # ...and of the fine ICP of the best starts
 REFINED_STARTS = 6  # coarse fits refined, and judged against the image
-COARSE_CORRESPONDENCE_M = 0.02  # ICP pairs points this close (coarse, then fine)
+# ICP pairs points this close: wide first, as a start puts the seen surface's centroid at the
+# object's centre, half its thickness away (2.25 cm for the binder); then coarse, then fine
+WIDE_CORRESPONDENCE_M = 0.05  # (without it: 0.57 against 0.74 mean occluded IoU, 14 instances
+# of 3 validation frames, their true visible masks)
+COARSE_CORRESPONDENCE_M = 0.02
 FINE_CORRESPONDENCE_M = 0.005
 COARSE_ITERATIONS, FINE_ITERATIONS = 15, 20
-SURFACE_SAMPLES = 3000  # points sampled on the model's surface for ICP
+SURFACE_SPACING_M = 0.003  # points sampled on the model's surface for ICP, about this far apart:
+# closer than the fine correspondence distance (3000 points on any object left the binder's
+# 8 mm apart, and its fits at a fitness of 0.2)
 START_YAWS_DEG = (0.0, 30.0, 60.0)  # with the 24 turns of a cube: 72 starting orientations
 DEPTH_TOLERANCE_M = 0.004  # a pixel seen this near the model's surface lies on it
 SEEN_BEHIND_M = 0.01  # the camera seeing this far behind the model's surface contradicts it
@@ -71,7 +77,8 @@ def object_model(label: int) -> ObjectModel:
     # Poisson-disk sampling would be more even; uniform sampling with a fixed seed is enough
     # for ICP and keeps the model the same from run to run.
     o3d.utility.random.seed(0)
-    surface = mesh.sample_points_uniformly(SURFACE_SAMPLES, use_triangle_normal=True)
+    n = max(int(mesh.get_surface_area() / SURFACE_SPACING_M ** 2), 500)
+    surface = mesh.sample_points_uniformly(n, use_triangle_normal=True)
     return ObjectModel(v, t, surface)
 
 
@@ -169,7 +176,10 @@ def fit_object(label: int, visible: np.ndarray, depth: np.ndarray, K: np.ndarray
         # ICP moves the seen points onto the model: the transform is object from world
         init = np.eye(4)
         init[:3, :3], init[:3, 3] = rotation, -rotation @ centre
-        r = reg.registration_icp(coarse, model.surface, COARSE_CORRESPONDENCE_M, init, to_plane,
+        r = reg.registration_icp(coarse, model.surface, WIDE_CORRESPONDENCE_M, init, to_plane,
+                                 reg.ICPConvergenceCriteria(max_iteration=COARSE_ITERATIONS))
+        r = reg.registration_icp(coarse, model.surface, COARSE_CORRESPONDENCE_M, r.transformation,
+                                 to_plane,
                                  reg.ICPConvergenceCriteria(max_iteration=COARSE_ITERATIONS))
         starts.append((-round(r.fitness, 2), r.inlier_rmse, len(starts), r.transformation))
     starts.sort(key=lambda s: s[:3])

@@ -124,4 +124,4 @@ def test_scored_decoding_keeps_the_robots_instances_and_drops_small_occluded_reg
     kept = Decoding(min_occluded_fraction=0.0)(pred)
     assert (kept["masks"][0] == OCCLUDED).sum() == 2
     assert SCORED.to_dict() == {"min_visible_ratio": 0.1, "mask_nms_thresh": 0.3,
-                                "min_occluded_fraction": 0.05}
+                                "min_occluded_fraction": 0.05, "complete": False}
