@@ -5,8 +5,9 @@ badly (occluded SQ near 29): a thin strip along a contact scores 0 unless drawn 
 pixel, and the image shows no edge where an occluded region ends under another object
 (docs/RESULTS.md, the bounds). But each of the 40 objects is a known rigid shape (the catalog's
 primitives), and the depth image shows where its visible surface lies. So the object's model is
-fitted to the visible depth points (ICP, point to plane, from 72 starting orientations), the
-fit the image contradicts least is kept, and the model is rendered into the camera:
+fitted to the visible depth points (ICP, point to plane, from 72 starting orientations, 18 for
+a plain box), the fit the image contradicts least is kept, and the model is rendered into the
+camera:
 
 - where the camera sees its surface (the seen depth within DEPTH_TOLERANCE_M of the model's) the
   object is visible, which adds what the network's visible mask missed;
@@ -60,6 +61,9 @@ class ObjectModel:
     vertices: np.ndarray  # V x 3
     triangles: np.ndarray  # T x 3 int
     surface: o3d.geometry.PointCloud
+    # one box centred on the object's frame and aligned with it: the half turns about its axes
+    # map it onto itself, so a quarter of the starting orientations give every distinct fit
+    box_symmetric: bool = False
 
 
 @functools.lru_cache(maxsize=None)
@@ -79,7 +83,10 @@ def object_model(label: int) -> ObjectModel:
     o3d.utility.random.seed(0)
     n = max(int(mesh.get_surface_area() / SURFACE_SPACING_M ** 2), 500)
     surface = mesh.sample_points_uniformly(n, use_triangle_normal=True)
-    return ObjectModel(v, t, surface)
+    parts = by_id(label).parts
+    symmetric = (len(parts) == 1 and parts[0].kind == "box" and not any(parts[0].offset)
+                 and not any(parts[0].rpy))
+    return ObjectModel(v, t, surface, symmetric)
 
 
 def _rotation_z(deg: float) -> np.ndarray:
@@ -88,15 +95,21 @@ def _rotation_z(deg: float) -> np.ndarray:
     return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
 
 
-@functools.lru_cache(maxsize=1)
-def start_rotations() -> tuple[np.ndarray, ...]:
-    """The 24 proper rotations that map the axes onto the axes, each turned by START_YAWS_DEG."""
-    turns = []
+HALF_TURNS = tuple(np.diag(d) for d in ((1, 1, 1), (1, -1, -1), (-1, 1, -1), (-1, -1, 1)))
+
+
+@functools.lru_cache(maxsize=2)
+def start_rotations(box_symmetric: bool = False) -> tuple[np.ndarray, ...]:
+    """The 24 proper rotations that map the axes onto the axes, each turned by START_YAWS_DEG
+    about the world's vertical (object from world). For a box-symmetric object, one of each
+    four that differ by a half turn of the object about one of its axes: 6 of the 24."""
+    turns: list[np.ndarray] = []
     for perm in ((0, 1, 2), (0, 2, 1), (1, 0, 2), (1, 2, 0), (2, 0, 1), (2, 1, 0)):
         for signs in np.array(np.meshgrid([1, -1], [1, -1], [1, -1])).T.reshape(-1, 3):
             r = np.zeros((3, 3))
             r[np.arange(3), perm] = signs
-            if np.linalg.det(r) > 0:
+            if np.linalg.det(r) > 0 and not (box_symmetric and any(
+                    np.array_equal(h @ r, t) for t in turns for h in HALF_TURNS)):
                 turns.append(r)
     return tuple(r @ _rotation_z(yaw) for r in turns for yaw in START_YAWS_DEG)
 
@@ -172,7 +185,7 @@ def fit_object(label: int, visible: np.ndarray, depth: np.ndarray, K: np.ndarray
     reg = o3d.pipelines.registration
     to_plane = reg.TransformationEstimationPointToPlane()
     starts = []
-    for rotation in start_rotations():
+    for rotation in start_rotations(model.box_symmetric):
         # ICP moves the seen points onto the model: the transform is object from world
         init = np.eye(4)
         init[:3, :3], init[:3, 3] = rotation, -rotation @ centre

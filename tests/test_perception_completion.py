@@ -37,6 +37,12 @@ def test_the_start_rotations_are_distinct_proper_rotations():
                                atol=1e-12)
     np.testing.assert_allclose(np.linalg.det(rs), 1.0)
     assert len({tuple(np.round(r, 6).ravel()) for r in rs}) == 72
+    # a plain box: with the half turns about its axes, the 18 starts give back the 72
+    box = np.array(start_rotations(box_symmetric=True))
+    assert len(box) == 18
+    again = {tuple(np.round(np.diag(d) @ r, 6).ravel()) for r in box
+             for d in ((1, 1, 1), (1, -1, -1), (-1, 1, -1), (-1, -1, 1))}
+    assert again == {tuple(np.round(r, 6).ravel()) for r in rs}
 
 
 def test_an_object_model_is_its_catalog_parts(frame):
@@ -46,7 +52,8 @@ def test_an_object_model_is_its_catalog_parts(frame):
     model = object_model(spec.id)
     (part,) = spec.parts
     np.testing.assert_allclose(np.ptp(model.vertices, axis=0), part.size, atol=1e-9)
-    assert len(model.triangles) == 12
+    assert len(model.triangles) == 12 and model.box_symmetric
+    assert not object_model(resolve("black_fashion_gloves").id).box_symmetric  # two boxes
 
 
 def test_completion_draws_the_hidden_parts_of_the_objects(frames):
