@@ -210,9 +210,14 @@ def fit_object(label: int, visible: np.ndarray, depth: np.ndarray, K: np.ndarray
         contradicted = int(np.count_nonzero(on & (depth[r0:r1, c0:c1] > z + SEEN_BEHIND_M)))
         missed = int(np.count_nonzero(visible)) - int(np.count_nonzero(visible[r0:r1, c0:c1] & on))
         fit = Fit(pose, float(r.fitness), float(r.inlier_rmse), contradicted, missed, box, z)
-        if best is None or fit.contradicted_px + fit.missed_px < best.contradicted_px + best.missed_px:
+        if best is None or _against(fit) < _against(best):
             best = fit
     return best
+
+
+def _against(fit: Fit) -> int:
+    """How many pixels of the image speak against a fit."""
+    return fit.contradicted_px + fit.missed_px
 
 
 def complete_mask(mask: np.ndarray, label: int, depth: np.ndarray, K: np.ndarray,

@@ -534,6 +534,14 @@ def test_evaluate_command_line(toy_data, tmp_path, capsys):
             n_raw, n_scored = n_raw + len(r["labels"]), n_scored + len(s["labels"])
     assert n_raw > n_scored  # an untrained model's many overlapping boxes: the filters drop some
     assert result["mask_mirrors"] == []
+    # --complete needs each frame's camera, which toy frames lack, and the robot's instances
+    assert evaluate_main(["--checkpoint", str(tmp_path / "m.pt"), "--data", str(toy_data),
+                          "--json", "--score-thresh", "0", "--complete"]) == 2
+    assert "needs the frame's depth, K and cam_pose" in capsys.readouterr().err
+    with pytest.raises(SystemExit) as usage:
+        evaluate_main(["--data", str(toy_data), "--complete", "--raw"])
+    assert usage.value.code == 2
+    capsys.readouterr()
     # --mirrors: the masks change, the detections do not (the same boxes, scored raw)
     assert evaluate_main(["--checkpoint", str(tmp_path / "m.pt"), "--data", str(toy_data),
                           "--json", "--score-thresh", "0", "--raw", "--mirrors", "hv,h",
