@@ -1,10 +1,11 @@
-"""python -m perception.evaluate --data DIR [--checkpoint CKPT] [--mirrors h,v,hv] [--raw] [--json] [--save-predictions DIR]
+"""python -m perception.evaluate --data DIR [--checkpoint CKPT] [--mirrors h,v,hv] [--raw | --complete] [--json] [--save-predictions DIR]
 
 mPQ (with mSQ, mDQ, mAP@0.5 and the semantic visible / occluded mIoU) of a checkpoint on a dataset,
 per pile and averaged over piles, as the original averaged over videos. The detections scored are
 those the robot would keep, with occluded regions under 5% of their object dropped
 (`perception.decoding.SCORED`); `--raw` scores the model's detections as they are, as the paper
-did."""
+did; `--complete` completes the kept masks from the objects' fitted models
+(`perception.completion`, `perception.decoding.COMPLETED`)."""
 from __future__ import annotations
 
 import argparse
