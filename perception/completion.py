@@ -34,8 +34,9 @@ from scenes.catalog import by_id
 from scenes.observation import backproject_pixels
 
 MIN_VISIBLE_PX = 100  # visible pixels below which an instance keeps the network's masks
-COARSE_POINTS = 1000  # visible points of the coarse ICP from every start (200: 0.54 against
-# 0.65 mean occluded IoU on two test frames with true visible masks)
+COARSE_POINTS = 300  # visible points of the ICP from every start (1000: the same mean occluded
+# IoU with the true visible masks, 0.68 on 31 instances, in 2.3 times the time; validation mPQ
+# 52.6 against 53.2)...
 FINE_POINTS = 1000  # ...and of the fine ICP of the best starts
 REFINED_STARTS = 6  # coarse fits refined, and judged against the image
 # ICP pairs points this close: wide first, as a start puts the seen surface's centroid at the
