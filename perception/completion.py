@@ -70,8 +70,9 @@ class ObjectModel:
 @functools.lru_cache(maxsize=None)
 def object_model(label: int) -> ObjectModel:
     """The catalog's object `label` (1..40) as one mesh: its primitives merged."""
+    parts = by_id(label).parts
     vertices, triangles, base = [], [], 0
-    for part in by_id(label).parts:
+    for part in parts:
         v, _, t = part_mesh(part)
         vertices.append(v)
         triangles.append(t + base)
@@ -84,7 +85,6 @@ def object_model(label: int) -> ObjectModel:
     o3d.utility.random.seed(0)
     n = max(int(mesh.get_surface_area() / SURFACE_SPACING_M ** 2), 500)
     surface = mesh.sample_points_uniformly(n, use_triangle_normal=True)
-    parts = by_id(label).parts
     symmetric = (len(parts) == 1 and parts[0].kind == "box" and not any(parts[0].offset)
                  and not any(parts[0].rpy))
     return ObjectModel(v, t, surface, symmetric)
