@@ -6,7 +6,9 @@ default input size (one image, SGD step included).
 
 Without --checkpoint the model is untrained, with its score threshold at 0 and at most
 --detections detections, so that every stage (box head, mask head, pasting, filters) runs as on
-a busy frame; frames come from --data (a dataset directory) or are toy frames."""
+a busy frame; frames come from --data (a dataset directory) or are toy frames. The robot's
+masks are completed from the fitted object models (perception.completion) on dataset frames,
+which carry the depth image and the camera, unless --no-complete; toy frames carry neither."""
 from __future__ import annotations
 
 import argparse
@@ -45,14 +47,18 @@ def _frames(data: Path | None, n: int, seed: int) -> list[dict]:
             for _ in range(n)]
 
 
+def _image_frame(f: dict) -> ImageFrame:
+    return ImageFrame(f["img"], f.get("depth"), f.get("K"), f.get("cam_pose"))
+
+
 def bench_segment(segmenter: LearnedSegmenter, frames: list[dict], repeats: int) -> dict:
     for f in frames[:2]:
-        segmenter.segment(ImageFrame(f["img"], f.get("depth")))  # warm-up
+        segmenter.segment(_image_frame(f))  # warm-up
     times, counts = [], []
     for _ in range(repeats):
         for f in frames:
             t = time.perf_counter()
-            counts.append(len(segmenter.segment(ImageFrame(f["img"], f.get("depth")))))
+            counts.append(len(segmenter.segment(_image_frame(f))))
             times.append(1e3 * (time.perf_counter() - t))
     return {"segment_ms_mean": statistics.fmean(times),
             "segment_ms_median": statistics.median(times),
@@ -96,6 +102,8 @@ def main(argv=None) -> int:
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--no-mirrors", "--no-flip-masks", action="store_true",
                    help="without the robot's second pass for the masks, on the mirrored image")
+    p.add_argument("--no-complete", action="store_true",
+                   help="without the robot's completion of the masks from the fitted models")
     args = p.parse_args(argv)
     if args.threads < 1 or args.frames < 1 or args.repeats < 1 or args.train_iters < 0:
         p.error("--threads, --frames and --repeats must be >= 1, --train-iters >= 0")
@@ -110,14 +118,15 @@ def main(argv=None) -> int:
                 ckpt = Path(tmp) / "untrained.pt"
                 save_checkpoint(ckpt, model, ["__background__"] +
                                 [f"class_{i}" for i in range(1, 41)])
-            seg = LearnedSegmenter(ckpt, **({"mask_mirrors": ()} if args.no_mirrors else {}))
+            seg = LearnedSegmenter(ckpt, complete=args.data is not None and not args.no_complete,
+                                   **({"mask_mirrors": ()} if args.no_mirrors else {}))
             if args.checkpoint is None:
                 seg.model.set_inference(score_thresh=0.0, max_detections=args.detections)
                 seg.min_visible_ratio = -1.0  # keep every detection through the filters
             result = {"model_config": seg.model.config.to_dict(), "threads": args.threads,
                       "frame_size": list(frames[0]["img"].shape[:2]),
                       "checkpoint": str(args.checkpoint) if args.checkpoint else None,
-                      "mask_mirrors": list(seg.model.mask_mirrors),
+                      "mask_mirrors": list(seg.model.mask_mirrors), "complete": seg.complete,
                       "cpu": platform.processor() or platform.machine(), "seed": args.seed}
             result.update(bench_segment(seg, frames, args.repeats))
             if args.train_iters:
@@ -136,7 +145,8 @@ def main(argv=None) -> int:
                  if result["mask_mirrors"] else "not mirrored")
         print(f"model: ResNet-{c['depth']} C4, width {c['width']}, input {c['min_size']}x"
               f"{c['max_size']}, {args.threads} threads, load average "
-              f"{result['load_average_1min']:.1f}; masks {masks}")
+              f"{result['load_average_1min']:.1f}; masks {masks}"
+              f"{', completed from the fitted models' if result['complete'] else ''}")
         print(f"segment: {result['segment_ms_mean']:.1f} ms mean, "
               f"{result['segment_ms_median']:.1f} median, {result['segment_ms_max']:.1f} max per "
               f"{result['frame_size'][1]}x{result['frame_size'][0]} frame "

@@ -4,18 +4,21 @@ The network draws an object's visible region well (visible SQ near 88) and its o
 badly (occluded SQ near 29): a thin strip along a contact scores 0 unless drawn nearly pixel for
 pixel, and the image shows no edge where an occluded region ends under another object
 (docs/RESULTS.md, the bounds). But each of the 40 objects is a known rigid shape (the catalog's
-primitives), and the depth image shows where its visible surface lies. So the object's model is
-fitted to the visible depth points (ICP, point to plane, from 72 starting orientations, 18 for
-a plain box), the fit the image contradicts least is kept, and the model is rendered into the
-camera:
+boxes and cylinders, `perception.shapes`), and the depth image shows where its visible surface
+lies. So the object's solids are fitted to the visible depth points (ICP, point to plane, from
+72 starting orientations, 18 for a plain box, narrowed in ROUNDS), the fit the image contradicts
+least is kept, and the solids are rendered into the camera:
 
-- where the camera sees its surface (the seen depth within DEPTH_TOLERANCE_M of the model's) the
-  object is visible, which adds what the network's visible mask missed;
-- where something lies in front of it, the object is occluded.
+- where the camera sees their surface (the seen depth within DEPTH_TOLERANCE_M of the model's)
+  the object is visible, which adds what the network's visible mask missed;
+- where something lies in front of them, the object is occluded.
 
 A fit is contradicted where the camera sees farther than the model's surface (the model would be
 in view there) and where the network's visible mask lies off the model. Instances whose visible
 mask is too small to fit keep the network's masks.
+
+The ICP and the rendering are plain loops compiled with numba (some 13 ms per instance on two
+cores, docs/RESULTS.md), so the robot completes every frame's masks.
 
 Beyond the paper, which draws both regions with the network alone. It uses the catalog's
 geometry (what a picking cell knows of its objects), never the simulator's state.
@@ -23,45 +26,49 @@ geometry (what a picking cell knows of its objects), never the simulator's state
 from __future__ import annotations
 
 import functools
+import os
 from dataclasses import dataclass
 
+import numba
 import numpy as np
-import open3d as o3d
 
+from perception import shapes
 from perception.data import OCCLUDED, VISIBLE
-from scenes.assets import part_mesh
 from scenes.catalog import by_id
 from scenes.observation import backproject_pixels
 
+# numba tries an Intel TBB first, and warns of the too old one some wheels bring along before it
+# falls back to OpenMP: ask for OpenMP first, unless the user chose (NUMBA_THREADING_LAYER...)
+if "NUMBA_THREADING_LAYER_PRIORITY" not in os.environ:
+    numba.config.THREADING_LAYER_PRIORITY = ["omp", "workqueue", "tbb"]
+
 MIN_VISIBLE_PX = 100  # visible pixels below which an instance keeps the network's masks
-COARSE_POINTS = 300  # visible points of the ICP from every start (1000: the same mean occluded
-# IoU with the true visible masks, 0.68 on 31 instances, in 2.3 times the time; validation mPQ
-# 52.6 against 53.2)...
-FINE_POINTS = 1000  # ...and of the fine ICP of the best starts
-REFINED_STARTS = 6  # coarse fits refined, and judged against the image
-# ICP pairs points this close: wide first, as a start puts the seen surface's centroid at the
-# object's centre, half its thickness away (2.25 cm for the binder); then coarse, then fine
-WIDE_CORRESPONDENCE_M = 0.05  # (without it: 0.57 against 0.74 mean occluded IoU, 14 instances
-# of 3 validation frames, their true visible masks)
-COARSE_CORRESPONDENCE_M = 0.02
-FINE_CORRESPONDENCE_M = 0.005
-COARSE_ITERATIONS, FINE_ITERATIONS = 15, 20
-SURFACE_SPACING_M = 0.003  # points sampled on the model's surface for ICP, about this far apart:
-# closer than the fine correspondence distance (3000 points on any object left the binder's
-# 8 mm apart, and its fits at a fitness of 0.2)
+# The search narrows in rounds: every start briefly, the best of them longer, the best of those
+# at the fine distance. Each round: (visible points, starts kept from the round before, ICP
+# correspondence distance in m, iterations at most).
+# The first distance is wide, as a start puts the seen surface's centroid at the object's
+# centre, half its thickness away (2.25 cm for the binder).
+ROUNDS = ((100, None, 0.05, 10), (100, None, 0.02, 10), (300, 6, 0.005, 15))
+CONVERGED = 1e-6  # an ICP step this small (rad and m) ends a start's iterations
 START_YAWS_DEG = (0.0, 30.0, 60.0)  # with the 24 turns of a cube: 72 starting orientations
 DEPTH_TOLERANCE_M = 0.004  # a pixel seen this near the model's surface lies on it
 SEEN_BEHIND_M = 0.01  # the camera seeing this far behind the model's surface contradicts it
 BOX_MARGIN_PX = 2  # around the projected model, the pixels rendered
+# two fits this close in rotation and position are one: starts that converged to the same pose
+SAME_POSE_DEG, SAME_POSE_M = 3.0, 0.003
+# A fit the camera sees through over more than this share of its silhouette is wrong: the
+# network's masks are kept (a book two thirds under another, fitted tilted through it; on the 4
+# validation piles mPQ 56.8 with this rule against 56.9 without)
+MAX_CONTRADICTED_SHARE = 0.2
+SCORE_STRIDE_PX = 2  # the refined fits are judged on every second row and column
 
 
 @dataclass(frozen=True)
 class ObjectModel:
-    """An object's triangle mesh in its own frame (m), and points sampled on it with normals."""
+    """An object's solids (`perception.shapes`), in its own frame (m)."""
 
-    vertices: np.ndarray  # V x 3
-    triangles: np.ndarray  # T x 3 int
-    surface: o3d.geometry.PointCloud
+    parts: np.ndarray  # P x shapes.ROW
+    corners: np.ndarray  # 8P x 3: of the parts' bounding boxes, for the projected extent
     # one box centred on the object's frame and aligned with it: the half turns about its axes
     # map it onto itself, so a quarter of the starting orientations give every distinct fit
     box_symmetric: bool = False
@@ -69,25 +76,12 @@ class ObjectModel:
 
 @functools.lru_cache(maxsize=None)
 def object_model(label: int) -> ObjectModel:
-    """The catalog's object `label` (1..40) as one mesh: its primitives merged."""
+    """The catalog's object `label` (1..40)."""
     parts = by_id(label).parts
-    vertices, triangles, base = [], [], 0
-    for part in parts:
-        v, _, t = part_mesh(part)
-        vertices.append(v)
-        triangles.append(t + base)
-        base += len(v)
-    v, t = np.concatenate(vertices).astype(np.float64), np.concatenate(triangles).astype(np.int32)
-    mesh = o3d.geometry.TriangleMesh(o3d.utility.Vector3dVector(v), o3d.utility.Vector3iVector(t))
-    mesh.compute_triangle_normals()
-    # Poisson-disk sampling would be more even; uniform sampling with a fixed seed is enough
-    # for ICP and keeps the model the same from run to run.
-    o3d.utility.random.seed(0)
-    n = max(int(mesh.get_surface_area() / SURFACE_SPACING_M ** 2), 500)
-    surface = mesh.sample_points_uniformly(n, use_triangle_normal=True)
+    rows = shapes.encode(parts)
     symmetric = (len(parts) == 1 and parts[0].kind == "box" and not any(parts[0].offset)
                  and not any(parts[0].rpy))
-    return ObjectModel(v, t, surface, symmetric)
+    return ObjectModel(rows, shapes.corners(rows), symmetric)
 
 
 def _rotation_z(deg: float) -> np.ndarray:
@@ -115,31 +109,153 @@ def start_rotations(box_symmetric: bool = False) -> tuple[np.ndarray, ...]:
     return tuple(r @ _rotation_z(yaw) for r in turns for yaw in START_YAWS_DEG)
 
 
+@numba.njit(cache=True)
+def _rodrigues(wx, wy, wz):
+    """The rotation matrix of the rotation vector w (rad)."""
+    theta = np.sqrt(wx * wx + wy * wy + wz * wz)
+    if theta < 1e-12:
+        return np.array([[1.0, -wz, wy], [wz, 1.0, -wx], [-wy, wx, 1.0]])
+    x, y, z = wx / theta, wy / theta, wz / theta
+    c, s = np.cos(theta), np.sin(theta)
+    v = 1 - c
+    return np.array([[c + x * x * v, x * y * v - z * s, x * z * v + y * s],
+                     [y * x * v + z * s, c + y * y * v, y * z * v - x * s],
+                     [z * x * v - y * s, z * y * v + x * s, c + z * z * v]])
+
+
+@numba.njit(cache=True)
+def _solve_spd(a, b):
+    """x with a x = b, for a symmetric positive definite (Cholesky, a = L L^T)."""
+    n = b.shape[0]
+    low = np.zeros((n, n))
+    for i in range(n):
+        for j in range(i + 1):
+            acc = a[i, j]
+            for k in range(j):
+                acc -= low[i, k] * low[j, k]
+            low[i, j] = np.sqrt(acc) if i == j else acc / low[j, j]
+    y = np.empty(n)
+    for i in range(n):
+        acc = b[i]
+        for k in range(i):
+            acc -= low[i, k] * y[k]
+        y[i] = acc / low[i, i]
+    x = np.empty(n)
+    for i in range(n - 1, -1, -1):
+        acc = y[i]
+        for k in range(i + 1, n):
+            acc -= low[k, i] * x[k]
+        x[i] = acc / low[i, i]
+    return x
+
+
+@numba.njit(cache=True)
+def _icp_start(parts, points, r, t, max_distance, iterations):
+    """`icp` from one start (r 3 x 3, t 3): (r, t, fitness, rmse)."""
+    n = points.shape[0]
+    fitness, rmse = 0.0, 0.0
+    j = np.empty(6)
+    for step in range(iterations + 1):
+        a, b = np.zeros((6, 6)), np.zeros(6)
+        paired, squares = 0, 0.0
+        for i in range(n):
+            p = points[i]
+            x = r[0, 0] * p[0] + r[0, 1] * p[1] + r[0, 2] * p[2] + t[0]
+            y = r[1, 0] * p[0] + r[1, 1] * p[1] + r[1, 2] * p[2] + t[1]
+            z = r[2, 0] * p[0] + r[2, 1] * p[1] + r[2, 2] * p[2] + t[2]
+            qx, qy, qz, nx, ny, nz, d = shapes.closest_point(parts, x, y, z)
+            if d >= max_distance:
+                continue
+            paired += 1
+            squares += d * d
+            res = nx * (x - qx) + ny * (y - qy) + nz * (z - qz)
+            # d res / d (small rotation w, translation v) of x -> x + w × x + v
+            j[0], j[1], j[2] = y * nz - z * ny, z * nx - x * nz, x * ny - y * nx
+            j[3], j[4], j[5] = nx, ny, nz
+            for u in range(6):
+                b[u] -= j[u] * res
+                for v in range(u, 6):
+                    a[u, v] += j[u] * j[v]
+        fitness = paired / n
+        rmse = np.sqrt(squares / paired) if paired else 0.0
+        if step == iterations or paired < 6:
+            break
+        for u in range(6):
+            for v in range(u):
+                a[u, v] = a[v, u]
+        # the rotation about a flat face's normal is free: damp it rather than guess
+        damping = 1e-9 + 1e-6 * np.trace(a)
+        for u in range(6):
+            a[u, u] += damping
+        delta = _solve_spd(a, b)
+        dr = _rodrigues(delta[0], delta[1], delta[2])
+        r_new, t_new = np.zeros((3, 3)), delta[3:].copy()
+        for u in range(3):
+            for v in range(3):
+                t_new[u] += dr[u, v] * t[v]
+                for w in range(3):
+                    r_new[u, v] += dr[u, w] * r[w, v]
+        r, t = r_new, t_new
+        if np.sqrt(np.sum(delta * delta)) < CONVERGED:
+            break
+    return r, t, fitness, rmse
+
+
+@numba.njit(cache=True, parallel=True)
+def icp(parts, points, rotations, translations, max_distance, iterations):
+    """Point-to-plane ICP of the world `points` (N x 3) onto the solids `parts`, from each of S
+    starts (object from world: rotations S x 3 x 3, translations S x 3). Each step pairs the
+    points within `max_distance` (m) of the surface with their closest surface points, and
+    solves the linearised least squares of their distances along the surface's normals.
+    Returns the final rotations and translations, and of each its fitness (the fraction of
+    points paired) and the RMS distance of the paired points (m)."""
+    n_starts = rotations.shape[0]
+    out_r, out_t = np.empty_like(rotations), np.empty_like(translations)
+    fitness, rmse = np.zeros(n_starts), np.zeros(n_starts)
+    for s in numba.prange(n_starts):  # the starts are independent: as many at once as cores
+        r, t, f, e = _icp_start(parts, points, rotations[s].copy(), translations[s].copy(),
+                                max_distance, iterations)
+        out_r[s], out_t[s], fitness[s], rmse[s] = r, t, f, e
+    return out_r, out_t, fitness, rmse
+
+
+@numba.njit(cache=True, parallel=True)
+def _render(parts, to_object, origin, fx, fy, cx, cy, r0, r1, c0, c1, stride):
+    """Depth (m, along the camera's axis) of the solids over the pixels rows r0:r1:stride,
+    columns c0:c1:stride; inf off the silhouette. to_object: rotation camera to object;
+    origin: the camera's centre in the object's frame."""
+    rows, cols = (r1 - r0 + stride - 1) // stride, (c1 - c0 + stride - 1) // stride
+    out = np.empty((rows, cols))
+    m = to_object
+    for i in numba.prange(rows):
+        v = (r0 + i * stride - cy) / fy
+        for k in range(cols):
+            u = (c0 + k * stride - cx) / fx
+            # the pixel's ray, of unit length along the camera's axis: its hit is the depth
+            out[i, k] = shapes.ray_hit(parts, origin[0], origin[1], origin[2],
+                                       m[0, 0] * u + m[0, 1] * v + m[0, 2],
+                                       m[1, 0] * u + m[1, 1] * v + m[1, 2],
+                                       m[2, 0] * u + m[2, 1] * v + m[2, 2])
+    return out
+
+
 def render_depth(model: ObjectModel, pose: np.ndarray, K: np.ndarray, cam_pose: np.ndarray,
-                 box: tuple[int, int, int, int]) -> np.ndarray:
+                 box: tuple[int, int, int, int], stride: int = 1) -> np.ndarray:
     """The camera's depth (m, along its axis) of the model at `pose` (world from object) over
-    the pixels box (row0, row1, col0, col1); inf where the model is not in view."""
+    the pixels box (row0, row1, col0, col1), every `stride`-th row and column; inf where the
+    model is not in view."""
     r0, r1, c0, c1 = box
-    world = model.vertices @ pose[:3, :3].T + pose[:3, 3]
-    scene = o3d.t.geometry.RaycastingScene()
-    scene.add_triangles(o3d.core.Tensor(world.astype(np.float32)),
-                        o3d.core.Tensor(model.triangles.astype(np.uint32)))
-    rows, cols = np.mgrid[r0:r1, c0:c1]
-    # a ray per pixel, of unit length along the camera's axis: its hit distance is the depth
-    rays_cam = np.stack([(cols - K[0, 2]) / K[0, 0], (rows - K[1, 2]) / K[1, 1],
-                         np.ones(rows.shape)], axis=-1)
-    rays = rays_cam @ cam_pose[:3, :3].T
-    origins = np.broadcast_to(cam_pose[:3, 3], rays.shape)
-    hits = scene.cast_rays(o3d.core.Tensor(np.concatenate([origins, rays], -1)
-                                           .astype(np.float32)))
-    return hits["t_hit"].numpy()
+    rotation, position = pose[:3, :3], pose[:3, 3]
+    return _render(model.parts, rotation.T @ cam_pose[:3, :3],
+                   rotation.T @ (cam_pose[:3, 3] - position), K[0, 0], K[1, 1], K[0, 2],
+                   K[1, 2], r0, r1, c0, c1, stride)
 
 
 def _projected_box(model: ObjectModel, pose: np.ndarray, K: np.ndarray, cam_pose: np.ndarray,
                    shape: tuple[int, int]) -> tuple[int, int, int, int] | None:
     """The pixel box the model at `pose` projects into, or None when it is not in front of the
     camera and in the image."""
-    world = model.vertices @ pose[:3, :3].T + pose[:3, 3]
+    world = model.corners @ pose[:3, :3].T + pose[:3, 3]
     cam = (world - cam_pose[:3, 3]) @ cam_pose[:3, :3]
     if np.any(cam[:, 2] <= 1e-3):
         return None
@@ -155,12 +271,11 @@ class Fit:
     """An object model placed in the world to match an instance's visible depth points."""
 
     pose: np.ndarray  # 4 x 4, world from object
-    fitness: float  # fraction of the visible points within FINE_CORRESPONDENCE_M of the model
+    fitness: float  # fraction of the visible points paired in the last ICP round
     rmse_m: float  # of those points
     contradicted_px: int  # pixels where the camera sees farther than the model's surface
     missed_px: int  # visible pixels off the model's silhouette
     box: tuple[int, int, int, int]  # pixels rendered (row0, row1, col0, col1)
-    depth: np.ndarray  # the model's depth over the box (inf off its silhouette)
 
 
 def _evenly(n: int, k: int) -> np.ndarray:
@@ -168,71 +283,105 @@ def _evenly(n: int, k: int) -> np.ndarray:
     return np.arange(n) if k >= n else np.linspace(0, n - 1, k).round().astype(int)
 
 
+def _pixels(mask: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """np.nonzero(mask), in its order, searched within the mask's bounding box only."""
+    rows, cols = np.flatnonzero(mask.any(axis=1)), np.flatnonzero(mask.any(axis=0))
+    if len(rows) == 0:
+        return rows, cols
+    r, c = np.nonzero(mask[rows[0]:rows[-1] + 1, cols[0]:cols[-1] + 1])
+    return r + rows[0], c + cols[0]
+
+
+def _judge(model: ObjectModel, pose: np.ndarray, visible: np.ndarray, depth: np.ndarray,
+           K: np.ndarray, cam_pose: np.ndarray) -> tuple[int, int, tuple] | None:
+    """Pixels that speak against the model at `pose` (contradicted, missed), counted on every
+    SCORE_STRIDE_PX-th row and column and scaled back; None when it is out of view."""
+    box = _projected_box(model, pose, K, cam_pose, depth.shape)
+    if box is None:
+        return None
+    r0, r1, c0, c1 = box
+    s = SCORE_STRIDE_PX
+    z = render_depth(model, pose, K, cam_pose, box, s)
+    on = np.isfinite(z)
+    contradicted = np.count_nonzero(on & (depth[r0:r1:s, c0:c1:s] > z + SEEN_BEHIND_M)) * s * s
+    seen_on = np.count_nonzero(visible[r0:r1:s, c0:c1:s] & on) * s * s
+    return int(contradicted), max(int(np.count_nonzero(visible)) - int(seen_on), 0), box
+
+
+def _distinct_best(rotations, translations, fitness, rmse, keep):
+    """Indices of the `keep` best fits (all when None), by fitness to 0.01 then RMS, leaving
+    out any within SAME_POSE_DEG and SAME_POSE_M of a better one: starts that converged to the
+    same pose."""
+    order = np.lexsort((np.arange(len(fitness)), rmse, -np.round(fitness, 2)))
+    origins = -np.einsum("sji,sj->si", rotations, translations)  # the objects' centres, world
+    # the angle between two rotations: trace(Ra Rb^T) = 1 + 2 cos(angle)
+    cos = (np.einsum("aij,bij->ab", rotations, rotations) - 1) / 2
+    apart = np.linalg.norm(origins[:, None] - origins[None], axis=-1)
+    same = (cos > np.cos(np.radians(SAME_POSE_DEG))) & (apart < SAME_POSE_M)
+    chosen: list[int] = []
+    for i in order:
+        if not same[i, chosen].any():
+            chosen.append(int(i))
+            if keep is not None and len(chosen) == keep:
+                break
+    return np.asarray(chosen, dtype=int)
+
+
 def fit_object(label: int, visible: np.ndarray, depth: np.ndarray, K: np.ndarray,
                cam_pose: np.ndarray) -> Fit | None:
     """The pose of object `label` that fits the depth points of its `visible` mask and that the
     image contradicts least; None when the mask is too small to fit."""
     model = object_model(label)
-    rows, cols = np.nonzero(visible)
+    rows, cols = _pixels(visible)
     if len(rows) < MIN_VISIBLE_PX:
         return None
-    pick = _evenly(len(rows), FINE_POINTS)
+    most = max(n for n, *_ in ROUNDS)
+    pick = _evenly(len(rows), most)
     points = backproject_pixels(depth, K, cam_pose, rows[pick], cols[pick])
     points = points[np.isfinite(points).all(axis=1)]
-    fine = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(points))
-    coarse = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(
-        points[_evenly(len(points), COARSE_POINTS)]))
-    centre = points.mean(axis=0)
-    reg = o3d.pipelines.registration
-    to_plane = reg.TransformationEstimationPointToPlane()
-    starts = []
-    for rotation in start_rotations(model.box_symmetric):
-        # ICP moves the seen points onto the model: the transform is object from world
-        init = np.eye(4)
-        init[:3, :3], init[:3, 3] = rotation, -rotation @ centre
-        r = reg.registration_icp(coarse, model.surface, WIDE_CORRESPONDENCE_M, init, to_plane,
-                                 reg.ICPConvergenceCriteria(max_iteration=COARSE_ITERATIONS))
-        r = reg.registration_icp(coarse, model.surface, COARSE_CORRESPONDENCE_M, r.transformation,
-                                 to_plane,
-                                 reg.ICPConvergenceCriteria(max_iteration=COARSE_ITERATIONS))
-        starts.append((-round(r.fitness, 2), r.inlier_rmse, len(starts), r.transformation))
-    starts.sort(key=lambda s: s[:3])
-    best = None
-    for *_, transform in starts[:REFINED_STARTS]:
-        r = reg.registration_icp(fine, model.surface, FINE_CORRESPONDENCE_M, transform, to_plane,
-                                 reg.ICPConvergenceCriteria(max_iteration=FINE_ITERATIONS))
-        pose = np.linalg.inv(np.asarray(r.transformation))
-        box = _projected_box(model, pose, K, cam_pose, depth.shape)
-        if box is None:
+    if len(points) < 6:  # the depth image holes that mask: fewer points than unknowns
+        return None
+    # ICP moves the seen points onto the model: the transforms are object from world
+    rotations = np.array(start_rotations(model.box_symmetric))
+    translations = -rotations @ points.mean(axis=0)
+    fitness = rmse = None
+    for n_points, keep, distance, iterations in ROUNDS:
+        if fitness is not None:  # after the first round, the best distinct fits go on
+            order = _distinct_best(rotations, translations, fitness, rmse, keep)
+            rotations, translations = rotations[order], translations[order]
+        rotations, translations, fitness, rmse = icp(
+            model.parts, points[_evenly(len(points), n_points)], rotations, translations,
+            distance, iterations)
+    best, best_against = None, None
+    for r, t, f, e in zip(rotations, translations, fitness, rmse):
+        pose = np.eye(4)
+        pose[:3, :3], pose[:3, 3] = r.T, -r.T @ t
+        judged = _judge(model, pose, visible, depth, K, cam_pose)
+        if judged is None:
             continue
-        r0, r1, c0, c1 = box
-        z = render_depth(model, pose, K, cam_pose, box)
-        on = np.isfinite(z)
-        contradicted = int(np.count_nonzero(on & (depth[r0:r1, c0:c1] > z + SEEN_BEHIND_M)))
-        missed = int(np.count_nonzero(visible)) - int(np.count_nonzero(visible[r0:r1, c0:c1] & on))
-        fit = Fit(pose, float(r.fitness), float(r.inlier_rmse), contradicted, missed, box, z)
-        if best is None or _against(fit) < _against(best):
-            best = fit
+        contradicted, missed, box = judged
+        if best is None or contradicted + missed < best_against:
+            best = Fit(pose, float(f), float(e), contradicted, missed, box)
+            best_against = contradicted + missed
     return best
-
-
-def _against(fit: Fit) -> int:
-    """How many pixels of the image speak against a fit."""
-    return fit.contradicted_px + fit.missed_px
 
 
 def complete_mask(mask: np.ndarray, label: int, depth: np.ndarray, K: np.ndarray,
                   cam_pose: np.ndarray) -> np.ndarray:
     """One instance's H x W 0/1/2 mask completed from its fitted model: visible where the
     network drew it or where the camera sees the model's surface, occluded where something lies
-    in front of the model. The mask itself when no model can be fitted."""
+    in front of the model. The mask itself when no model can be fitted, or when the camera sees
+    through the fit over more than MAX_CONTRADICTED_SHARE of its silhouette."""
     visible = mask == VISIBLE
     fit = fit_object(label, visible, depth, K, cam_pose)
     if fit is None:
         return mask
     r0, r1, c0, c1 = fit.box
-    seen, z = depth[r0:r1, c0:c1], fit.depth
+    z = render_depth(object_model(label), fit.pose, K, cam_pose, fit.box)
     on = np.isfinite(z)
+    if fit.contradicted_px > MAX_CONTRADICTED_SHARE * np.count_nonzero(on):
+        return mask
+    seen = depth[r0:r1, c0:c1]
     visible = visible.copy()
     visible[r0:r1, c0:c1] |= on & (np.abs(seen - z) <= DEPTH_TOLERANCE_M)
     out = np.zeros_like(mask)

@@ -130,7 +130,7 @@ class Decoding:
         if self.complete:
             if geometry is None:
                 raise ValueError("completing the masks needs the frame's depth, K and cam_pose")
-            from perception.completion import complete_masks  # open3d, only when asked for
+            from perception.completion import complete_masks  # numba, only when asked for
             masks = complete_masks(masks, out["labels"], *geometry)
         out["masks"] = drop_small_occluded(masks, self.min_occluded_fraction, in_place=True)
         return out

@@ -192,7 +192,7 @@ def main(argv=None) -> int:
                         f"{100 * SCORED.min_occluded_fraction:g}%% of the object dropped)")
     p.add_argument("--complete", action="store_true",
                    help="complete the kept masks from the objects' models fitted to the depth "
-                        "image (perception.completion; some seconds per frame)")
+                        "image (perception.completion), as the robot's segmenter does")
     p.add_argument("--threads", type=int, default=None, help="torch CPU threads")
     args = p.parse_args(argv)
     if args.complete and args.raw:

@@ -4,9 +4,11 @@ from __future__ import annotations
 
 from pathlib import Path
 
+import numpy as np
 import torch
 
 from perception.checkpoint import load_model
+from perception.completion import complete_masks
 from perception.data import OCCLUDED, VISIBLE, model_image
 from perception.decoding import robot_filter
 from perception.shipped import SHIPPED_CHECKPOINT
@@ -19,6 +21,10 @@ ROBOT_NMS_THRESH = 0.3  # per class, on boxes
 # did as well on stage 7's test set (+0.12 ± 0.11) and picked no better; all three mirrors gave
 # +0.32 ± 0.11 for two passes more, over the latency floor (docs/RESULTS.md, "Which mirrors").
 ROBOT_MASK_MIRRORS = ("h",)
+# The kept masks completed from the objects' models fitted to the depth image
+# (perception.completion): test mPQ 49.0 -> 55.6, some 13 ms per instance (docs/RESULTS.md,
+# "Amodal completion").
+ROBOT_COMPLETES = True
 
 
 class LearnedSegmenter:
@@ -30,7 +36,9 @@ class LearnedSegmenter:
     call many times over.
 
     Each mask is averaged with those the model predicts on the `mask_mirrors` of the image (of
-    perception.model.MIRRORS; one more pass of the backbone and the mask head each).
+    perception.model.MIRRORS; one more pass of the backbone and the mask head each). With
+    `complete`, the kept masks are then completed from the objects' models fitted to the depth
+    image (perception.completion), which needs the observation's depth, K and cam_pose.
 
     Without a checkpoint, the model shipped in the package is used. A missing, truncated or
     foreign checkpoint raises perception.checkpoint.CheckpointError with
@@ -39,7 +47,8 @@ class LearnedSegmenter:
     def __init__(self, checkpoint: Path | str | None = None, score_thresh: float = ROBOT_SCORE_THRESH,
                  nms_thresh: float = ROBOT_NMS_THRESH, mask_nms_thresh: float = MASK_NMS_THRESH,
                  min_visible_ratio: float = MIN_VISIBLE_RATIO, threads: int | None = None,
-                 mask_mirrors: tuple[str, ...] = ROBOT_MASK_MIRRORS):
+                 mask_mirrors: tuple[str, ...] = ROBOT_MASK_MIRRORS,
+                 complete: bool = ROBOT_COMPLETES):
         if threads is not None:  # process-wide: one per worker process when several run at once
             torch.set_num_threads(threads)
         self.checkpoint = Path(checkpoint) if checkpoint else SHIPPED_CHECKPOINT
@@ -50,6 +59,7 @@ class LearnedSegmenter:
         self.rgbd = self.model.config.rgbd  # the depth image is a fourth input channel
         self.mask_nms_thresh = mask_nms_thresh
         self.min_visible_ratio = min_visible_ratio
+        self.complete = complete
 
     def segment(self, observation) -> list[Instance]:
         with torch.no_grad():
@@ -60,9 +70,16 @@ class LearnedSegmenter:
         scores, labels = out["scores"].tolist(), out["labels"].tolist()
         keep = robot_filter(masks, scores, out["boxes"].tolist(), self.min_visible_ratio,
                             self.mask_nms_thresh)
+        masks = masks[np.asarray(keep, dtype=int)]
+        if self.complete:
+            geometry = [getattr(observation, k, None) for k in ("depth", "K", "cam_pose")]
+            if any(g is None for g in geometry):
+                raise ValueError("completing the masks needs the observation's depth, K and "
+                                 "cam_pose (or complete=False)")
+            masks = complete_masks(masks, [labels[i] for i in keep], *geometry)
         instances = []
-        for i in keep:
-            vis, occ = masks[i] == VISIBLE, masks[i] == OCCLUDED
+        for i, mask in zip(keep, masks):
+            vis, occ = mask == VISIBLE, mask == OCCLUDED
             instances.append(Instance(label=labels[i], name=self.class_names[labels[i]],
                                       score=scores[i], bbox=mask_bbox(vis | occ), visible=vis,
                                       occluded=occ))

@@ -6,7 +6,9 @@ record, without the optimizer state) and test_metrics.json (its figures on the h
 ground truth's ceiling there), both atomically. `test` holds the figures of `perception.evaluate`'s
 default decoding, `test_raw` those of the raw detections, both of one pass of the model as the
 paper evaluated; `test_robot` those of the default decoding with the robot's mirrored masks
-(`perception.segmenter.ROBOT_MASK_MIRRORS`), what the planner sees."""
+(`perception.segmenter.ROBOT_MASK_MIRRORS`), and `test_robot_completed` those masks completed
+from the fitted object models as well (`COMPLETED`): what the planner sees. Frames without the
+camera (toy sets) leave that one null."""
 from __future__ import annotations
 
 import argparse
@@ -20,10 +22,10 @@ from perception.checkpoint import (CheckpointError, load_model, read_checkpoint,
                                    sha256_of)
 from perception.cli import apply_threads
 from perception.data import OcclusionDataset, read_class_names
-from perception.decoding import RAW, SCORED
+from perception.decoding import COMPLETED, RAW, SCORED
 from perception.evaluate import evaluate_decodings, write_json
 from perception.experiments import ceiling
-from perception.segmenter import ROBOT_MASK_MIRRORS
+from perception.segmenter import ROBOT_COMPLETES, ROBOT_MASK_MIRRORS
 from perception.shipped import SHIPPED_CHECKPOINT, SHIPPED_METRICS
 
 MAX_SHIPPED_MB = 50.0  # what a package may carry
@@ -75,7 +77,12 @@ def ship(run: Path, test: Path, checkpoint: str = "best.pt", dest: Path = SHIPPE
                                  progress=progress)
     result = results["scored"]
     shipped.set_inference(mask_mirrors=ROBOT_MASK_MIRRORS)
-    robot = evaluate_decodings(shipped, test_set, {"scored": SCORED}, progress=progress)["scored"]
+    robot_decodings = {"scored": SCORED}
+    if all(k in test_set.frame(0) for k in ("depth", "K", "cam_pose")):
+        robot_decodings["completed"] = COMPLETED
+    robots = evaluate_decodings(shipped, test_set, robot_decodings, progress=progress)
+    robot = robots["scored"]
+    completed = robots["completed"]["mean"] if "completed" in robots else None
     record = {"checkpoint": dest.name, "sha256": sha256_of(dest), "size_mb": round(size_mb, 2),
               "source": str(src), "source_sha256": sha256_of(src), "iter": blob.get("iter"),
               "train_config": blob.get("train_config"),
@@ -85,6 +92,7 @@ def ship(run: Path, test: Path, checkpoint: str = "best.pt", dest: Path = SHIPPE
               "n_piles": len(result["piles"]), "test": result["mean"],
               "test_decoding": SCORED.to_dict(), "test_raw": results["raw"]["mean"],
               "test_robot": robot["mean"], "robot_mask_mirrors": list(ROBOT_MASK_MIRRORS),
+              "test_robot_completed": completed, "robot_completes": ROBOT_COMPLETES,
               "ceiling": ceiling(test),
               "pile_mpq": {p: r["mpq"] for p, r in result["piles"].items()},
               "eval_seconds": round(time.time() - t0, 1)}
@@ -110,7 +118,9 @@ def main(argv=None) -> int:
     print(f"shipped {record['source']} (iter {record['iter']}, {record['size_mb']} MB): "
           f"test mPQ {100 * t['mpq']:.1f} (ceiling {100 * c['mpq']:.1f}, "
           f"{t['mpq'] / c['mpq']:.2f} of it) on {record['n_frames']} frames; with the robot's "
-          f"mirrored masks {100 * record['test_robot']['mpq']:.1f}")
+          f"mirrored masks {100 * record['test_robot']['mpq']:.1f}"
+          + (f", completed from the fitted models {100 * record['test_robot_completed']['mpq']:.1f}"
+             if record["test_robot_completed"] else ""))
     return 0
 
 

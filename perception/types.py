@@ -45,8 +45,11 @@ class Segmenter(Protocol):
 @dataclass(frozen=True)
 class ImageFrame:
     """The part of an Observation a learned segmenter reads, for frames that come from a dataset
-    rather than from the simulator: the H×W×3 uint8 image and, for RGB-D models, the H×W float32
-    depth image (m)."""
+    rather than from the simulator: the H×W×3 uint8 image, the H×W float32 depth image (m; RGB-D
+    models and the masks' completion read it) and the camera (the completion's): K (3×3) and
+    cam_pose (4×4, world from camera)."""
 
     rgb: np.ndarray
     depth: np.ndarray | None = None
+    K: np.ndarray | None = None
+    cam_pose: np.ndarray | None = None

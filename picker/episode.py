@@ -548,9 +548,10 @@ def _swap_full_totes(world, delivered: dict[int, str]) -> int:
 # -- one episode of a trial run ---------------------------------------------------------------
 
 @functools.lru_cache(maxsize=2)
-def make_segmenter(name: str, checkpoint: str | None = None) -> Segmenter:
+def make_segmenter(name: str, checkpoint: str | None = None, complete: bool = True) -> Segmenter:
     """The segmenter of a perception name; one per process and checkpoint (a model loads once
-    for all the episodes a worker runs). UsageError, in one line, when it cannot be made."""
+    for all the episodes a worker runs); `complete`: the learned masks completed from the
+    fitted object models. UsageError, in one line, when it cannot be made."""
     if name == "oracle":
         return OracleSegmenter()
     if name == "learned":
@@ -561,7 +562,7 @@ def make_segmenter(name: str, checkpoint: str | None = None) -> Segmenter:
                              f"which cannot be loaded ({err}); use --perception oracle") from None
         from perception.checkpoint import CheckpointError
         try:
-            return LearnedSegmenter(checkpoint)
+            return LearnedSegmenter(checkpoint, complete=complete)
         except CheckpointError as err:
             raise UsageError(str(err)) from None
     raise UsageError(f"unknown perception {name!r}; valid: oracle, learned")
@@ -582,7 +583,7 @@ def run_episode(config: TrialConfig, index: int, seed: int, emit: Callable[[dict
 
     rng = np.random.default_rng(seed)
     target = target_spec(config.target) if config.target else None
-    segmenter = make_segmenter(config.perception, config.checkpoint)
+    segmenter = make_segmenter(config.perception, config.checkpoint, config.complete)
     with World(gui=gui) as world:
         draws = PILE_DRAWS if target is not None and redraw_missing_target else 1
         for draw in range(draws):

@@ -181,7 +181,8 @@ def main(argv=None) -> int:
         total = GraphCounts()
         for ref in refs:
             frame = load_frame(ref.path)
-            seen = seg.segment(ImageFrame(frame["img"], frame.get("depth")))
+            seen = seg.segment(ImageFrame(frame["img"], frame.get("depth"), frame.get("K"),
+                                          frame.get("cam_pose")))
             total.add(frame_counts(seen, truth_instances(frame), frame_camera(frame)))
     except (CheckpointError, FileNotFoundError, ValueError) as e:
         print(f"picker.graph_accuracy: error: {e}", file=sys.stderr)

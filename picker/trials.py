@@ -82,6 +82,9 @@ class TrialConfig:
     perception: str = "learned"  # the shipped model; "oracle" reads the simulator's truth
     target: str | None = None  # catalog name of the target (target task)
     checkpoint: str | None = None  # the learned perception's model; None: the shipped one
+    # the learned perception's masks completed from the objects' fitted models
+    # (perception.completion); the oracle's are the truth
+    complete: bool = True
     # random picking's last resort (`picker.strategies.last_resort_picking`): fewer objects left
     # in the bin, for more double picks
     last_resort: bool = False
@@ -95,6 +98,8 @@ class TrialConfig:
             raise UsageError(f"unknown perception {self.perception!r}; valid: {', '.join(PERCEPTIONS)}")
         if self.checkpoint is not None and self.perception != "learned":
             raise UsageError("--checkpoint goes with --perception learned only")
+        if self.perception != "learned":
+            object.__setattr__(self, "complete", False)  # nothing to complete: the records say so
         if self.perception == "learned" and self.checkpoint is None:
             # the run records which model it used
             object.__setattr__(self, "checkpoint", str(SHIPPED_CHECKPOINT))

@@ -19,7 +19,7 @@ from scenes.textures import texture
 CYLINDER_SEGMENTS = 24  # facets around a cylinder
 
 
-def _rpy_matrix(rpy: tuple[float, float, float]) -> np.ndarray:
+def rpy_matrix(rpy: tuple[float, float, float]) -> np.ndarray:
     r, p, y = rpy
     cr, sr, cp, sp, cy, sy = np.cos(r), np.sin(r), np.cos(p), np.sin(p), np.cos(y), np.sin(y)
     rx = np.array([[1, 0, 0], [0, cr, -sr], [0, sr, cr]])
@@ -84,7 +84,7 @@ def part_mesh(part: Part) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         v, uv, t = _cylinder_mesh(*part.size)
     else:
         raise ValueError(f"unknown part kind {part.kind!r}; valid: box, cylinder")
-    return v @ _rpy_matrix(part.rpy).T + np.asarray(part.offset), uv, t
+    return v @ rpy_matrix(part.rpy).T + np.asarray(part.offset), uv, t
 
 
 def object_obj_text(spec: ObjectSpec) -> str:

@@ -4,7 +4,9 @@ where the masks alone say nothing of them (IoU 0)."""
 import numpy as np
 import pytest
 
-from perception.completion import complete_mask, fit_object, object_model, start_rotations
+from perception import shapes
+from perception.completion import (complete_mask, complete_masks, fit_object, object_model,
+                                   start_rotations)
 from perception.data import OCCLUDED, VISIBLE, load_frame
 from perception.decoding import COMPLETED, SCORED
 from scenes import generate
@@ -45,14 +47,16 @@ def test_the_start_rotations_are_distinct_proper_rotations():
     assert again == {tuple(np.round(r, 6).ravel()) for r in rs}
 
 
-def test_an_object_model_is_its_catalog_parts(frame):
-    # the green book is one box: 8 corners, 12 triangles, its extents those of the catalog
+def test_an_object_model_is_its_catalog_parts():
+    # the green book is one box: its half extents and bounding corners those of the catalog
     from scenes.catalog import resolve
     spec = resolve("green_book")
     model = object_model(spec.id)
     (part,) = spec.parts
-    np.testing.assert_allclose(np.ptp(model.vertices, axis=0), part.size, atol=1e-9)
-    assert len(model.triangles) == 12 and model.box_symmetric
+    assert model.parts.shape == (1, shapes.ROW) and model.parts[0, shapes.KIND] == shapes.BOX
+    np.testing.assert_allclose(model.parts[0, shapes.HALF], np.asarray(part.size) / 2)
+    np.testing.assert_allclose(np.ptp(model.corners, axis=0), part.size, atol=1e-12)
+    assert model.box_symmetric
     assert not object_model(resolve("black_fashion_gloves").id).box_symmetric  # two boxes
 
 
@@ -71,9 +75,10 @@ def test_completion_draws_the_hidden_parts_of_the_objects(frames):
             assert np.all(completed[visible] == VISIBLE)  # what the camera saw stays visible
             hidden_ious.append(_iou(completed == OCCLUDED, occluded))
     assert len(hidden_ious) >= 4
-    # On the first frame of this pile: 0.38, 0.02, 0.45 and 0.40; on two test frames such
-    # regions averaged 0.56 to 0.97. Without the completion, the occluded region is empty: 0.
-    assert np.mean(hidden_ious) >= 0.2, hidden_ious
+    # Measured on these six: 0.52, 0.03, 0.71, 0.57, 0.94 and 0.56, mean 0.56 (0.44 with the
+    # earlier ICP of open3d on the meshes). Without the completion, the occluded region is
+    # empty: 0.
+    assert np.mean(hidden_ious) >= 0.4, hidden_ious
 
 
 def test_the_completed_decoding_needs_the_frames_geometry(frame):
@@ -85,3 +90,36 @@ def test_the_completed_decoding_needs_the_frames_geometry(frame):
         COMPLETED(pred)
     out = COMPLETED(pred, (frame["depth"], frame["K"], frame["cam_pose"]))
     assert np.all(out["masks"][0][frame["masks"][0] == VISIBLE] == VISIBLE)
+
+
+def test_the_robots_segmenter_completes_its_masks(frame, tmp_path):
+    # the model's output stands in for by the frame's true visible masks: the segmenter keeps
+    # them through its filters and hands the planner the completed masks
+    import torch
+
+    from perception.checkpoint import save_checkpoint
+    from perception.model import ModelConfig, OcclusionSegmentationModel
+    from perception.segmenter import LearnedSegmenter
+    from perception.types import ImageFrame
+
+    save_checkpoint(tmp_path / "m.pt", OcclusionSegmentationModel(ModelConfig(
+        n_fg_class=40, width=8, min_size=192, max_size=256)),
+        ["__background__"] + [f"c{i}" for i in range(1, 41)])
+    seg = LearnedSegmenter(tmp_path / "m.pt")
+    visible = np.where(frame["masks"] == VISIBLE, VISIBLE, 0).astype(np.uint8)
+    n = len(visible)
+    fake = {"labels": torch.as_tensor(frame["labels"].astype(np.int64)),
+            "scores": torch.linspace(0.99, 0.9, n), "masks": torch.from_numpy(visible),
+            "boxes": torch.as_tensor(frame["bboxes"].astype(np.float32))}
+    seg.model = lambda images: [fake]
+    geometry = (frame["depth"], frame["K"], frame["cam_pose"])
+    instances = seg.segment(ImageFrame(frame["img"], *geometry))
+    assert instances and sum(np.count_nonzero(i.occluded) for i in instances) > 0
+    labels = [i.label for i in instances]
+    kept = [list(frame["labels"]).index(label) for label in labels]
+    want = complete_masks(visible[kept], labels, *geometry)
+    for inst, mask in zip(instances, want):
+        np.testing.assert_array_equal(inst.occluded, mask == OCCLUDED)
+        np.testing.assert_array_equal(inst.visible, mask == VISIBLE)
+    with pytest.raises(ValueError, match="depth, K and cam_pose"):
+        seg.segment(ImageFrame(frame["img"], frame["depth"]))

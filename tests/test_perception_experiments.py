@@ -113,6 +113,8 @@ def test_shipping_drops_the_optimizer_and_records_the_test_figures(toy, tmp_path
     again = evaluate_model(model, test_set)["mean"]
     for k in ("mpq", "msq"):
         assert saved["test_robot"][k] == pytest.approx(again[k], nan_ok=True), k
+    # toy frames carry no camera: nothing to complete the masks from
+    assert saved["test_robot_completed"] is None and saved["robot_completes"]
 
 
 def test_a_run_can_start_from_another_runs_weights(toy, tmp_path, one_thread):

@@ -3,9 +3,11 @@ from a seed far from those of the training and test sets, and scored with the pa
 broken checkpoint, or a broken link anywhere from the simulator's frames to the model's masks,
 fails this test. The piles are scored as `perception.evaluate` scores by default, on the
 detections the robot keeps (perception/decoding.py): 48.8 on the 60-pile test set, 47.8 on these
-three piles (45.0 and 42.9 with every detection scored; stage 6: 48.2 and 44.7). The floor sits well under that, since
-three piles vary more (and vary across CPUs: the physics is chaotic), and well above what an
-untrained or broken model scores (0) or the first model shipped (24.2 on the test set, raw)."""
+three piles (45.0 and 42.9 with every detection scored; stage 6: 48.2 and 44.7). The floor sits
+well under that, since three piles vary more (and vary across CPUs: the physics is chaotic), and
+well above what an untrained or broken model scores (0) or the first model shipped (24.2 on the
+test set, raw). The same detections with their masks completed from the fitted object models,
+as the robot's segmenter does, must score higher still."""
 import json
 
 import numpy as np
@@ -14,7 +16,8 @@ import torch
 
 from perception.checkpoint import load_model, read_checkpoint
 from perception.data import OcclusionDataset
-from perception.evaluate import evaluate_model
+from perception.decoding import COMPLETED, SCORED
+from perception.evaluate import evaluate_decodings
 from perception.segmenter import ROBOT_MASK_MIRRORS, LearnedSegmenter
 from perception.shipped import SHIPPED_CHECKPOINT, SHIPPED_METRICS
 from perception.ship import MAX_SHIPPED_MB, sha256_of
@@ -23,6 +26,8 @@ from scenes import generate
 FRESH_SEED = 7_000_001  # training piles come from seed 0, test piles from seed 1
 FRESH_PILES = 3
 FRESH_MPQ_FLOOR = 0.38
+# the robot's masks completed from the fitted object models: 47.8 -> 51.6 on these piles
+COMPLETION_GAIN_FLOOR = 0.02
 
 
 @pytest.fixture(scope="module")
@@ -52,11 +57,16 @@ def test_the_shipped_model_segments_fresh_piles(fresh_piles):
     torch.set_num_threads(2)
     try:
         model, _, _ = load_model(SHIPPED_CHECKPOINT)
-        result = evaluate_model(model, OcclusionDataset(fresh_piles, rgbd=model.config.rgbd))
+        results = evaluate_decodings(model, OcclusionDataset(fresh_piles, rgbd=model.config.rgbd),
+                                     {"scored": SCORED, "completed": COMPLETED})
     finally:
         torch.set_num_threads(n)
+    result, completed = results["scored"], results["completed"]
     assert result["n_frames"] >= 3 * FRESH_PILES
     assert result["mean"]["mpq"] >= FRESH_MPQ_FLOOR, result["mean"]
+    # the robot's masks, completed from the fitted object models, score higher
+    assert completed["mean"]["mpq"] >= result["mean"]["mpq"] + COMPLETION_GAIN_FLOOR, (
+        result["mean"]["mpq"], completed["mean"]["mpq"])
 
 
 def test_the_learned_segmenter_defaults_to_the_shipped_model(fresh_piles):
@@ -69,7 +79,9 @@ def test_the_learned_segmenter_defaults_to_the_shipped_model(fresh_piles):
     frames_with_any, found, right = 0, 0, 0
     for i in range(len(dataset)):
         img, target, _ = dataset[i]
-        instances = segmenter.segment(Observation(img))
+        frame = dataset.frame(i)
+        instances = segmenter.segment(Observation(img, frame["depth"], frame["K"],
+                                                  frame["cam_pose"]))
         truth = set(target["labels"].tolist())
         frames_with_any += bool(instances)
         found += len(instances)
@@ -81,6 +93,6 @@ def test_the_learned_segmenter_defaults_to_the_shipped_model(fresh_piles):
     assert right >= 0.95 * found
 
 
-class Observation:  # the learned segmenter reads the image only
-    def __init__(self, rgb):
-        self.rgb = rgb
+class Observation:  # the learned segmenter reads the image, and the completion the camera
+    def __init__(self, rgb, depth, K, cam_pose):
+        self.rgb, self.depth, self.K, self.cam_pose = rgb, depth, K, cam_pose
