@@ -50,9 +50,10 @@ def build_parser() -> argparse.ArgumentParser:
         p.add_argument("--checkpoint", default=None,
                        help="another trained model for --perception learned (perception.train's "
                             "RUN/best.pt; default: the model shipped in the package)")
-        p.add_argument("--no-complete", action="store_true",
-                       help="--perception learned: the model's masks as it draws them, not "
-                            "completed from the objects' models fitted to the depth image")
+        p.add_argument("--complete", action="store_true",
+                       help="--perception learned: the model's masks completed from the objects' "
+                            "models fitted to the depth image (test mPQ 55.6 against 49.0; with "
+                            "the planner as it is, more objects left in the bin)")
         p.add_argument("--strategy", default="occlusion",
                        help="occlusion | naive" + (", or both: occlusion,naive" if many_strategies
                                                    else "") + " (default occlusion)")
@@ -80,9 +81,7 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
-def _check_perception(config: TrialConfig, args) -> None:
-    if args.no_complete and config.perception != "learned":
-        raise UsageError("--no-complete goes with --perception learned only")
+def _check_perception(config: TrialConfig) -> None:
     if config.perception == "learned":
         if not Path(config.checkpoint).is_file():
             raise UsageError(f"{config.checkpoint}: no such checkpoint file")
@@ -126,8 +125,8 @@ def demo(args) -> int:
                          strategy=args.strategy, perception=args.perception,
                          target=args.object if args.command == "target" else None,
                          checkpoint=args.checkpoint, last_resort=args.last_resort,
-                         complete=not args.no_complete)
-    _check_perception(config, args)
+                         complete=args.complete)
+    _check_perception(config)
     from picker.episode import run_episode
     target = config.target
     if args.out:
@@ -136,8 +135,7 @@ def demo(args) -> int:
         out = args.out or Path(tmp) / "run"
         print(f"{args.command} picking, seed {args.seed}, {config.n_objects} objects, "
               f"{args.strategy} strategy, {args.perception} perception"
-              + (", masks not completed" if args.perception == "learned" and args.no_complete
-                 else "")
+              + (", masks completed from the fitted models" if config.complete else "")
               + (f", target {target}" if target else ""), flush=True)
         episodes = []
         summary = run_trials(config, out, functools.partial(run_episode, gui=args.gui,
@@ -173,14 +171,14 @@ def stats(args) -> int:
     configs = {s: TrialConfig(task=task, episodes=args.episodes, seed=args.seed,
                               n_objects=args.objects, strategy=s, perception=args.perception,
                               target=args.object, checkpoint=args.checkpoint,
-                              last_resort=args.last_resort, complete=not args.no_complete)
+                              last_resort=args.last_resort, complete=args.complete)
                for s in strategies}
     if args.workers < 1:
         raise UsageError(f"--workers must be at least 1, got {args.workers}")
     out = args.out or Path("runs") / f"stats-{task}"
     for strategy, config in configs.items():
         check_run_dir(config, out / strategy if len(configs) > 1 else out, args.resume)
-    _check_perception(next(iter(configs.values())), args)
+    _check_perception(next(iter(configs.values())))
     from picker.episode import run_episode
     from picker.report import write_report
     runs, summaries = {}, {}

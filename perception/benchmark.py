@@ -6,9 +6,9 @@ default input size (one image, SGD step included).
 
 Without --checkpoint the model is untrained, with its score threshold at 0 and at most
 --detections detections, so that every stage (box head, mask head, pasting, filters) runs as on
-a busy frame; frames come from --data (a dataset directory) or are toy frames. The robot's
-masks are completed from the fitted object models (perception.completion) on dataset frames,
-which carry the depth image and the camera, unless --no-complete; toy frames carry neither."""
+a busy frame; frames come from --data (a dataset directory) or are toy frames. With --complete,
+the masks are completed from the fitted object models as well (perception.completion), which
+needs the depth image and the camera of dataset frames."""
 from __future__ import annotations
 
 import argparse
@@ -102,11 +102,13 @@ def main(argv=None) -> int:
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--no-mirrors", "--no-flip-masks", action="store_true",
                    help="without the robot's second pass for the masks, on the mirrored image")
-    p.add_argument("--no-complete", action="store_true",
-                   help="without the robot's completion of the masks from the fitted models")
+    p.add_argument("--complete", action="store_true",
+                   help="complete the masks from the fitted object models (needs --data)")
     args = p.parse_args(argv)
     if args.threads < 1 or args.frames < 1 or args.repeats < 1 or args.train_iters < 0:
         p.error("--threads, --frames and --repeats must be >= 1, --train-iters >= 0")
+    if args.complete and args.data is None:
+        p.error("--complete needs --data: toy frames carry no depth image or camera")
     torch.set_num_threads(args.threads)
     try:
         frames = _frames(args.data, args.frames, args.seed)
@@ -118,7 +120,7 @@ def main(argv=None) -> int:
                 ckpt = Path(tmp) / "untrained.pt"
                 save_checkpoint(ckpt, model, ["__background__"] +
                                 [f"class_{i}" for i in range(1, 41)])
-            seg = LearnedSegmenter(ckpt, complete=args.data is not None and not args.no_complete,
+            seg = LearnedSegmenter(ckpt, complete=args.complete,
                                    **({"mask_mirrors": ()} if args.no_mirrors else {}))
             if args.checkpoint is None:
                 seg.model.set_inference(score_thresh=0.0, max_detections=args.detections)

@@ -183,7 +183,8 @@ def _icp_start(parts, points, r, t, max_distance, iterations):
         for u in range(6):
             for v in range(u):
                 a[u, v] = a[v, u]
-        # the rotation about a flat face's normal is free: damp it rather than guess
+        # what a flat face leaves free (turning about its normal, sliding along it): damped
+        # to stay put rather than guessed
         damping = 1e-9 + 1e-6 * np.trace(a)
         for u in range(6):
             a[u, u] += damping

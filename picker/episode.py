@@ -548,7 +548,7 @@ def _swap_full_totes(world, delivered: dict[int, str]) -> int:
 # -- one episode of a trial run ---------------------------------------------------------------
 
 @functools.lru_cache(maxsize=2)
-def make_segmenter(name: str, checkpoint: str | None = None, complete: bool = True) -> Segmenter:
+def make_segmenter(name: str, checkpoint: str | None = None, complete: bool = False) -> Segmenter:
     """The segmenter of a perception name; one per process and checkpoint (a model loads once
     for all the episodes a worker runs); `complete`: the learned masks completed from the
     fitted object models. UsageError, in one line, when it cannot be made."""

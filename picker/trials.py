@@ -84,7 +84,7 @@ class TrialConfig:
     checkpoint: str | None = None  # the learned perception's model; None: the shipped one
     # the learned perception's masks completed from the objects' fitted models
     # (perception.completion); the oracle's are the truth
-    complete: bool = True
+    complete: bool = False
     # random picking's last resort (`picker.strategies.last_resort_picking`): fewer objects left
     # in the bin, for more double picks
     last_resort: bool = False
@@ -98,8 +98,8 @@ class TrialConfig:
             raise UsageError(f"unknown perception {self.perception!r}; valid: {', '.join(PERCEPTIONS)}")
         if self.checkpoint is not None and self.perception != "learned":
             raise UsageError("--checkpoint goes with --perception learned only")
-        if self.perception != "learned":
-            object.__setattr__(self, "complete", False)  # nothing to complete: the records say so
+        if self.complete and self.perception != "learned":
+            raise UsageError("--complete goes with --perception learned only")
         if self.perception == "learned" and self.checkpoint is None:
             # the run records which model it used
             object.__setattr__(self, "checkpoint", str(SHIPPED_CHECKPOINT))
@@ -253,7 +253,10 @@ def check_run_dir(config: TrialConfig, out: Path, resume: bool) -> None:
     if not run_file.exists():
         raise UsageError(f"{out} holds results but no {RUN_FILE}: cannot resume it")
     try:
-        previous = TrialConfig(**json.loads(run_file.read_text())["config"])
+        recorded = dict(json.loads(run_file.read_text())["config"])
+        # a run recorded before the completion of the masks was a setting ran without it
+        recorded.setdefault("complete", False)
+        previous = TrialConfig(**recorded)
     except (ValueError, KeyError, TypeError) as err:
         raise UsageError(f"{run_file} is not a run description ({err})") from None
     diff = previous.differences(config)

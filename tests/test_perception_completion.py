@@ -105,7 +105,7 @@ def test_the_robots_segmenter_completes_its_masks(frame, tmp_path):
     save_checkpoint(tmp_path / "m.pt", OcclusionSegmentationModel(ModelConfig(
         n_fg_class=40, width=8, min_size=192, max_size=256)),
         ["__background__"] + [f"c{i}" for i in range(1, 41)])
-    seg = LearnedSegmenter(tmp_path / "m.pt")
+    seg = LearnedSegmenter(tmp_path / "m.pt", complete=True)
     visible = np.where(frame["masks"] == VISIBLE, VISIBLE, 0).astype(np.uint8)
     n = len(visible)
     fake = {"labels": torch.as_tensor(frame["labels"].astype(np.int64)),

@@ -114,7 +114,7 @@ def test_shipping_drops_the_optimizer_and_records_the_test_figures(toy, tmp_path
     for k in ("mpq", "msq"):
         assert saved["test_robot"][k] == pytest.approx(again[k], nan_ok=True), k
     # toy frames carry no camera: nothing to complete the masks from
-    assert saved["test_robot_completed"] is None and saved["robot_completes"]
+    assert saved["test_robot_completed"] is None and saved["robot_completes"] is False
 
 
 def test_a_run_can_start_from_another_runs_weights(toy, tmp_path, one_thread):

@@ -368,9 +368,8 @@ def test_learned_segmenter_filters_like_the_robot(tmp_path):
     seg = LearnedSegmenter(tmp_path / "m.pt")
     assert seg.model.roi_heads.score_thresh == 0.5 and seg.model.roi_heads.nms_thresh == 0.3
     assert seg.model.mask_mirrors == ("h",)  # the robot averages masks with the mirror image's
-    assert seg.complete  # and completes them from the fitted models (test_perception_completion)
+    assert not seg.complete  # the completion is asked for (test_perception_completion)
     assert LearnedSegmenter(tmp_path / "m.pt", mask_mirrors=()).model.mask_mirrors == ()
-    seg.complete = False  # the filters alone: this frame's depth image is blank
     H, W = 20, 30
     masks = torch.zeros((4, H, W), dtype=torch.uint8)
     masks[0, 2:10, 2:10] = 1  # fully visible
@@ -397,7 +396,7 @@ def test_learned_segmenter_runs_the_model_on_a_full_frame(tmp_path):
     names = ["__background__"] + [f"c{i}" for i in range(1, 6)]
     torch.manual_seed(0)
     save_checkpoint(tmp_path / "m.pt", OcclusionSegmentationModel(ModelConfig(**SMALL)), names)
-    seg = LearnedSegmenter(tmp_path / "m.pt", score_thresh=0.0, complete=False)  # no depth
+    seg = LearnedSegmenter(tmp_path / "m.pt", score_thresh=0.0)
     rgb = toy_frame(np.random.default_rng(0), [1, 2], size=(480, 640), side=(100, 200))["img"]
     obs = _NoTruth(rgb=rgb, depth=np.zeros((480, 640), np.float32), K=np.eye(3),
                    cam_pose=np.eye(4))
@@ -616,8 +615,7 @@ def test_an_rgbd_model_grown_from_an_rgb_checkpoint_starts_as_it_and_then_reads_
     # the robot's segmenter feeds it the observation's depth image
     names = ["__background__"] + [f"c{i}" for i in range(1, 6)]
     save_checkpoint(tmp_path / "rgbd.pt", rgbd_model, names)
-    seg = LearnedSegmenter(tmp_path / "rgbd.pt", score_thresh=0.0, mask_mirrors=(),
-                           complete=False)  # a toy frame: no camera to complete with
+    seg = LearnedSegmenter(tmp_path / "rgbd.pt", score_thresh=0.0, mask_mirrors=())
     obs = _NoTruth(rgb=f["img"], depth=f["depth"], K=np.eye(3), cam_pose=np.eye(4))
     with torch.no_grad():
         want = rgbd_model.eval()([image])[0]

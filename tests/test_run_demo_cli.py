@@ -21,6 +21,8 @@ import run_demo  # noqa: E402
     (["random", "--seed", "x"], "invalid int value: 'x'"),
     (["random", "--perception", "oracle", "--checkpoint", "m.pt"],
      "--checkpoint goes with --perception learned only"),
+    (["random", "--perception", "oracle", "--complete"],
+     "--complete goes with --perception learned only"),
     (["random", "--perception", "learned", "--checkpoint", "/nonexistent/m.pt"],
      "/nonexistent/m.pt: no such checkpoint file"),
     (["stats", "--task", "sort", "--episodes", "2"], "unknown task 'sort'; valid: random, target"),
@@ -58,6 +60,13 @@ def test_a_folder_holding_another_run_is_refused(tmp_path, capsys):
                           "--perception", "oracle", "--strategy", "naive", "--last-resort",
                           "--resume"]) == 2
     assert "other settings (last_resort)" in capsys.readouterr().err
+    # and one recorded before the completion of the masks was a setting, one without it
+    (out / "run.json").write_text('{"config": {"task": "random", "episodes": 1, "seed": 0, '
+                                  '"n_objects": 8, "strategy": "occlusion", '
+                                  '"perception": "learned", "target": null}}')
+    assert run_demo.main(["stats", "--task", "random", "--episodes", "1", "--out", str(out),
+                          "--complete", "--resume"]) == 2
+    assert "other settings (complete)" in capsys.readouterr().err
 
 
 def test_the_process_exits_2_before_the_simulator_loads():
