@@ -17,8 +17,8 @@ A fit is contradicted where the camera sees farther than the model's surface (th
 in view there) and where the network's visible mask lies off the model. Instances whose visible
 mask is too small to fit keep the network's masks.
 
-The ICP and the rendering are plain loops compiled with numba (some 13 ms per instance on two
-cores, docs/RESULTS.md), so the robot completes every frame's masks.
+The ICP and the rendering are plain loops compiled with numba: some 13 ms per instance on two
+cores, within the robot's latency (`LearnedSegmenter(complete=True)`; docs/RESULTS.md).
 
 Beyond the paper, which draws both regions with the network alone. It uses the catalog's
 geometry (what a picking cell knows of its objects), never the simulator's state.

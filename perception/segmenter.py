@@ -8,7 +8,6 @@ import numpy as np
 import torch
 
 from perception.checkpoint import load_model
-from perception.completion import complete_masks
 from perception.data import OCCLUDED, VISIBLE, model_image
 from perception.decoding import robot_filter
 from perception.shipped import SHIPPED_CHECKPOINT
@@ -77,6 +76,7 @@ class LearnedSegmenter:
             if any(g is None for g in geometry):
                 raise ValueError("completing the masks needs the observation's depth, K and "
                                  "cam_pose (or complete=False)")
+            from perception.completion import complete_masks  # numba, only when asked for
             masks = complete_masks(masks, [labels[i] for i in keep], *geometry)
         instances = []
         for i, mask in zip(keep, masks):

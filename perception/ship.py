@@ -6,9 +6,9 @@ record, without the optimizer state) and test_metrics.json (its figures on the h
 ground truth's ceiling there), both atomically. `test` holds the figures of `perception.evaluate`'s
 default decoding, `test_raw` those of the raw detections, both of one pass of the model as the
 paper evaluated; `test_robot` those of the default decoding with the robot's mirrored masks
-(`perception.segmenter.ROBOT_MASK_MIRRORS`), and `test_robot_completed` those masks completed
-from the fitted object models as well (`COMPLETED`): what the planner sees. Frames without the
-camera (toy sets) leave that one null."""
+(`perception.segmenter.ROBOT_MASK_MIRRORS`), what the planner sees, and `test_robot_completed`
+those masks completed from the fitted object models as well (`COMPLETED`), what it sees with
+`--complete`. Frames without the camera (toy sets) leave that one null."""
 from __future__ import annotations
 
 import argparse
