@@ -22,7 +22,7 @@ ROBOT_NMS_THRESH = 0.3  # per class, on boxes
 ROBOT_MASK_MIRRORS = ("h",)
 # The kept masks completed from the objects' models fitted to the depth image
 # (perception.completion): test mPQ 49.0 -> 55.6, some 13 ms per instance. Not the default: the
-# planner, with its rules as they are, left twice the objects in the bin with the truer masks
+# planner, with its rules as they are, left more objects in the bin with the truer masks
 # and picked no better (docs/RESULTS.md, picking "With the masks completed").
 ROBOT_COMPLETES = False
 
