@@ -35,6 +35,7 @@ import numpy as np
 from perception import shapes
 from perception.data import OCCLUDED, VISIBLE
 from scenes.catalog import by_id
+from scenes.masks import mask_bbox
 from scenes.observation import backproject_pixels
 
 # numba tries an Intel TBB first, and warns of the too old one some wheels bring along before it
@@ -286,17 +287,19 @@ def _evenly(n: int, k: int) -> np.ndarray:
 
 def _pixels(mask: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """np.nonzero(mask), in its order, searched within the mask's bounding box only."""
-    rows, cols = np.flatnonzero(mask.any(axis=1)), np.flatnonzero(mask.any(axis=0))
-    if len(rows) == 0:
-        return rows, cols
-    r, c = np.nonzero(mask[rows[0]:rows[-1] + 1, cols[0]:cols[-1] + 1])
-    return r + rows[0], c + cols[0]
+    if not mask.any():
+        return np.nonzero(mask)
+    r0, c0, r1, c1 = (int(v) for v in mask_bbox(mask))
+    r, c = np.nonzero(mask[r0:r1, c0:c1])
+    return r + r0, c + c0
 
 
-def _judge(model: ObjectModel, pose: np.ndarray, visible: np.ndarray, depth: np.ndarray,
-           K: np.ndarray, cam_pose: np.ndarray) -> tuple[int, int, tuple] | None:
-    """Pixels that speak against the model at `pose` (contradicted, missed), counted on every
-    SCORE_STRIDE_PX-th row and column and scaled back; None when it is out of view."""
+def _judge(model: ObjectModel, pose: np.ndarray, visible: np.ndarray, n_visible: int,
+           depth: np.ndarray, K: np.ndarray, cam_pose: np.ndarray
+           ) -> tuple[int, int, tuple] | None:
+    """Pixels that speak against the model at `pose` (contradicted, missed of the `n_visible`
+    pixels of `visible`), counted on every SCORE_STRIDE_PX-th row and column and scaled back;
+    None when it is out of view."""
     box = _projected_box(model, pose, K, cam_pose, depth.shape)
     if box is None:
         return None
@@ -306,7 +309,7 @@ def _judge(model: ObjectModel, pose: np.ndarray, visible: np.ndarray, depth: np.
     on = np.isfinite(z)
     contradicted = np.count_nonzero(on & (depth[r0:r1:s, c0:c1:s] > z + SEEN_BEHIND_M)) * s * s
     seen_on = np.count_nonzero(visible[r0:r1:s, c0:c1:s] & on) * s * s
-    return int(contradicted), max(int(np.count_nonzero(visible)) - int(seen_on), 0), box
+    return int(contradicted), max(n_visible - int(seen_on), 0), box
 
 
 def _distinct_best(rotations, translations, fitness, rmse, keep):
@@ -357,7 +360,7 @@ def fit_object(label: int, visible: np.ndarray, depth: np.ndarray, K: np.ndarray
     for r, t, f, e in zip(rotations, translations, fitness, rmse):
         pose = np.eye(4)
         pose[:3, :3], pose[:3, 3] = r.T, -r.T @ t
-        judged = _judge(model, pose, visible, depth, K, cam_pose)
+        judged = _judge(model, pose, visible, len(rows), depth, K, cam_pose)
         if judged is None:
             continue
         contradicted, missed, box = judged
