@@ -15,10 +15,12 @@ least is kept, and the solids are rendered into the camera:
 
 A fit is contradicted where the camera sees farther than the model's surface (the model would be
 in view there) and where the network's visible mask lies off the model. Instances whose visible
-mask is too small to fit keep the network's masks.
+mask is too small to fit keep the network's masks. When little of an object is in view, its
+points leave it free to slide along the face they lie on: a fit the camera sees through is slid
+along the object's axes and fitted again (SLIDE_PASSES), and the image judges once more.
 
-The ICP and the rendering are plain loops compiled with numba: some 13 ms per instance on two
-cores, within the robot's latency (`LearnedSegmenter(complete=True)`; docs/RESULTS.md).
+The ICP, the rendering and the judging are plain loops compiled with numba: some 10 to 15 ms per
+instance on two cores, more for one slid (`LearnedSegmenter(complete=True)`; docs/RESULTS.md).
 
 Beyond the paper, which draws both regions with the network alone. It uses the catalog's
 geometry (what a picking cell knows of its objects), never the simulator's state.
@@ -29,6 +31,7 @@ import functools
 import os
 from dataclasses import dataclass
 
+import cv2
 import numba
 import numpy as np
 
@@ -49,7 +52,7 @@ MIN_VISIBLE_PX = 100  # visible pixels below which an instance keeps the network
 # correspondence distance in m, iterations at most).
 # The first distance is wide, as a start puts the seen surface's centroid at the object's
 # centre, half its thickness away (2.25 cm for the binder).
-ROUNDS = ((100, None, 0.05, 10), (100, None, 0.02, 10), (300, 6, 0.005, 15))
+ROUNDS = ((60, None, 0.05, 10), (60, None, 0.02, 10), (300, 6, 0.005, 15))
 CONVERGED = 1e-6  # an ICP step this small (rad and m) ends a start's iterations
 START_YAWS_DEG = (0.0, 30.0, 60.0)  # with the 24 turns of a cube: 72 starting orientations
 DEPTH_TOLERANCE_M = 0.004  # a pixel seen this near the model's surface lies on it
@@ -62,6 +65,22 @@ SAME_POSE_DEG, SAME_POSE_M = 3.0, 0.003
 # validation piles mPQ 56.8 with this rule against 56.9 without)
 MAX_CONTRADICTED_SHARE = 0.2
 SCORE_STRIDE_PX = 2  # the refined fits are judged on every second row and column
+# When only a face of an object is in view, its points fit wherever the face extends, and the
+# fits the starts placed around them poke out where the camera sees past the object: such a fit
+# is slid along its own axes and refitted, and the image judges again (on the 30 validation
+# piles mPQ 56.2 -> 60.2). Up to SLIDE_PASSES times, while the best fit is seen through over more
+# than SLIDE_ABOVE_SHARE of its silhouette, the SLIDE_FITS best fits are each moved by +- these
+# fractions of the object's extent along each of its axes, then ICP'd as the last round.
+SLIDE_PASSES = 3
+SLIDE_ABOVE_SHARE = 0.05
+SLIDE_FITS = 6
+SLIDE_STEPS = (0.25, 0.5)
+SLIDE_ITERATIONS = 10
+SLIDE_STRIDE_PX = 8  # the slid fits are judged coarser; the SLIDE_FITS best of them again
+# Occluded specks smaller than this (px, 8-connected) are dropped from a completed mask: slivers
+# along the fitted silhouette's edge, where a neighbour a few mm higher begins (on the 30
+# validation piles +0.7 mPQ; 10 px +0.5, 100 px +0.2)
+MIN_OCCLUDED_SPECK_PX = 30
 
 
 @dataclass(frozen=True)
@@ -241,6 +260,70 @@ def _render(parts, to_object, origin, fx, fy, cx, cy, r0, r1, c0, c1, stride):
     return out
 
 
+@numba.njit(cache=True, parallel=True)
+def _judge_poses(parts, corners, rotations, translations, cam_r, cam_p, fx, fy, cx, cy, depth,
+                 visible, stride, margin, seen_behind):
+    """For each of S poses (object from world: rotations S x 3 x 3, translations S x 3): the
+    pixel box the solids project into, grown by `margin` (row0, row1, col0, col1; row1 = 0 when
+    out of view), and over its every `stride`-th row and column the counts of the silhouette's
+    pixels, of those where the seen `depth` lies more than `seen_behind` (m) beyond the model's
+    surface, and of those in `visible`. cam_r, cam_p: the camera's rotation and centre, world."""
+    n = rotations.shape[0]
+    h, w = depth.shape
+    boxes = np.zeros((n, 4), dtype=np.int64)
+    counts = np.zeros((n, 3), dtype=np.int64)  # silhouette, contradicted, visible on it
+    for s in numba.prange(n):
+        r, t = rotations[s], translations[s]
+        # the corners in the camera: x_c = cam_r^T (r^T (x_o - t) - cam_p)
+        umin, umax, vmin, vmax = np.inf, -np.inf, np.inf, -np.inf
+        behind = False
+        for q in range(corners.shape[0]):
+            d0, d1, d2 = corners[q, 0] - t[0], corners[q, 1] - t[1], corners[q, 2] - t[2]
+            wx = r[0, 0] * d0 + r[1, 0] * d1 + r[2, 0] * d2 - cam_p[0]
+            wy = r[0, 1] * d0 + r[1, 1] * d1 + r[2, 1] * d2 - cam_p[1]
+            wz = r[0, 2] * d0 + r[1, 2] * d1 + r[2, 2] * d2 - cam_p[2]
+            xc = cam_r[0, 0] * wx + cam_r[1, 0] * wy + cam_r[2, 0] * wz
+            yc = cam_r[0, 1] * wx + cam_r[1, 1] * wy + cam_r[2, 1] * wz
+            zc = cam_r[0, 2] * wx + cam_r[1, 2] * wy + cam_r[2, 2] * wz
+            if zc <= 1e-3:
+                behind = True
+                break
+            u, v = fx * xc / zc + cx, fy * yc / zc + cy
+            umin, umax, vmin, vmax = min(umin, u), max(umax, u), min(vmin, v), max(vmax, v)
+        if behind:
+            continue
+        r0, r1 = max(int(vmin) - margin, 0), min(int(vmax) + margin + 1, h)
+        c0, c1 = max(int(umin) - margin, 0), min(int(umax) + margin + 1, w)
+        if r1 <= r0 or c1 <= c0:
+            continue
+        boxes[s, 0], boxes[s, 1], boxes[s, 2], boxes[s, 3] = r0, r1, c0, c1
+        # rays in the object's frame: the camera's centre r cam_p + t, directions r cam_r (u v 1)
+        ox = r[0, 0] * cam_p[0] + r[0, 1] * cam_p[1] + r[0, 2] * cam_p[2] + t[0]
+        oy = r[1, 0] * cam_p[0] + r[1, 1] * cam_p[1] + r[1, 2] * cam_p[2] + t[1]
+        oz = r[2, 0] * cam_p[0] + r[2, 1] * cam_p[1] + r[2, 2] * cam_p[2] + t[2]
+        m = np.zeros((3, 3))  # r cam_r, written out: numba's matmul needs scipy's BLAS
+        for a in range(3):
+            for b in range(3):
+                for c in range(3):
+                    m[a, b] += r[a, c] * cam_r[c, b]
+        on = contradicted = seen = 0
+        for row in range(r0, r1, stride):
+            v = (row - cy) / fy
+            for col in range(c0, c1, stride):
+                u = (col - cx) / fx
+                z = shapes.ray_hit(parts, ox, oy, oz, m[0, 0] * u + m[0, 1] * v + m[0, 2],
+                                   m[1, 0] * u + m[1, 1] * v + m[1, 2],
+                                   m[2, 0] * u + m[2, 1] * v + m[2, 2])
+                if z < np.inf:
+                    on += 1
+                    if depth[row, col] > z + seen_behind:
+                        contradicted += 1
+                    if visible[row, col]:
+                        seen += 1
+        counts[s, 0], counts[s, 1], counts[s, 2] = on, contradicted, seen
+    return boxes, counts
+
+
 def render_depth(model: ObjectModel, pose: np.ndarray, K: np.ndarray, cam_pose: np.ndarray,
                  box: tuple[int, int, int, int], stride: int = 1) -> np.ndarray:
     """The camera's depth (m, along its axis) of the model at `pose` (world from object) over
@@ -278,6 +361,21 @@ class Fit:
     contradicted_px: int  # pixels where the camera sees farther than the model's surface
     missed_px: int  # visible pixels off the model's silhouette
     box: tuple[int, int, int, int]  # pixels rendered (row0, row1, col0, col1)
+    silhouette_px: int  # pixels of the model's silhouette
+
+    @property
+    def against_px(self) -> int:
+        """The pixels that speak against the fit: the one the image contradicts least is kept."""
+        return self.contradicted_px + self.missed_px
+
+
+def _as_icp(fits: list[Fit]) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """The fits as ICP gives them: rotations S x 3 x 3 and translations S x 3 (object from
+    world), fitness and RMS distance S."""
+    rotations = np.array([f.pose[:3, :3].T for f in fits]).reshape(-1, 3, 3)
+    translations = -np.einsum("sij,sj->si", rotations, np.array([f.pose[:3, 3] for f in fits]).reshape(-1, 3))
+    return (rotations, translations, np.array([f.fitness for f in fits]),
+            np.array([f.rmse_m for f in fits]))
 
 
 def _evenly(n: int, k: int) -> np.ndarray:
@@ -294,22 +392,42 @@ def _pixels(mask: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return r + r0, c + c0
 
 
-def _judge(model: ObjectModel, pose: np.ndarray, visible: np.ndarray, n_visible: int,
-           depth: np.ndarray, K: np.ndarray, cam_pose: np.ndarray
-           ) -> tuple[int, int, tuple] | None:
-    """Pixels that speak against the model at `pose` (contradicted, missed of the `n_visible`
-    pixels of `visible`), counted on every SCORE_STRIDE_PX-th row and column and scaled back;
-    None when it is out of view."""
-    box = _projected_box(model, pose, K, cam_pose, depth.shape)
-    if box is None:
-        return None
-    r0, r1, c0, c1 = box
-    s = SCORE_STRIDE_PX
-    z = render_depth(model, pose, K, cam_pose, box, s)
-    on = np.isfinite(z)
-    contradicted = np.count_nonzero(on & (depth[r0:r1:s, c0:c1:s] > z + SEEN_BEHIND_M)) * s * s
-    seen_on = np.count_nonzero(visible[r0:r1:s, c0:c1:s] & on) * s * s
-    return int(contradicted), max(n_visible - int(seen_on), 0), box
+def _judge(model: ObjectModel, rotations: np.ndarray, translations: np.ndarray, fitness,
+           rmse, visible: np.ndarray, n_visible: int, depth: np.ndarray, K: np.ndarray,
+           cam_pose: np.ndarray, stride: int = SCORE_STRIDE_PX) -> list[Fit]:
+    """The fits of ICP's poses (object from world: rotations S x 3 x 3, translations S x 3) in
+    view, the image contradicting least first, with the pixels that speak against each
+    (contradicted, missed of the `n_visible` pixels of `visible`) counted on every `stride`-th
+    row and column and scaled back."""
+    if len(rotations) == 0:
+        return []
+    rotations, translations = np.asarray(rotations, float), np.asarray(translations, float)
+    boxes, counts = _judge_poses(model.parts, model.corners, rotations, translations,
+                                 cam_pose[:3, :3], cam_pose[:3, 3], K[0, 0], K[1, 1], K[0, 2],
+                                 K[1, 2], depth, visible, stride, BOX_MARGIN_PX, SEEN_BEHIND_M)
+    fits = []
+    for r, t, f, e, box, (on, contradicted, seen) in zip(rotations, translations, fitness, rmse,
+                                                         boxes, counts * stride * stride):
+        if box[1] == 0:
+            continue
+        pose = np.eye(4)
+        pose[:3, :3], pose[:3, 3] = r.T, -r.T @ t
+        fits.append(Fit(pose, float(f), float(e), int(contradicted),
+                        max(n_visible - int(seen), 0), tuple(int(b) for b in box), int(on)))
+    return sorted(fits, key=lambda f: f.against_px)  # stable: ties keep ICP's order
+
+
+def slid_starts(rotations: np.ndarray, translations: np.ndarray, extent: np.ndarray,
+                steps: tuple[float, ...] = SLIDE_STEPS) -> tuple[np.ndarray, np.ndarray]:
+    """Each fit (object from world: rotations S x 3 x 3, translations S x 3) moved along each of
+    the object's own axes by +- each step times its `extent` (m, along that axis): 6 x len(steps)
+    starts per fit, the fits' order kept. Moving the object by d along its axis k moves the
+    world, seen from the object, by -d along k: the rotation stays, the translation loses d e_k."""
+    shifts = np.array([sign * step * extent[k] * np.eye(3)[k]
+                       for k in range(3) for step in steps for sign in (-1.0, 1.0)])
+    out_t = translations[:, None, :] - shifts[None]
+    out_r = np.repeat(rotations[:, None], len(shifts), axis=1)
+    return out_r.reshape(-1, 3, 3), out_t.reshape(-1, 3)
 
 
 def _distinct_best(rotations, translations, fitness, rmse, keep):
@@ -356,18 +474,38 @@ def fit_object(label: int, visible: np.ndarray, depth: np.ndarray, K: np.ndarray
         rotations, translations, fitness, rmse = icp(
             model.parts, points[_evenly(len(points), n_points)], rotations, translations,
             distance, iterations)
-    best, best_against = None, None
-    for r, t, f, e in zip(rotations, translations, fitness, rmse):
-        pose = np.eye(4)
-        pose[:3, :3], pose[:3, 3] = r.T, -r.T @ t
-        judged = _judge(model, pose, visible, len(rows), depth, K, cam_pose)
-        if judged is None:
-            continue
-        contradicted, missed, box = judged
-        if best is None or contradicted + missed < best_against:
-            best = Fit(pose, float(f), float(e), contradicted, missed, box)
-            best_against = contradicted + missed
-    return best
+
+    def judged(rotations, translations, fitness, rmse, stride=SCORE_STRIDE_PX) -> list[Fit]:
+        return _judge(model, rotations, translations, fitness, rmse, visible, len(rows), depth,
+                      K, cam_pose, stride)
+
+    fits = judged(rotations, translations, fitness, rmse)
+    extent = np.ptp(model.corners, axis=0)
+    last_points, last_distance = points[_evenly(len(points), ROUNDS[-1][0])], ROUNDS[-1][2]
+    tried: list[Fit] = []  # the fits slid already: sliding them again gives the same
+    for _ in range(SLIDE_PASSES):
+        if not fits or fits[0].contradicted_px <= SLIDE_ABOVE_SHARE * fits[0].silhouette_px:
+            break
+        todo = [f for f in fits if not any(f is g for g in tried)][:SLIDE_FITS]
+        if not todo:
+            break
+        tried += todo
+        rotations, translations, *_ = _as_icp(todo)
+        slid = icp(model.parts, last_points, *slid_starts(rotations, translations, extent),
+                   last_distance, SLIDE_ITERATIONS)
+        coarse = judged(*slid, stride=SLIDE_STRIDE_PX)[:SLIDE_FITS]
+        fits = sorted(fits + judged(*_as_icp(coarse)), key=lambda f: f.against_px)
+    return fits[0] if fits else None
+
+
+def without_specks(mask: np.ndarray, min_px: int) -> np.ndarray:
+    """The boolean `mask` without its 8-connected parts of fewer than `min_px` pixels."""
+    if min_px <= 1 or not mask.any():
+        return mask
+    _, parts, stats, _ = cv2.connectedComponentsWithStats(mask.astype(np.uint8), connectivity=8)
+    big = stats[:, cv2.CC_STAT_AREA] >= min_px
+    big[0] = False  # the background
+    return big[parts]
 
 
 def complete_mask(mask: np.ndarray, label: int, depth: np.ndarray, K: np.ndarray,
@@ -388,8 +526,9 @@ def complete_mask(mask: np.ndarray, label: int, depth: np.ndarray, K: np.ndarray
     seen = depth[r0:r1, c0:c1]
     visible = visible.copy()
     visible[r0:r1, c0:c1] |= on & (np.abs(seen - z) <= DEPTH_TOLERANCE_M)
+    hidden = on & (seen < z - DEPTH_TOLERANCE_M) & ~visible[r0:r1, c0:c1]
     out = np.zeros_like(mask)
-    out[r0:r1, c0:c1][on & (seen < z - DEPTH_TOLERANCE_M)] = OCCLUDED
+    out[r0:r1, c0:c1][without_specks(hidden, MIN_OCCLUDED_SPECK_PX)] = OCCLUDED
     out[visible] = VISIBLE
     return out
 

@@ -5,8 +5,10 @@ import numpy as np
 import pytest
 
 from perception import shapes
-from perception.completion import (complete_mask, complete_masks, fit_object, object_model,
-                                   start_rotations)
+import perception.completion as completion
+from perception.completion import (_judge, _projected_box, complete_mask, complete_masks,
+                                   fit_object, object_model, render_depth, slid_starts,
+                                   start_rotations, without_specks)
 from perception.data import OCCLUDED, VISIBLE, load_frame
 from perception.decoding import COMPLETED, SCORED
 from scenes import generate
@@ -60,6 +62,101 @@ def test_an_object_model_is_its_catalog_parts():
     assert not object_model(resolve("black_fashion_gloves").id).box_symmetric  # two boxes
 
 
+def _looking_down() -> tuple[np.ndarray, np.ndarray]:
+    """A camera 1 m above the world's origin, looking straight down: K, cam_pose."""
+    K = np.array([[500.0, 0, 320], [0, 500.0, 240], [0, 0, 1]])
+    cam_pose = np.eye(4)
+    cam_pose[:3, :3] = np.diag([1.0, -1.0, -1.0])
+    cam_pose[:3, 3] = (0, 0, 1.0)
+    return K, cam_pose
+
+
+def test_slid_starts_move_the_object_along_its_own_axes():
+    # a fit turned a quarter about the world's z, its centre at (0.1, 0.2, 0.3): moved by half
+    # of its extent (0.2, 0.1, 0.04 m) along each of its axes, both ways
+    turn = np.array([[0.0, -1, 0], [1, 0, 0], [0, 0, 1]])  # world from object
+    centre = np.array([0.1, 0.2, 0.3])
+    r, t = turn.T[None], (-turn.T @ centre)[None]
+    rs, ts = slid_starts(r, t, np.array([0.2, 0.1, 0.04]), steps=(0.5,))
+    assert rs.shape == (6, 3, 3) and np.all(rs == r[0])
+    centres = -np.einsum("sji,sj->si", rs, ts)  # world from object: -r^T t
+    # the object's x axis is the world's y, its y the world's -x
+    want = centre + np.array([[0, -0.1, 0], [0, 0.1, 0], [0.05, 0, 0], [-0.05, 0, 0],
+                              [0, 0, -0.02], [0, 0, 0.02]])
+    np.testing.assert_allclose(centres, want, atol=1e-12)
+
+
+def test_judged_counts_are_those_of_the_rendered_model(frame):
+    # the batched judge against counting on render_depth's image, for poses near an object
+    depth, K, cam_pose = frame["depth"], frame["K"], frame["cam_pose"]
+    label, mask = int(frame["labels"][0]), frame["masks"][0]
+    visible = mask == VISIBLE
+    model = object_model(label)
+    rng = np.random.default_rng(0)
+    rows, cols = np.nonzero(visible)
+    from scenes.observation import backproject_pixels
+    centre = backproject_pixels(depth, K, cam_pose, rows[:1], cols[:1])[0]
+    rotations = np.array(start_rotations())[rng.choice(72, 5, replace=False)]
+    translations = -rotations @ (centre + rng.normal(0, 0.01, (5, 3)))[..., None]
+    translations = translations[..., 0]
+    for stride in (1, 2, 8):
+        fits = _judge(model, rotations, translations, np.zeros(5), np.zeros(5), visible,
+                      len(rows), depth, K, cam_pose, stride)
+        assert len(fits) == 5
+        for fit in fits:
+            box = _projected_box(model, fit.pose, K, cam_pose, depth.shape)
+            assert fit.box == box
+            r0, r1, c0, c1 = box
+            z = render_depth(model, fit.pose, K, cam_pose, box, stride)
+            on = np.isfinite(z)
+            seen = depth[r0:r1:stride, c0:c1:stride]
+            area = stride * stride
+            assert fit.silhouette_px == np.count_nonzero(on) * area
+            assert fit.contradicted_px == np.count_nonzero(
+                on & (seen > z + completion.SEEN_BEHIND_M)) * area
+            seen_on = np.count_nonzero(on & visible[r0:r1:stride, c0:c1:stride]) * area
+            assert fit.missed_px == max(len(rows) - seen_on, 0)
+        assert [f.against_px for f in fits] == sorted(f.against_px for f in fits)
+
+
+def test_specks_are_dropped_and_parts_kept():
+    mask = np.zeros((20, 20), bool)
+    mask[1:3, 1:3] = True  # 4 px
+    mask[10:16, 10:16] = True  # 36 px
+    mask[16, 16] = True  # touches the square at a corner: 8-connected, one part of 37
+    out = without_specks(mask, 30)
+    assert np.count_nonzero(out) == 37 and not out[1:3, 1:3].any()
+    assert np.array_equal(without_specks(mask, 1), mask)
+    assert not without_specks(mask, 38).any()
+
+
+def test_a_box_mostly_under_a_plate_is_slid_under_it(monkeypatch):
+    # the binder (28 x 26 x 4.5 cm) on the floor, seen from 1 m above, its left 70% under a
+    # plate: only a strip of its top face is seen, which the starts fit anywhere along the face.
+    # The image says where it is not: the slid fit must cover the true silhouette.
+    K, cam_pose = _looking_down()
+    truth = np.eye(4)
+    truth[:3, 3] = (0.03, -0.02, 0.0)
+    z = render_depth(object_model(1), truth, K, cam_pose, (0, 480, 0, 640))
+    silhouette = np.isfinite(z)
+    depth = np.where(silhouette, z, 1.0225)  # the floor the binder lies on
+    cols = np.nonzero(silhouette.any(axis=0))[0]
+    plate = np.zeros_like(silhouette)
+    plate[:, :cols[0] + int(0.7 * len(cols))] = True
+    depth = np.where(plate, 0.9, depth)
+    visible = silhouette & ~plate
+    mask = np.where(visible, VISIBLE, 0).astype(np.uint8)
+
+    def whole_iou() -> float:
+        whole = complete_mask(mask, 1, depth, K, cam_pose) > 0
+        return np.count_nonzero(whole & silhouette) / np.count_nonzero(whole | silhouette)
+
+    # measured 0.90 with the slides (the fit within 1.2 cm of the truth), 0.30 without
+    assert whole_iou() >= 0.85
+    monkeypatch.setattr(completion, "SLIDE_PASSES", 0)
+    assert whole_iou() < 0.5
+
+
 def test_completion_draws_the_hidden_parts_of_the_objects(frames):
     hidden_ious = []
     for frame in frames:
@@ -75,10 +172,10 @@ def test_completion_draws_the_hidden_parts_of_the_objects(frames):
             assert np.all(completed[visible] == VISIBLE)  # what the camera saw stays visible
             hidden_ious.append(_iou(completed == OCCLUDED, occluded))
     assert len(hidden_ious) >= 4
-    # Measured on these six: 0.52, 0.03, 0.71, 0.57, 0.94 and 0.56, mean 0.56 (0.44 with the
-    # earlier ICP of open3d on the meshes). Without the completion, the occluded region is
-    # empty: 0.
-    assert np.mean(hidden_ious) >= 0.4, hidden_ious
+    # Measured on these six: 0.52, 0.32, 0.99, 0.99, 1.00 and 0.56, mean 0.73 with the fits
+    # slid (without: 0.56; the earlier ICP of open3d on the meshes: 0.44). Without the
+    # completion, the occluded region is empty: 0.
+    assert np.mean(hidden_ious) >= 0.6, hidden_ious
 
 
 def test_the_completed_decoding_needs_the_frames_geometry(frame):
