@@ -336,21 +336,6 @@ def render_depth(model: ObjectModel, pose: np.ndarray, K: np.ndarray, cam_pose: 
                    K[1, 2], r0, r1, c0, c1, stride)
 
 
-def _projected_box(model: ObjectModel, pose: np.ndarray, K: np.ndarray, cam_pose: np.ndarray,
-                   shape: tuple[int, int]) -> tuple[int, int, int, int] | None:
-    """The pixel box the model at `pose` projects into, or None when it is not in front of the
-    camera and in the image."""
-    world = model.corners @ pose[:3, :3].T + pose[:3, 3]
-    cam = (world - cam_pose[:3, 3]) @ cam_pose[:3, :3]
-    if np.any(cam[:, 2] <= 1e-3):
-        return None
-    u = K[0, 0] * cam[:, 0] / cam[:, 2] + K[0, 2]
-    v = K[1, 1] * cam[:, 1] / cam[:, 2] + K[1, 2]
-    r0, r1 = max(int(v.min()) - BOX_MARGIN_PX, 0), min(int(v.max()) + BOX_MARGIN_PX + 1, shape[0])
-    c0, c1 = max(int(u.min()) - BOX_MARGIN_PX, 0), min(int(u.max()) + BOX_MARGIN_PX + 1, shape[1])
-    return (r0, r1, c0, c1) if r1 > r0 and c1 > c0 else None
-
-
 @dataclass(frozen=True)
 class Fit:
     """An object model placed in the world to match an instance's visible depth points."""
@@ -373,7 +358,8 @@ def _as_icp(fits: list[Fit]) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.nda
     """The fits as ICP gives them: rotations S x 3 x 3 and translations S x 3 (object from
     world), fitness and RMS distance S."""
     rotations = np.array([f.pose[:3, :3].T for f in fits]).reshape(-1, 3, 3)
-    translations = -np.einsum("sij,sj->si", rotations, np.array([f.pose[:3, 3] for f in fits]).reshape(-1, 3))
+    positions = np.array([f.pose[:3, 3] for f in fits]).reshape(-1, 3)
+    translations = -np.einsum("sij,sj->si", rotations, positions)
     return (rotations, translations, np.array([f.fitness for f in fits]),
             np.array([f.rmse_m for f in fits]))
 

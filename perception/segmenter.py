@@ -21,8 +21,8 @@ ROBOT_NMS_THRESH = 0.3  # per class, on boxes
 # +0.32 ± 0.11 for two passes more, over the latency floor (docs/RESULTS.md, "Which mirrors").
 ROBOT_MASK_MIRRORS = ("h",)
 # The kept masks completed from the objects' models fitted to the depth image
-# (perception.completion): test mPQ 49.0 -> 55.6, some 13 ms per instance. Not the default: the
-# planner, with its rules as they are, left more objects in the bin with the truer masks
+# (perception.completion): test mPQ 49.0 -> 60.3, `segment` some 50 ms slower. Not the default:
+# the planner, with its rules as they are, left more objects in the bin with the truer masks
 # and picked no better (docs/RESULTS.md, picking "With the masks completed").
 ROBOT_COMPLETES = False
 

@@ -6,7 +6,7 @@ import pytest
 
 from perception import shapes
 import perception.completion as completion
-from perception.completion import (_judge, _projected_box, complete_mask, complete_masks,
+from perception.completion import (BOX_MARGIN_PX, _judge, complete_mask, complete_masks,
                                    fit_object, object_model, render_depth, slid_starts,
                                    start_rotations, without_specks)
 from perception.data import OCCLUDED, VISIBLE, load_frame
@@ -86,6 +86,17 @@ def test_slid_starts_move_the_object_along_its_own_axes():
     np.testing.assert_allclose(centres, want, atol=1e-12)
 
 
+def _box_seen(model, pose: np.ndarray, K: np.ndarray, cam_pose: np.ndarray, shape) -> tuple:
+    """The pixel box the model's corners project into, grown by BOX_MARGIN_PX: in numpy."""
+    world = model.corners @ pose[:3, :3].T + pose[:3, 3]
+    cam = (world - cam_pose[:3, 3]) @ cam_pose[:3, :3]
+    u = K[0, 0] * cam[:, 0] / cam[:, 2] + K[0, 2]
+    v = K[1, 1] * cam[:, 1] / cam[:, 2] + K[1, 2]
+    m = BOX_MARGIN_PX
+    return (max(int(v.min()) - m, 0), min(int(v.max()) + m + 1, shape[0]),
+            max(int(u.min()) - m, 0), min(int(u.max()) + m + 1, shape[1]))
+
+
 def test_judged_counts_are_those_of_the_rendered_model(frame):
     # the batched judge against counting on render_depth's image, for poses near an object
     depth, K, cam_pose = frame["depth"], frame["K"], frame["cam_pose"]
@@ -104,7 +115,7 @@ def test_judged_counts_are_those_of_the_rendered_model(frame):
                       len(rows), depth, K, cam_pose, stride)
         assert len(fits) == 5
         for fit in fits:
-            box = _projected_box(model, fit.pose, K, cam_pose, depth.shape)
+            box = _box_seen(model, fit.pose, K, cam_pose, depth.shape)
             assert fit.box == box
             r0, r1, c0, c1 = box
             z = render_depth(model, fit.pose, K, cam_pose, box, stride)

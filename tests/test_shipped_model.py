@@ -26,8 +26,9 @@ from scenes import generate
 FRESH_SEED = 7_000_001  # training piles come from seed 0, test piles from seed 1
 FRESH_PILES = 3
 FRESH_MPQ_FLOOR = 0.38
-# the robot's masks completed from the fitted object models: 47.8 -> 51.6 on these piles
-COMPLETION_GAIN_FLOOR = 0.02
+# the robot's masks completed from the fitted object models: 47.8 -> 60.0 on these piles (51.6
+# before the fits were slid along the objects' axes)
+COMPLETION_GAIN_FLOOR = 0.06
 
 
 @pytest.fixture(scope="module")
