@@ -438,7 +438,8 @@ def _distinct_best(rotations, translations, fitness, rmse, keep):
 def fit_object(label: int, visible: np.ndarray, depth: np.ndarray, K: np.ndarray,
                cam_pose: np.ndarray) -> Fit | None:
     """The pose of object `label` that fits the depth points of its `visible` mask and that the
-    image contradicts least; None when the mask is too small to fit."""
+    image contradicts least, of ICP's rounds and of the slides of the fits the camera sees
+    through; None when the mask is too small to fit."""
     model = object_model(label)
     rows, cols = _pixels(visible)
     if len(rows) < MIN_VISIBLE_PX:
@@ -498,8 +499,9 @@ def complete_mask(mask: np.ndarray, label: int, depth: np.ndarray, K: np.ndarray
                   cam_pose: np.ndarray) -> np.ndarray:
     """One instance's H x W 0/1/2 mask completed from its fitted model: visible where the
     network drew it or where the camera sees the model's surface, occluded where something lies
-    in front of the model. The mask itself when no model can be fitted, or when the camera sees
-    through the fit over more than MAX_CONTRADICTED_SHARE of its silhouette."""
+    in front of the model (but for specks under MIN_OCCLUDED_SPECK_PX). The mask itself when no
+    model can be fitted, or when the camera sees through the fit over more than
+    MAX_CONTRADICTED_SHARE of its silhouette."""
     visible = mask == VISIBLE
     fit = fit_object(label, visible, depth, K, cam_pose)
     if fit is None:
