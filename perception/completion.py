@@ -240,6 +240,16 @@ def icp(parts, points, rotations, translations, max_distance, iterations):
     return out_r, out_t, fitness, rmse
 
 
+@numba.njit(cache=True, inline="always")  # in the pixel loops: a call per pixel costs 15%
+def _pixel_depth(parts, to_object, ox, oy, oz, row, col, fx, fy, cx, cy):
+    """The depth (m, along the camera's axis) of the solids at pixel (row, col), inf off them:
+    its ray, of unit length along the camera's axis, from the camera's centre (ox, oy, oz in
+    the object's frame), turned by to_object (camera to object)."""
+    u, v, m = (col - cx) / fx, (row - cy) / fy, to_object
+    return shapes.ray_hit(parts, ox, oy, oz, m[0, 0] * u + m[0, 1] * v + m[0, 2],
+                          m[1, 0] * u + m[1, 1] * v + m[1, 2], m[2, 0] * u + m[2, 1] * v + m[2, 2])
+
+
 @numba.njit(cache=True, parallel=True)
 def _render(parts, to_object, origin, fx, fy, cx, cy, r0, r1, c0, c1, stride):
     """Depth (m, along the camera's axis) of the solids over the pixels rows r0:r1:stride,
@@ -247,16 +257,10 @@ def _render(parts, to_object, origin, fx, fy, cx, cy, r0, r1, c0, c1, stride):
     origin: the camera's centre in the object's frame."""
     rows, cols = (r1 - r0 + stride - 1) // stride, (c1 - c0 + stride - 1) // stride
     out = np.empty((rows, cols))
-    m = to_object
     for i in numba.prange(rows):
-        v = (r0 + i * stride - cy) / fy
         for k in range(cols):
-            u = (c0 + k * stride - cx) / fx
-            # the pixel's ray, of unit length along the camera's axis: its hit is the depth
-            out[i, k] = shapes.ray_hit(parts, origin[0], origin[1], origin[2],
-                                       m[0, 0] * u + m[0, 1] * v + m[0, 2],
-                                       m[1, 0] * u + m[1, 1] * v + m[1, 2],
-                                       m[2, 0] * u + m[2, 1] * v + m[2, 2])
+            out[i, k] = _pixel_depth(parts, to_object, origin[0], origin[1], origin[2],
+                                     r0 + i * stride, c0 + k * stride, fx, fy, cx, cy)
     return out
 
 
@@ -308,12 +312,8 @@ def _judge_poses(parts, corners, rotations, translations, cam_r, cam_p, fx, fy, 
                     m[a, b] += r[a, c] * cam_r[c, b]
         on = contradicted = seen = 0
         for row in range(r0, r1, stride):
-            v = (row - cy) / fy
             for col in range(c0, c1, stride):
-                u = (col - cx) / fx
-                z = shapes.ray_hit(parts, ox, oy, oz, m[0, 0] * u + m[0, 1] * v + m[0, 2],
-                                   m[1, 0] * u + m[1, 1] * v + m[1, 2],
-                                   m[2, 0] * u + m[2, 1] * v + m[2, 2])
+                z = _pixel_depth(parts, m, ox, oy, oz, row, col, fx, fy, cx, cy)
                 if z < np.inf:
                     on += 1
                     if depth[row, col] > z + seen_behind:
