@@ -52,7 +52,7 @@ def build_parser() -> argparse.ArgumentParser:
                             "RUN/best.pt; default: the model shipped in the package)")
         p.add_argument("--complete", action="store_true",
                        help="--perception learned: the model's masks completed from the objects' "
-                            "models fitted to the depth image (test mPQ 60.3 against 49.0; with "
+                            "models fitted to the depth image (test mPQ 61.2 against 49.6; with "
                             "the planner as it is, more objects left in the bin)")
         p.add_argument("--strategy", default="occlusion",
                        help="occlusion | naive" + (", or both: occlusion,naive" if many_strategies

@@ -104,11 +104,15 @@ def main(argv=None) -> int:
                    help="without the robot's second pass for the masks, on the mirrored image")
     p.add_argument("--complete", action="store_true",
                    help="complete the masks from the fitted object models (needs --data)")
+    p.add_argument("--proposals", type=int, default=None,
+                   help="RPN proposals per frame (default: the robot's)")
     args = p.parse_args(argv)
     if args.threads < 1 or args.frames < 1 or args.repeats < 1 or args.train_iters < 0:
         p.error("--threads, --frames and --repeats must be >= 1, --train-iters >= 0")
     if args.complete and args.data is None:
         p.error("--complete needs --data: toy frames carry no depth image or camera")
+    if args.proposals is not None and args.proposals < 1:
+        p.error("--proposals must be >= 1")
     torch.set_num_threads(args.threads)
     try:
         frames = _frames(args.data, args.frames, args.seed)
@@ -122,6 +126,8 @@ def main(argv=None) -> int:
                                 [f"class_{i}" for i in range(1, 41)])
             seg = LearnedSegmenter(ckpt, complete=args.complete,
                                    **({"mask_mirrors": ()} if args.no_mirrors else {}))
+            if args.proposals is not None:
+                seg.model.set_inference(proposals=args.proposals)
             if args.checkpoint is None:
                 seg.model.set_inference(score_thresh=0.0, max_detections=args.detections)
                 seg.min_visible_ratio = -1.0  # keep every detection through the filters
@@ -129,6 +135,7 @@ def main(argv=None) -> int:
                       "frame_size": list(frames[0]["img"].shape[:2]),
                       "checkpoint": str(args.checkpoint) if args.checkpoint else None,
                       "mask_mirrors": list(seg.model.mask_mirrors), "complete": seg.complete,
+                      "proposals": seg.model.rpn.post_nms_test,
                       "cpu": platform.processor() or platform.machine(), "seed": args.seed}
             result.update(bench_segment(seg, frames, args.repeats))
             if args.train_iters:

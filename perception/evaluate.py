@@ -26,7 +26,7 @@ from perception.cli import apply_threads
 from perception.data import OcclusionDataset, boxes_of, read_class_names, semantic_targets
 from perception.decoding import COMPLETED, RAW, SCORED, Decoding
 from perception.model.occlsegm import MIRRORS
-from perception.segmenter import ROBOT_MASK_MIRRORS
+from perception.segmenter import ROBOT_MASK_MIRRORS, ROBOT_PROPOSALS
 from perception.shipped import SHIPPED_CHECKPOINT
 
 METRIC_KEYS = ("mpq", "msq", "mdq", "map", "msq_vis", "msq_occ", "miou_vis", "miou_occ")
@@ -179,7 +179,8 @@ def main(argv=None) -> int:
     p.add_argument("--score-thresh", type=float, default=None,
                    help="detection score threshold (default: the checkpoint's, 0.05)")
     p.add_argument("--proposals", type=int, default=None,
-                   help="RPN proposals per frame (default: the checkpoint's, 64)")
+                   help="RPN proposals per frame (default: the checkpoint's, 64); the robot's: "
+                        f"{ROBOT_PROPOSALS}")
     p.add_argument("--mirrors", type=_mirrors, default=(), metavar="M[,M...]",
                    help="average each mask with those predicted on these mirrors of the image: "
                         f"{', '.join(MIRRORS)} (left-right, top-bottom, both); the robot's: "

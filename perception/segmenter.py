@@ -20,8 +20,14 @@ ROBOT_NMS_THRESH = 0.3  # per class, on boxes
 # did as well on stage 7's test set (+0.12 ± 0.11) and picked no better; all three mirrors gave
 # +0.32 ± 0.11 for two passes more, over the latency floor (docs/RESULTS.md, "Which mirrors").
 ROBOT_MASK_MIRRORS = ("h",)
+# RPN proposals per frame for the box head, where the checkpoints keep 64 (the paper: 1000): the
+# heavily hidden objects, whose visible parts are small, rank low among the proposals. On the 30
+# validation piles: mPQ +0.54 ± 0.38 as scored, +1.09 ± 0.48 with the masks completed; 128 gave
+# +0.49 and +0.93, 512 the same as 256, since fewer remain after the RPN's NMS. `segment` some
+# 30 ms slower (docs/RESULTS.md, "More proposals").
+ROBOT_PROPOSALS = 256
 # The kept masks completed from the objects' models fitted to the depth image
-# (perception.completion): test mPQ 49.0 -> 60.3, `segment` some 50 ms slower. Not the default:
+# (perception.completion): test mPQ 49.6 -> 61.2, `segment` some 50 ms slower. Not the default:
 # the planner, with its rules as they are, left more objects in the bin with the truer masks
 # and picked no better (docs/RESULTS.md, picking "With the masks completed").
 ROBOT_COMPLETES = False
@@ -35,8 +41,9 @@ class LearnedSegmenter:
     processes on a small machine, one thread each avoids oversubscription, which slows every
     call many times over.
 
-    Each mask is averaged with those the model predicts on the `mask_mirrors` of the image (of
-    perception.model.MIRRORS; one more pass of the backbone and the mask head each). With
+    The box head scores `proposals` RPN proposals per frame. Each mask is averaged with those
+    the model predicts on the `mask_mirrors` of the image (of perception.model.MIRRORS; one more
+    pass of the backbone and the mask head each). With
     `complete`, the kept masks are then completed from the objects' models fitted to the depth
     image (perception.completion), which needs the observation's depth, K and cam_pose.
 
@@ -48,13 +55,13 @@ class LearnedSegmenter:
                  nms_thresh: float = ROBOT_NMS_THRESH, mask_nms_thresh: float = MASK_NMS_THRESH,
                  min_visible_ratio: float = MIN_VISIBLE_RATIO, threads: int | None = None,
                  mask_mirrors: tuple[str, ...] = ROBOT_MASK_MIRRORS,
-                 complete: bool = ROBOT_COMPLETES):
+                 proposals: int = ROBOT_PROPOSALS, complete: bool = ROBOT_COMPLETES):
         if threads is not None:  # process-wide: one per worker process when several run at once
             torch.set_num_threads(threads)
         self.checkpoint = Path(checkpoint) if checkpoint else SHIPPED_CHECKPOINT
         self.model, self.class_names, _ = load_model(self.checkpoint)
         self.model.set_inference(score_thresh=score_thresh, nms_thresh=nms_thresh,
-                                 mask_mirrors=mask_mirrors)
+                                 mask_mirrors=mask_mirrors, proposals=proposals)
         self.model.predict_semantic = False  # the planner needs the instances only
         self.rgbd = self.model.config.rgbd  # the depth image is a fourth input channel
         self.mask_nms_thresh = mask_nms_thresh

@@ -5,10 +5,11 @@ occlusion_segmentation.pt (the weights in half precision, model config, class na
 record, without the optimizer state) and test_metrics.json (its figures on the held-out test set, beside the
 ground truth's ceiling there), both atomically. `test` holds the figures of `perception.evaluate`'s
 default decoding, `test_raw` those of the raw detections, both of one pass of the model as the
-paper evaluated; `test_robot` those of the default decoding with the robot's mirrored masks
-(`perception.segmenter.ROBOT_MASK_MIRRORS`), what the planner sees, and `test_robot_completed`
-those masks completed from the fitted object models as well (`COMPLETED`), what it sees with
-`--complete`. Frames without the camera (toy sets) leave that one null."""
+paper evaluated; `test_robot` those of the default decoding with the robot's mirrored masks and
+proposals (`perception.segmenter.ROBOT_MASK_MIRRORS`, `ROBOT_PROPOSALS`), what the planner
+sees, and `test_robot_completed` those masks completed from the fitted object models as well
+(`COMPLETED`), what it sees with `--complete`. Frames without the camera (toy sets) leave that
+one null."""
 from __future__ import annotations
 
 import argparse
@@ -25,7 +26,7 @@ from perception.data import OcclusionDataset, read_class_names
 from perception.decoding import COMPLETED, RAW, SCORED
 from perception.evaluate import evaluate_decodings, write_json
 from perception.experiments import ceiling
-from perception.segmenter import ROBOT_COMPLETES, ROBOT_MASK_MIRRORS
+from perception.segmenter import ROBOT_COMPLETES, ROBOT_MASK_MIRRORS, ROBOT_PROPOSALS
 from perception.shipped import SHIPPED_CHECKPOINT, SHIPPED_METRICS
 
 MAX_SHIPPED_MB = 50.0  # what a package may carry
@@ -76,7 +77,7 @@ def ship(run: Path, test: Path, checkpoint: str = "best.pt", dest: Path = SHIPPE
     results = evaluate_decodings(shipped, test_set, {"scored": SCORED, "raw": RAW},
                                  progress=progress)
     result = results["scored"]
-    shipped.set_inference(mask_mirrors=ROBOT_MASK_MIRRORS)
+    shipped.set_inference(mask_mirrors=ROBOT_MASK_MIRRORS, proposals=ROBOT_PROPOSALS)
     robot_decodings = {"scored": SCORED}
     if all(k in test_set.frame(0) for k in ("depth", "K", "cam_pose")):
         robot_decodings["completed"] = COMPLETED
@@ -92,6 +93,7 @@ def ship(run: Path, test: Path, checkpoint: str = "best.pt", dest: Path = SHIPPE
               "n_piles": len(result["piles"]), "test": result["mean"],
               "test_decoding": SCORED.to_dict(), "test_raw": results["raw"]["mean"],
               "test_robot": robot["mean"], "robot_mask_mirrors": list(ROBOT_MASK_MIRRORS),
+              "robot_proposals": ROBOT_PROPOSALS,
               "test_robot_completed": completed, "robot_completes": ROBOT_COMPLETES,
               "ceiling": ceiling(test),
               "pile_mpq": {p: r["mpq"] for p, r in result["piles"].items()},

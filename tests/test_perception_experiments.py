@@ -12,7 +12,7 @@ from perception.checkpoint import load_model, read_checkpoint
 from perception.data import OcclusionDataset
 from perception.decoding import RAW, SCORED
 from perception.evaluate import evaluate_model, write_json
-from perception.segmenter import ROBOT_MASK_MIRRORS
+from perception.segmenter import ROBOT_MASK_MIRRORS, ROBOT_PROPOSALS
 from perception.ship import ship
 from perception.synthetic import TOY_MODEL_CONFIG, write_toy_dataset
 from perception.train import TrainConfig, train
@@ -109,7 +109,8 @@ def test_shipping_drops_the_optimizer_and_records_the_test_figures(toy, tmp_path
         again = evaluate_model(model, test_set, decoding=decoding)["mean"]
         assert saved[key]["mpq"] == pytest.approx(again["mpq"], nan_ok=True), key
     assert saved["robot_mask_mirrors"] == list(ROBOT_MASK_MIRRORS)
-    model.set_inference(mask_mirrors=ROBOT_MASK_MIRRORS)
+    assert saved["robot_proposals"] == ROBOT_PROPOSALS
+    model.set_inference(mask_mirrors=ROBOT_MASK_MIRRORS, proposals=ROBOT_PROPOSALS)
     again = evaluate_model(model, test_set)["mean"]
     for k in ("mpq", "msq"):
         assert saved["test_robot"][k] == pytest.approx(again[k], nan_ok=True), k

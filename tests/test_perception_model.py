@@ -16,7 +16,7 @@ from perception.model import ModelConfig, OcclusionSegmentationModel
 from perception.model.occlsegm import INSTANCE_LOSSES, SEMANTIC_LOSSES
 from perception.model.transform import Transform, normalise_depth
 from perception.decoding import RAW, SCORED, mask_nms
-from perception.segmenter import LearnedSegmenter
+from perception.segmenter import ROBOT_PROPOSALS, LearnedSegmenter
 from perception.synthetic import toy_frame, write_toy_dataset
 from perception.train import TrainConfig, main as train_main, train
 from scenes.observation import Observation
@@ -368,8 +368,11 @@ def test_learned_segmenter_filters_like_the_robot(tmp_path):
     seg = LearnedSegmenter(tmp_path / "m.pt")
     assert seg.model.roi_heads.score_thresh == 0.5 and seg.model.roi_heads.nms_thresh == 0.3
     assert seg.model.mask_mirrors == ("h",)  # the robot averages masks with the mirror image's
+    # more proposals than the checkpoint keeps (64), for the heavily hidden objects
+    assert seg.model.rpn.post_nms_test == ROBOT_PROPOSALS > ModelConfig().rpn_post_nms_test
     assert not seg.complete  # the completion is asked for (test_perception_completion)
     assert LearnedSegmenter(tmp_path / "m.pt", mask_mirrors=()).model.mask_mirrors == ()
+    assert LearnedSegmenter(tmp_path / "m.pt", proposals=32).model.rpn.post_nms_test == 32
     H, W = 20, 30
     masks = torch.zeros((4, H, W), dtype=torch.uint8)
     masks[0, 2:10, 2:10] = 1  # fully visible

@@ -18,7 +18,7 @@ from perception.checkpoint import load_model, read_checkpoint
 from perception.data import OcclusionDataset
 from perception.decoding import COMPLETED, SCORED
 from perception.evaluate import evaluate_decodings
-from perception.segmenter import ROBOT_MASK_MIRRORS, LearnedSegmenter
+from perception.segmenter import ROBOT_MASK_MIRRORS, ROBOT_PROPOSALS, LearnedSegmenter
 from perception.shipped import SHIPPED_CHECKPOINT, SHIPPED_METRICS
 from perception.ship import MAX_SHIPPED_MB, sha256_of
 from scenes import generate
@@ -48,8 +48,10 @@ def test_the_shipped_checkpoint_is_small_and_records_how_it_was_made():
     assert metrics["n_piles"] >= 40  # the size of a stable test set
     assert metrics["sha256"] == sha256_of(SHIPPED_CHECKPOINT)  # the figures are of this file
     assert 0.0 < metrics["test"]["mpq"] < metrics["ceiling"]["mpq"] < 1.0
-    # and the figures of what the planner sees: the robot's mirrors, the scored decoding
+    # and the figures of what the planner sees: the robot's mirrors and proposals, the scored
+    # decoding
     assert metrics["robot_mask_mirrors"] == list(ROBOT_MASK_MIRRORS)
+    assert metrics["robot_proposals"] == ROBOT_PROPOSALS
     assert 0.0 < metrics["test_robot"]["mpq"] < metrics["ceiling"]["mpq"]
 
 
