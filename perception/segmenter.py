@@ -22,9 +22,10 @@ ROBOT_NMS_THRESH = 0.3  # per class, on boxes
 ROBOT_MASK_MIRRORS = ("h",)
 # RPN proposals per frame for the box head, where the checkpoints keep 64 (the paper: 1000): the
 # heavily hidden objects, whose visible parts are small, rank low among the proposals. On the 30
-# validation piles: mPQ +0.54 ± 0.38 as scored, +1.09 ± 0.48 with the masks completed; 128 gave
-# +0.49 and +0.93, 512 the same as 256, since fewer remain after the RPN's NMS. `segment` some
-# 30 ms slower (docs/RESULTS.md, "More proposals").
+# validation piles: mPQ +0.54 ± 0.38 as scored, +1.09 ± 0.48 with the masks completed (128: +0.49
+# and +0.93; 512 the same as 256, as fewer survive the RPN's NMS); on the test set +0.63 ± 0.24
+# and +0.85 ± 0.32. `segment` a fifth slower; the picks hardly change, as the gain lies in
+# detections under ROBOT_SCORE_THRESH (docs/RESULTS.md, "More proposals").
 ROBOT_PROPOSALS = 256
 # The kept masks completed from the objects' models fitted to the depth image
 # (perception.completion): test mPQ 49.6 -> 61.2, `segment` some 50 ms slower. Not the default:
