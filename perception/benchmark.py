@@ -124,10 +124,10 @@ def main(argv=None) -> int:
                 ckpt = Path(tmp) / "untrained.pt"
                 save_checkpoint(ckpt, model, ["__background__"] +
                                 [f"class_{i}" for i in range(1, 41)])
-            seg = LearnedSegmenter(ckpt, complete=args.complete,
-                                   **({"mask_mirrors": ()} if args.no_mirrors else {}))
+            options = {"mask_mirrors": ()} if args.no_mirrors else {}
             if args.proposals is not None:
-                seg.model.set_inference(proposals=args.proposals)
+                options["proposals"] = args.proposals
+            seg = LearnedSegmenter(ckpt, complete=args.complete, **options)
             if args.checkpoint is None:
                 seg.model.set_inference(score_thresh=0.0, max_detections=args.detections)
                 seg.min_visible_ratio = -1.0  # keep every detection through the filters
