@@ -68,9 +68,10 @@ SCORE_STRIDE_PX = 2  # the refined fits are judged on every second row and colum
 # When only a face of an object is in view, its points fit wherever the face extends, and the
 # fits the starts placed around them poke out where the camera sees past the object: such a fit
 # is slid along its own axes and refitted, and the image judges again (on the 30 validation
-# piles, the specks below dropped either way, mPQ 56.2 -> 60.2). Up to SLIDE_PASSES times, while the best fit is seen through over more
-# than SLIDE_ABOVE_SHARE of its silhouette, the SLIDE_FITS best fits are each moved by +- these
-# fractions of the object's extent along each of its axes, then ICP'd as the last round.
+# piles, the specks below dropped either way, mPQ 56.2 -> 60.2). Up to SLIDE_PASSES times,
+# while the best fit is seen through over more than SLIDE_ABOVE_SHARE of its silhouette, the
+# SLIDE_FITS best fits are each moved by +- these fractions of the object's extent along each
+# of its axes, then ICP'd as the last round.
 SLIDE_PASSES = 3
 SLIDE_ABOVE_SHARE = 0.05
 SLIDE_FITS = 6
