@@ -3,8 +3,9 @@
 Writes DIR/class_names.txt, DIR/pile_NNNNNN/frame_NNNN.npz (the original format plus depth, K,
 cam_pose, pile id and seed) and DIR/annotations.json (COCO with amodal masks, COCOA style: each
 annotation's `segmentation` is the whole mask, `visible_mask` and `invisible_mask` its parts, all
-RLE). A pile is written into a hidden folder and renamed into place when complete, so an
-interrupted run leaves no half pile, and a rerun skips the piles already there.
+RLE), over every pile in DIR, those of earlier runs too. A pile is written into a hidden folder
+and renamed into place when complete, so an interrupted run leaves no half pile, and a rerun
+skips the piles already there.
 """
 from __future__ import annotations
 
@@ -15,6 +16,7 @@ import multiprocessing as mp
 import os
 import shutil
 import sys
+import tempfile
 import time
 from pathlib import Path
 
@@ -33,12 +35,26 @@ def pile_dir(out: Path, pile_id: int) -> Path:
 
 
 def write_atomic(path: Path, data: bytes) -> None:
-    tmp = path.with_name(f".{path.name}.tmp")
-    with open(tmp, "wb") as f:
-        f.write(data)
-        f.flush()
-        os.fsync(f.fileno())
-    os.replace(tmp, path)
+    """Write `path` whole or not at all. The temporary file's name is unique, so that two runs
+    writing the same file at once (two generators growing one dataset) do not take each other's."""
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    try:
+        with os.fdopen(fd, "wb") as f:
+            f.write(data)
+            f.flush()
+            os.fsync(f.fileno())
+        os.chmod(tmp, 0o644)  # mkstemp makes it private; the dataset is for everyone to read
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+
+
+def written_piles(out: Path) -> list[int]:
+    """The ids of the complete piles in the dataset folder `out` (those renamed into place)."""
+    return sorted(int(d.name[len("pile_"):]) for d in out.glob("pile_*")
+                  if d.is_dir() and d.name[len("pile_"):].isdigit()
+                  and (d / "annotations.json").is_file())
 
 
 def _encode(mask: np.ndarray) -> dict:
@@ -205,7 +221,8 @@ def run(args: argparse.Namespace) -> dict:
         pool.close()
         pool.join()
     elapsed = time.perf_counter() - start
-    coco = merge_annotations(out, pile_ids)
+    # over every pile in the folder, not this run's alone: a run with --first-pile grows it
+    coco = merge_annotations(out, written_piles(out))
     write_atomic(out / "annotations.json", json.dumps(coco).encode())
     summary = {"seed": args.seed, "piles": pile_ids, "frames_written_now": frames,
                "seconds": round(elapsed, 2),
