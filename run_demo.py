@@ -1,8 +1,8 @@
 """The picking demo and its trial statistics.
 
   python run_demo.py random [--seed S] [--objects N] [--perception learned|oracle]
-                            [--checkpoint PATH] [--strategy occlusion|naive] [--last-resort]
-                            [--gui] [--out DIR]
+                            [--checkpoint PATH] [--[no-]complete] [--strategy occlusion|naive]
+                            [--last-resort] [--gui] [--out DIR]
   python run_demo.py target --object green_book [same options]
   python run_demo.py stats --task random|target [--object NAME] --episodes K [--seed S]
                            [--workers W] [--strategy occlusion,naive] [--out DIR] [--resume] [--json]
@@ -50,10 +50,10 @@ def build_parser() -> argparse.ArgumentParser:
         p.add_argument("--checkpoint", default=None,
                        help="another trained model for --perception learned (perception.train's "
                             "RUN/best.pt; default: the model shipped in the package)")
-        p.add_argument("--complete", action="store_true",
+        p.add_argument("--complete", action=argparse.BooleanOptionalAction, default=None,
                        help="--perception learned: the model's masks completed from the objects' "
-                            "models fitted to the depth image (test mPQ 61.2 against 49.6; with "
-                            "the planner as it is, more objects left in the bin)")
+                            "models fitted to the depth image, the default (test mPQ 61.2); "
+                            "--no-complete: the masks as the network draws them (49.6)")
         p.add_argument("--strategy", default="occlusion",
                        help="occlusion | naive" + (", or both: occlusion,naive" if many_strategies
                                                    else "") + " (default occlusion)")

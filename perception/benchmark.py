@@ -6,9 +6,9 @@ default input size (one image, SGD step included).
 
 Without --checkpoint the model is untrained, with its score threshold at 0 and at most
 --detections detections, so that every stage (box head, mask head, pasting, filters) runs as on
-a busy frame; frames come from --data (a dataset directory) or are toy frames. With --complete,
-the masks are completed from the fitted object models as well (perception.completion), which
-needs the depth image and the camera of dataset frames."""
+a busy frame; frames come from --data (a dataset directory) or are toy frames. The masks of
+dataset frames are completed from the fitted object models as well (perception.completion), as
+the robot's are (--no-complete: without); toy frames carry no depth image or camera for it."""
 from __future__ import annotations
 
 import argparse
@@ -28,6 +28,7 @@ from perception.checkpoint import CheckpointError, save_checkpoint
 from perception.data import OcclusionDataset, clean_instances, model_image, to_target
 from perception.model import ModelConfig, OcclusionSegmentationModel
 from perception.segmenter import LearnedSegmenter
+from perception.shipped import ROBOT_COMPLETES
 from perception.synthetic import toy_frame
 from perception.types import ImageFrame
 from perception.train import _model_overrides
@@ -102,8 +103,9 @@ def main(argv=None) -> int:
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--no-mirrors", "--no-flip-masks", action="store_true",
                    help="without the robot's second pass for the masks, on the mirrored image")
-    p.add_argument("--complete", action="store_true",
-                   help="complete the masks from the fitted object models (needs --data)")
+    p.add_argument("--complete", action=argparse.BooleanOptionalAction, default=None,
+                   help="complete the masks from the fitted object models, as the robot does: "
+                        "the default with --data (toy frames carry no camera to complete from)")
     p.add_argument("--proposals", type=int, default=None,
                    help="RPN proposals per frame (default: the robot's)")
     args = p.parse_args(argv)
@@ -111,6 +113,8 @@ def main(argv=None) -> int:
         p.error("--threads, --frames and --repeats must be >= 1, --train-iters >= 0")
     if args.complete and args.data is None:
         p.error("--complete needs --data: toy frames carry no depth image or camera")
+    if args.complete is None:
+        args.complete = ROBOT_COMPLETES and args.data is not None
     if args.proposals is not None and args.proposals < 1:
         p.error("--proposals must be >= 1")
     torch.set_num_threads(args.threads)

@@ -10,7 +10,7 @@ import torch
 from perception.checkpoint import load_model
 from perception.data import OCCLUDED, VISIBLE, model_image
 from perception.decoding import robot_filter
-from perception.shipped import SHIPPED_CHECKPOINT
+from perception.shipped import ROBOT_COMPLETES, SHIPPED_CHECKPOINT
 from perception.types import MASK_NMS_THRESH, MIN_VISIBLE_RATIO, Instance, mask_bbox
 
 ROBOT_SCORE_THRESH = 0.5
@@ -27,11 +27,6 @@ ROBOT_MASK_MIRRORS = ("h",)
 # and +0.85 ± 0.32. `segment` a fifth slower; the picks hardly change, as the gain lies in
 # detections under ROBOT_SCORE_THRESH (docs/RESULTS.md, "More proposals").
 ROBOT_PROPOSALS = 256
-# The kept masks completed from the objects' models fitted to the depth image
-# (perception.completion): test mPQ 49.6 -> 61.2, `segment` some 50 ms slower. Not the default:
-# the planner, with its rules as they are, left more objects in the bin with the truer masks
-# and picked no better (docs/RESULTS.md, picking "With the masks completed").
-ROBOT_COMPLETES = False
 
 
 class LearnedSegmenter:
@@ -45,8 +40,9 @@ class LearnedSegmenter:
     The box head scores `proposals` RPN proposals per frame. Each mask is averaged with those
     the model predicts on the `mask_mirrors` of the image (of perception.model.MIRRORS; one more
     pass of the backbone and the mask head each). With
-    `complete`, the kept masks are then completed from the objects' models fitted to the depth
-    image (perception.completion), which needs the observation's depth, K and cam_pose.
+    `complete` (the robot's default, `perception.shipped.ROBOT_COMPLETES`), the kept masks are
+    then completed from the objects' models fitted to the depth image (perception.completion),
+    which needs the observation's depth, K and cam_pose.
 
     Without a checkpoint, the model shipped in the package is used. A missing, truncated or
     foreign checkpoint raises perception.checkpoint.CheckpointError with

@@ -26,8 +26,8 @@ from perception.data import OcclusionDataset, read_class_names
 from perception.decoding import COMPLETED, RAW, SCORED
 from perception.evaluate import evaluate_decodings, write_json
 from perception.experiments import ceiling
-from perception.segmenter import ROBOT_COMPLETES, ROBOT_MASK_MIRRORS, ROBOT_PROPOSALS
-from perception.shipped import SHIPPED_CHECKPOINT, SHIPPED_METRICS
+from perception.segmenter import ROBOT_MASK_MIRRORS, ROBOT_PROPOSALS
+from perception.shipped import ROBOT_COMPLETES, SHIPPED_CHECKPOINT, SHIPPED_METRICS
 
 MAX_SHIPPED_MB = 50.0  # what a package may carry
 

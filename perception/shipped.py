@@ -1,6 +1,7 @@
-"""Where the trained model that ships with the package lies, and what it was trained on.
+"""Where the trained model that ships with the package lies, what it was trained on, and
+whether the robot completes its masks.
 
-Only paths here, so that the planner can name the default model without loading torch."""
+Nothing here loads torch, so that the planner can name the robot's defaults without it."""
 from __future__ import annotations
 
 from pathlib import Path
@@ -8,3 +9,8 @@ from pathlib import Path
 WEIGHTS_DIR = Path(__file__).resolve().parent / "weights"
 SHIPPED_CHECKPOINT = WEIGHTS_DIR / "occlusion_segmentation.pt"
 SHIPPED_METRICS = WEIGHTS_DIR / "test_metrics.json"  # its figures on the held-out test set
+# The robot's masks completed from the objects' models fitted to the depth image
+# (perception.completion): test mPQ 49.6 -> 61.2, `segment` some 50 ms slower. Over 150 random
+# piles the planner picked better with them and made fewer double picks, for about as many
+# objects left (docs/RESULTS.md, picking "With the masks completed").
+ROBOT_COMPLETES = True

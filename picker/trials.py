@@ -26,7 +26,7 @@ from typing import Callable, Iterable
 
 import numpy as np
 
-from perception.shipped import SHIPPED_CHECKPOINT
+from perception.shipped import ROBOT_COMPLETES, SHIPPED_CHECKPOINT
 from picker.outcomes import FAILURES, Outcome
 from picker.strategies import STRATEGIES
 from scenes.catalog import SUCTIONABLE_IDS, ObjectSpec, resolve
@@ -83,8 +83,9 @@ class TrialConfig:
     target: str | None = None  # catalog name of the target (target task)
     checkpoint: str | None = None  # the learned perception's model; None: the shipped one
     # the learned perception's masks completed from the objects' fitted models
-    # (perception.completion); the oracle's are the truth
-    complete: bool = False
+    # (perception.completion); None: as the robot does (ROBOT_COMPLETES) for the learned
+    # perception, never for the oracle, whose masks are the truth
+    complete: bool | None = None
     # random picking's last resort (`picker.strategies.last_resort_picking`): fewer objects left
     # in the bin, for more double picks
     last_resort: bool = False
@@ -100,6 +101,8 @@ class TrialConfig:
             raise UsageError("--checkpoint goes with --perception learned only")
         if self.complete and self.perception != "learned":
             raise UsageError("--complete goes with --perception learned only")
+        if self.complete is None:  # the run records what it did
+            object.__setattr__(self, "complete", self.perception == "learned" and ROBOT_COMPLETES)
         if self.perception == "learned" and self.checkpoint is None:
             # the run records which model it used
             object.__setattr__(self, "checkpoint", str(SHIPPED_CHECKPOINT))

@@ -14,6 +14,7 @@ from perception.decoding import RAW, SCORED
 from perception.evaluate import evaluate_model, write_json
 from perception.segmenter import ROBOT_MASK_MIRRORS, ROBOT_PROPOSALS
 from perception.ship import ship
+from perception.shipped import ROBOT_COMPLETES
 from perception.synthetic import TOY_MODEL_CONFIG, write_toy_dataset
 from perception.train import TrainConfig, train
 
@@ -114,8 +115,8 @@ def test_shipping_drops_the_optimizer_and_records_the_test_figures(toy, tmp_path
     again = evaluate_model(model, test_set)["mean"]
     for k in ("mpq", "msq"):
         assert saved["test_robot"][k] == pytest.approx(again[k], nan_ok=True), k
-    # toy frames carry no camera: nothing to complete the masks from
-    assert saved["test_robot_completed"] is None and saved["robot_completes"] is False
+    # toy frames carry no camera: nothing to complete the masks from, though the robot does
+    assert saved["test_robot_completed"] is None and saved["robot_completes"] is ROBOT_COMPLETES
 
 
 def test_a_run_can_start_from_another_runs_weights(toy, tmp_path, one_thread):

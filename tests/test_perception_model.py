@@ -17,6 +17,7 @@ from perception.model.occlsegm import INSTANCE_LOSSES, SEMANTIC_LOSSES
 from perception.model.transform import Transform, normalise_depth
 from perception.decoding import RAW, SCORED, mask_nms
 from perception.segmenter import ROBOT_PROPOSALS, LearnedSegmenter
+from perception.shipped import ROBOT_COMPLETES
 from perception.synthetic import toy_frame, write_toy_dataset
 from perception.train import TrainConfig, main as train_main, train
 from scenes.observation import Observation
@@ -370,7 +371,10 @@ def test_learned_segmenter_filters_like_the_robot(tmp_path):
     assert seg.model.mask_mirrors == ("h",)  # the robot averages masks with the mirror image's
     # more proposals than the checkpoint keeps (64), for the heavily hidden objects
     assert seg.model.rpn.post_nms_test == ROBOT_PROPOSALS > ModelConfig().rpn_post_nms_test
-    assert not seg.complete  # the completion is asked for (test_perception_completion)
+    # the robot completes its masks (perception.completion, tested in
+    # test_perception_completion); the filters are tested here on the network's masks alone
+    assert seg.complete is ROBOT_COMPLETES is True
+    seg = LearnedSegmenter(tmp_path / "m.pt", complete=False)
     assert LearnedSegmenter(tmp_path / "m.pt", mask_mirrors=()).model.mask_mirrors == ()
     assert LearnedSegmenter(tmp_path / "m.pt", proposals=32).model.rpn.post_nms_test == 32
     H, W = 20, 30
@@ -399,7 +403,7 @@ def test_learned_segmenter_runs_the_model_on_a_full_frame(tmp_path):
     names = ["__background__"] + [f"c{i}" for i in range(1, 6)]
     torch.manual_seed(0)
     save_checkpoint(tmp_path / "m.pt", OcclusionSegmentationModel(ModelConfig(**SMALL)), names)
-    seg = LearnedSegmenter(tmp_path / "m.pt", score_thresh=0.0)
+    seg = LearnedSegmenter(tmp_path / "m.pt", score_thresh=0.0, complete=False)
     rgb = toy_frame(np.random.default_rng(0), [1, 2], size=(480, 640), side=(100, 200))["img"]
     obs = _NoTruth(rgb=rgb, depth=np.zeros((480, 640), np.float32), K=np.eye(3),
                    cam_pose=np.eye(4))
@@ -618,7 +622,7 @@ def test_an_rgbd_model_grown_from_an_rgb_checkpoint_starts_as_it_and_then_reads_
     # the robot's segmenter feeds it the observation's depth image
     names = ["__background__"] + [f"c{i}" for i in range(1, 6)]
     save_checkpoint(tmp_path / "rgbd.pt", rgbd_model, names)
-    seg = LearnedSegmenter(tmp_path / "rgbd.pt", score_thresh=0.0, mask_mirrors=())
+    seg = LearnedSegmenter(tmp_path / "rgbd.pt", score_thresh=0.0, mask_mirrors=(), complete=False)
     obs = _NoTruth(rgb=f["img"], depth=f["depth"], K=np.eye(3), cam_pose=np.eye(4))
     with torch.no_grad():
         want = rgbd_model.eval()([image])[0]

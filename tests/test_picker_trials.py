@@ -6,6 +6,7 @@ import os
 import numpy as np
 import pytest
 
+from perception.shipped import ROBOT_COMPLETES
 from picker.trials import (TrialConfig, UsageError, episode_seed, read_jsonl, run_trials,
                            summarize)
 
@@ -144,6 +145,16 @@ def test_bad_configurations_are_refused():
         TrialConfig(episodes=0)
     with pytest.raises(UsageError, match="valid: oracle, learned"):
         TrialConfig(perception="magic")
+
+
+def test_the_learned_masks_are_completed_as_the_robot_does_unless_told_otherwise():
+    # the run records what it did, not "the default", so that a later default cannot change
+    # what an old run folder says it ran
+    assert TrialConfig(perception="learned").complete is ROBOT_COMPLETES
+    assert TrialConfig(perception="learned", complete=False).complete is False
+    assert TrialConfig(perception="oracle").complete is False  # the oracle's masks are the truth
+    with pytest.raises(UsageError, match="--complete goes with --perception learned only"):
+        TrialConfig(perception="oracle", complete=True)
 
 
 def test_target_summary_compares_picks_with_obstacles_on_the_same_episodes():

@@ -33,10 +33,11 @@ def test_the_demo_sees_through_the_shipped_model_by_default(tmp_path, capsys):
     code = run_demo.main(["target", "--object", "green_book", "--objects", "2", "--seed", "0",
                           "--out", str(tmp_path)])
     assert code == 0
-    from perception.shipped import SHIPPED_CHECKPOINT
+    from perception.shipped import ROBOT_COMPLETES, SHIPPED_CHECKPOINT
     config = json.loads((tmp_path / "run.json").read_text())["config"]
     assert config["perception"] == "learned"
     assert Path(config["checkpoint"]).resolve() == SHIPPED_CHECKPOINT.resolve()
+    assert config["complete"] is ROBOT_COMPLETES  # its masks completed, as the robot's are
     attempts = [json.loads(l) for l in (tmp_path / "attempts.jsonl").read_text().splitlines()]
     assert [(a["object"], a["outcome"]) for a in attempts][-1] == ("composition_book", "success")
     assert all(a["perception_ms"] > 0 for a in attempts)

@@ -19,7 +19,7 @@ from perception.data import OcclusionDataset
 from perception.decoding import COMPLETED, SCORED
 from perception.evaluate import evaluate_decodings
 from perception.segmenter import ROBOT_MASK_MIRRORS, ROBOT_PROPOSALS, LearnedSegmenter
-from perception.shipped import SHIPPED_CHECKPOINT, SHIPPED_METRICS
+from perception.shipped import ROBOT_COMPLETES, SHIPPED_CHECKPOINT, SHIPPED_METRICS
 from perception.ship import MAX_SHIPPED_MB, sha256_of
 from scenes import generate
 
@@ -53,6 +53,11 @@ def test_the_shipped_checkpoint_is_small_and_records_how_it_was_made():
     assert metrics["robot_mask_mirrors"] == list(ROBOT_MASK_MIRRORS)
     assert metrics["robot_proposals"] == ROBOT_PROPOSALS
     assert 0.0 < metrics["test_robot"]["mpq"] < metrics["ceiling"]["mpq"]
+    # the robot completes its masks: its figure is the completed one, and that is the higher
+    assert metrics["robot_completes"] is ROBOT_COMPLETES
+    if ROBOT_COMPLETES:
+        assert (metrics["test_robot"]["mpq"] < metrics["test_robot_completed"]["mpq"]
+                < metrics["ceiling"]["mpq"])
 
 
 def test_the_shipped_model_segments_fresh_piles(fresh_piles):
