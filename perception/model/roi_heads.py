@@ -203,6 +203,14 @@ class RoIHeads(nn.Module):
         return out
 
     @torch.no_grad()
+    def class_probs(self, levels, boxes: torch.Tensor, image: int = 0) -> torch.Tensor:
+        """Softmax class probabilities (R x (1 + n_fg), column 0 background) of boxes in image
+        `image` of the levels' batch, as the box head scores a proposal."""
+        bi = torch.full((len(boxes),), image, dtype=torch.long)
+        return F.softmax(self.cls_score(self._res5(levels[self.stride], boxes, bi)
+                                        .mean(dim=(2, 3))), dim=1)
+
+    @torch.no_grad()
     def mask_probs(self, levels, boxes: torch.Tensor, labels: torch.Tensor, image: int = 0
                    ) -> torch.Tensor:
         """Softmax mask probabilities (R x 3 x M x M) of boxes of the given classes in image
