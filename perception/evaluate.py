@@ -51,11 +51,12 @@ def write_json(path: Path, obj) -> None:
     os.replace(tmp, path)
 
 
-def predict_frame(model, img: np.ndarray) -> dict:
+def predict_frame(model, img: np.ndarray, extra_proposals: np.ndarray | None = None) -> dict:
     """The model's prediction of one frame (its image as the model reads it: RGB, or RGB-D), as
-    numpy arrays."""
+    numpy arrays; `extra_proposals` (K x 4, the image's px) are scored beside the RPN's."""
     with torch.no_grad():
-        out = model([img])[0]
+        out = model([img], extra_proposals=None if extra_proposals is None
+                    else [extra_proposals])[0]
     pred = {"labels": out["labels"].numpy().astype(np.int32),
             "scores": out["scores"].numpy().astype(np.float32),
             "boxes": out["boxes"].numpy().astype(np.float32),

@@ -30,7 +30,7 @@ from perception.checkpoint import CheckpointError, load_model
 from perception.cli import apply_threads
 from perception.data import OCCLUDED, VISIBLE, OcclusionDataset, read_class_names
 from perception.decoding import COMPLETED
-from perception.evaluate import json_safe
+from perception.evaluate import json_safe, predict_frame
 from perception.metrics import mask_iou
 from perception.model.occlsegm import as_image_tensor
 from perception.segmenter import ROBOT_MASK_MIRRORS, ROBOT_PROPOSALS
@@ -81,12 +81,6 @@ def true_classes_first(pred: dict, gt_labels: np.ndarray, gt_masks: np.ndarray,
     return out
 
 
-def _prediction(out: dict) -> dict:
-    return {"labels": out["labels"].numpy().astype(np.int32),
-            "scores": out["scores"].numpy().astype(np.float32),
-            "boxes": out["boxes"].numpy().astype(np.float32), "masks": out["masks"].numpy()}
-
-
 @torch.no_grad()
 def true_box_posteriors(model, img: np.ndarray, boxes: np.ndarray) -> np.ndarray:
     """The box head's class probabilities (N x (1 + n_fg)) on boxes (N x 4, the image's px)."""
@@ -120,9 +114,8 @@ def measure(model, dataset: OcclusionDataset, progress: bool = False) -> dict:
                 hidden.append(hidden_fraction(masks[seen]))
                 p_true.append(probs[np.arange(int(seen.sum())), labels[seen]])
                 top_right.append(probs.argmax(axis=1) == labels[seen])
-            with torch.no_grad():
-                as_is = _prediction(model([img])[0])
-                boxed = _prediction(model([img], extra_proposals=[boxes])[0])
+            as_is = predict_frame(model, img)
+            boxed = predict_frame(model, img, extra_proposals=boxes)
             preds = {"as_is": as_is, "true_boxes": boxed,
                      "true_classes": true_classes_first(as_is, labels, masks)}
             gt = {"labels": labels, "masks": masks}
