@@ -6,10 +6,11 @@ from __future__ import annotations
 
 import hashlib
 import importlib.metadata
-import os
 import tempfile
 import xml.etree.ElementTree as ET
 from pathlib import Path
+
+from scenes.files import write_text_atomic
 
 PANDA_DISTRIBUTION = "example-robot-data"
 PANDA_SHARE = "cmeel.prefix/share/example-robot-data"  # inside the distribution's files
@@ -70,8 +71,5 @@ def urdf_file(text: str | None = None) -> Path:
     folder.mkdir(parents=True, exist_ok=True)
     path = folder / f"panda_suction_{digest}.urdf"
     if not path.is_file():
-        fd, tmp = tempfile.mkstemp(dir=folder, suffix=".urdf.tmp")
-        with os.fdopen(fd, "w") as f:
-            f.write(text)
-        os.replace(tmp, path)
+        write_text_atomic(path, text)
     return path

@@ -3,12 +3,12 @@ loading of torchvision-layout ResNet weights."""
 from __future__ import annotations
 
 import hashlib
-import os
 from pathlib import Path
 
 import torch
 
 from perception.model import ModelConfig, OcclusionSegmentationModel
+from scenes.files import replaced_atomically
 
 FORMAT = "occlusion-segmentation-checkpoint"
 VERSION = 1
@@ -37,9 +37,8 @@ def save_checkpoint(path: Path, model: OcclusionSegmentationModel, class_names: 
     path.parent.mkdir(parents=True, exist_ok=True)
     blob = {"format": FORMAT, "version": VERSION, "model_config": model.config.to_dict(),
             "class_names": list(class_names), "model": model.state_dict(), **extra}
-    tmp = path.with_name(f".{path.name}.tmp")
-    torch.save(blob, tmp)
-    os.replace(tmp, path)
+    with replaced_atomically(path) as tmp:
+        torch.save(blob, tmp)
 
 
 def read_checkpoint(path: Path) -> dict:

@@ -11,7 +11,6 @@ from __future__ import annotations
 import argparse
 import json
 import math
-import os
 import sys
 from collections import defaultdict
 from pathlib import Path
@@ -28,6 +27,7 @@ from perception.decoding import COMPLETED, RAW, SCORED, Decoding
 from perception.model.occlsegm import MIRRORS
 from perception.segmenter import ROBOT_MASK_MIRRORS, ROBOT_PROPOSALS
 from perception.shipped import SHIPPED_CHECKPOINT
+from scenes.files import replaced_atomically, write_text_atomic
 
 METRIC_KEYS = ("mpq", "msq", "mdq", "map", "msq_vis", "msq_occ", "miou_vis", "miou_occ")
 
@@ -46,9 +46,7 @@ def json_safe(x):
 def write_json(path: Path, obj) -> None:
     """`obj` as strict, indented JSON, written atomically: a reader sees the old file or the new
     one, never half of one."""
-    tmp = path.with_name(f".{path.name}.tmp")
-    tmp.write_text(json.dumps(json_safe(obj), indent=1) + "\n")
-    os.replace(tmp, path)
+    write_text_atomic(path, json.dumps(json_safe(obj), indent=1) + "\n")
 
 
 def predict_frame(model, img: np.ndarray, extra_proposals: np.ndarray | None = None) -> dict:
@@ -75,11 +73,10 @@ def save_prediction(path: Path, img: np.ndarray, pred: dict) -> None:
     if nonempty.any():
         bboxes[nonempty] = boxes_of(pred["masks"][nonempty])
     path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.stem}.tmp.npz")
     rgb = img[..., :3].astype(np.uint8)  # an RGB-D model's image: its colours
-    np.savez_compressed(tmp, img=rgb, labels=pred["labels"], bboxes=bboxes,
-                        masks=pred["masks"], scores=pred["scores"])
-    os.replace(tmp, path)
+    with replaced_atomically(path) as tmp:
+        np.savez_compressed(tmp, img=rgb, labels=pred["labels"], bboxes=bboxes,
+                            masks=pred["masks"], scores=pred["scores"])
 
 
 def evaluate_model(model, dataset: OcclusionDataset, progress: bool = False,
@@ -218,7 +215,7 @@ def main(argv=None) -> int:
                         mask_mirrors=mirrors)
     if args.save_predictions is not None:
         args.save_predictions.mkdir(parents=True, exist_ok=True)
-        (args.save_predictions / "class_names.txt").write_text("\n".join(class_names) + "\n")
+        write_text_atomic(args.save_predictions / "class_names.txt", "\n".join(class_names) + "\n")
     try:
         result = evaluate_model(model, dataset, progress=not args.json,
                                 save_dir=args.save_predictions,

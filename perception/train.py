@@ -9,7 +9,6 @@ from __future__ import annotations
 import argparse
 import json
 import math
-import os
 import sys
 import time
 from dataclasses import asdict, dataclass, field
@@ -27,6 +26,7 @@ from perception.data import OcclusionDataset, list_frames, read_class_names, spl
 from perception.decoding import RAW
 from perception.evaluate import evaluate_model, json_safe, write_json
 from perception.model import ModelConfig, OcclusionSegmentationModel
+from scenes.files import write_text_atomic
 
 
 @dataclass(frozen=True)
@@ -133,9 +133,7 @@ def train(cfg: TrainConfig, resume: bool = False, progress: bool = True) -> dict
     if resume and log.exists():  # drop what was logged after the checkpoint: it is redone
         kept = [line for line in log.read_text().splitlines()
                 if line.strip() and json.loads(line).get("iter", 0) <= start]
-        tmp = log.with_name(".log.jsonl.tmp")
-        tmp.write_text("".join(line + "\n" for line in kept))
-        os.replace(tmp, log)
+        write_text_atomic(log, "".join(line + "\n" for line in kept))
     run_info = {"train_config": json_safe(asdict(cfg)), "train_piles": train_piles,
                 "val_piles": val_piles}
     if cfg.init and not resume:  # the file may be replaced later (perception.ship): pin it

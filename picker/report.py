@@ -4,14 +4,14 @@ visible masks red, occluded masks green and the occlusion graph's edges)."""
 from __future__ import annotations
 
 import json
-import os
 from pathlib import Path
 from typing import Mapping
 
 import numpy as np
 
 from picker.outcomes import OUTCOMES
-from picker.trials import SUMMARY_FILE, _write_atomic, load_run
+from picker.trials import SUMMARY_FILE, load_run
+from scenes.files import replaced_atomically, write_text_atomic
 
 OCCLUSION_BINS = (0.0, 0.1, 0.3, 0.5, 0.7, 1.0001)  # occluded ratio bins of the success figure
 VISIBLE_RGB = (1.0, 0.0, 0.0)  # the paper's colours
@@ -28,9 +28,8 @@ def _plt():
 
 def _save(fig, path: Path) -> None:
     """Writes a figure atomically (a reader never sees half a PNG)."""
-    tmp = path.with_name(f".{path.name}.tmp")
-    fig.savefig(tmp, dpi=110, bbox_inches="tight", format="png")
-    os.replace(tmp, path)
+    with replaced_atomically(path) as tmp:
+        fig.savefig(tmp, dpi=110, bbox_inches="tight", format="png")
     _plt().close(fig)
 
 
@@ -238,5 +237,5 @@ def write_report(runs: Mapping[str, Path], out: Path, title: str | None = None) 
                       f"→ {a['outcome']}" + (f" ({a['detail']})" if a.get("detail") else ""),
                       "", f"![{png}]({png})", ""]
     path = out / "report.md"
-    _write_atomic(path, "\n".join(lines))
+    write_text_atomic(path, "\n".join(lines))
     return path

@@ -17,7 +17,6 @@ import multiprocessing as mp
 import os
 import queue
 import sys
-import tempfile
 import time
 import traceback
 from dataclasses import asdict, dataclass, fields
@@ -30,6 +29,7 @@ from perception.shipped import ROBOT_COMPLETES, SHIPPED_CHECKPOINT
 from picker.outcomes import FAILURES, Outcome
 from picker.strategies import STRATEGIES
 from scenes.catalog import SUCTIONABLE_IDS, ObjectSpec, resolve
+from scenes.files import replaced_atomically, write_text_atomic
 
 TASKS = ("random", "target")
 DEFAULT_N_OBJECTS = 8  # objects per pile of the demo and the trials
@@ -134,15 +134,8 @@ def episode_seed(seed: int, index: int) -> int:
 EpisodeFn = Callable[[TrialConfig, int, int, Callable[[dict], None]], dict]
 
 
-def _write_atomic(path: Path, text: str) -> None:
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.")
-    with os.fdopen(fd, "w") as f:
-        f.write(text)
-    os.replace(tmp, path)
-
-
 def write_json(path: Path, data) -> None:
-    _write_atomic(path, json.dumps(data, indent=2, sort_keys=True) + "\n")
+    write_text_atomic(path, json.dumps(data, indent=2, sort_keys=True) + "\n")
 
 
 def read_jsonl(path: Path) -> list[dict]:
@@ -223,9 +216,8 @@ class _RunFiles:
             return
         (self.out / FRAMES_DIR).mkdir(exist_ok=True)
         rel = f"{FRAMES_DIR}/ep{record['episode']:04d}_att{record.get('attempt', 0):02d}.npz"
-        tmp = self.out / f"{rel}.tmp.npz"
-        np.savez_compressed(tmp, **frame)
-        os.replace(tmp, self.out / rel)
+        with replaced_atomically(self.out / rel) as tmp:
+            np.savez_compressed(tmp, **frame)
         self.n_frames += 1
         record["frame"] = rel
 
@@ -280,8 +272,8 @@ def prepare_run(config: TrialConfig, out: Path, resume: bool) -> list[int]:
     done = set(episodes)  # all kept, even beyond a smaller --episodes: nothing is thrown away
     attempts = [a for a in read_jsonl(out / ATTEMPTS_FILE) if a["episode"] in done]
     # Rewrite both streams without the unfinished episodes' lines, atomically.
-    _write_atomic(out / ATTEMPTS_FILE, "".join(json.dumps(a, sort_keys=True) + "\n" for a in attempts))
-    _write_atomic(out / EPISODES_FILE, "".join(json.dumps(episodes[i], sort_keys=True) + "\n"
+    write_text_atomic(out / ATTEMPTS_FILE, "".join(json.dumps(a, sort_keys=True) + "\n" for a in attempts))
+    write_text_atomic(out / EPISODES_FILE, "".join(json.dumps(episodes[i], sort_keys=True) + "\n"
                                                for i in sorted(done)))
     planned = max([config.episodes] + [i + 1 for i in done])
     write_json(run_file, {"config": {**asdict(config), "episodes": planned}})

@@ -5,7 +5,6 @@ own meshes put the whole texture on every face. Collision shapes stay pybullet p
 """
 from __future__ import annotations
 
-import os
 import tempfile
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -14,6 +13,7 @@ import cv2
 import numpy as np
 
 from scenes.catalog import ObjectSpec, Part
+from scenes.files import replaced_atomically, write_text_atomic
 from scenes.textures import texture
 
 CYLINDER_SEGMENTS = 24  # facets around a cylinder
@@ -99,12 +99,6 @@ def object_obj_text(spec: ObjectSpec) -> str:
     return "\n".join(lines) + "\n"
 
 
-def _write_text_atomic(path: Path, text: str) -> None:
-    tmp = path.with_name(path.name + ".tmp")
-    tmp.write_text(text)
-    os.replace(tmp, path)
-
-
 @dataclass
 class AssetDir:
     """A folder of generated meshes and textures, removed with the object (or on `cleanup`)."""
@@ -119,15 +113,15 @@ class AssetDir:
     def mesh(self, spec: ObjectSpec) -> str:
         path = self.root / f"{spec.id:02d}_{spec.name}.obj"
         if not path.exists():
-            _write_text_atomic(path, object_obj_text(spec))
+            write_text_atomic(path, object_obj_text(spec))
         return str(path)
 
     def texture(self, spec: ObjectSpec) -> str:
         path = self.root / f"{spec.id:02d}_{spec.name}.png"
         if not path.exists():
-            tmp = path.with_name(path.stem + ".tmp.png")
-            cv2.imwrite(str(tmp), texture(spec)[:, :, ::-1])
-            os.replace(tmp, path)
+            with replaced_atomically(path) as tmp:
+                if not cv2.imwrite(str(tmp), texture(spec)[:, :, ::-1]):
+                    raise OSError(f"cannot write the texture {path}")
         return str(path)
 
     def cleanup(self) -> None:

@@ -16,7 +16,6 @@ import multiprocessing as mp
 import os
 import shutil
 import sys
-import tempfile
 import time
 from pathlib import Path
 
@@ -25,6 +24,7 @@ from pycocotools import mask as rle
 from tqdm import tqdm
 
 from scenes.catalog import CLASS_NAMES, DEFAULT_PILE_SIZE, SUCTIONABLE_IDS, resolve
+from scenes.files import write_bytes_atomic
 from scenes.masks import mask_bbox
 
 MAX_OBJECTS = 40
@@ -32,22 +32,6 @@ MAX_OBJECTS = 40
 
 def pile_dir(out: Path, pile_id: int) -> Path:
     return out / f"pile_{pile_id:06d}"
-
-
-def write_atomic(path: Path, data: bytes) -> None:
-    """Write `path` whole or not at all. The temporary file's name is unique, so that two runs
-    writing the same file at once (two generators growing one dataset) do not take each other's."""
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "wb") as f:
-            f.write(data)
-            f.flush()
-            os.fsync(f.fileno())
-        os.chmod(tmp, 0o644)  # mkstemp makes it private; the dataset is for everyone to read
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
 
 
 def written_piles(out: Path) -> list[int]:
@@ -100,10 +84,10 @@ def build_pile(out: Path, seed: int, pile_id: int, n_objects: int | None,
             name = f"frame_{frame.index:04d}.npz"
             buf = io.BytesIO()
             np.savez_compressed(buf, **frame.arrays())
-            write_atomic(work / name, buf.getvalue())
+            write_bytes_atomic(work / name, buf.getvalue())
             records.append(frame_annotations(frame, f"{final.name}/{name}"))
             ratios.append([i.occluded_ratio for i in frame.instances])
-    write_atomic(work / "annotations.json", json.dumps(records).encode())
+    write_bytes_atomic(work / "annotations.json", json.dumps(records).encode())
     os.replace(work, final)
     return {"pile_id": pile_id, "frames": len(records), "occluded_ratios": ratios}
 
@@ -194,7 +178,7 @@ def run(args: argparse.Namespace) -> dict:
     """Builds the missing piles and the merged annotations; returns the run's summary."""
     out: Path = args.out
     object_ids = args.object_ids
-    write_atomic(out / "class_names.txt", ("\n".join(CLASS_NAMES) + "\n").encode())
+    write_bytes_atomic(out / "class_names.txt", ("\n".join(CLASS_NAMES) + "\n").encode())
     pile_ids = list(range(args.first_pile, args.first_pile + args.piles))
     todo = [p for p in pile_ids if not pile_dir(out, p).is_dir()]
     jobs = [(out, args.seed, p, args.objects, object_ids) for p in todo]
@@ -223,7 +207,7 @@ def run(args: argparse.Namespace) -> dict:
     elapsed = time.perf_counter() - start
     # over every pile in the folder, not this run's alone: a run with --first-pile grows it
     coco = merge_annotations(out, written_piles(out))
-    write_atomic(out / "annotations.json", json.dumps(coco).encode())
+    write_bytes_atomic(out / "annotations.json", json.dumps(coco).encode())
     summary = {"seed": args.seed, "piles": pile_ids, "frames_written_now": frames,
                "seconds": round(elapsed, 2),
                "frames_per_s": round(frames / elapsed, 3) if frames else None,

@@ -13,6 +13,7 @@ import cv2
 import numpy as np
 
 from scenes.catalog import CLASS_NAMES
+from scenes.files import replaced_atomically
 
 VISIBLE_BGR = (0, 0, 255)
 OCCLUDED_BGR = (0, 200, 0)
@@ -50,6 +51,8 @@ def main(argv=None) -> int:
     parser.add_argument("frame", type=Path, help="a frame .npz")
     parser.add_argument("--out", required=True, type=Path, help="PNG to write")
     args = parser.parse_args(argv)
+    if args.out.suffix.lower() != ".png":
+        parser.error(f"--out must name a .png file, not {args.out}")
     try:
         with np.load(args.frame) as data:
             img, labels, masks = data["img"], data["labels"], data["masks"]
@@ -61,11 +64,13 @@ def main(argv=None) -> int:
     if names_file.exists():
         names = tuple(names_file.read_text().split())
     out = render_frame(img, labels, masks, names)
-    tmp = args.out.with_name(f".{args.out.stem}.tmp.png")
-    if not cv2.imwrite(str(tmp), out[:, :, ::-1]):
-        print(f"scenes.view: error: cannot write {args.out}", file=sys.stderr)
+    try:
+        with replaced_atomically(args.out) as tmp:
+            if not cv2.imwrite(str(tmp), out[:, :, ::-1]):
+                raise OSError("OpenCV wrote nothing")
+    except OSError as e:
+        print(f"scenes.view: error: cannot write {args.out}: {e}", file=sys.stderr)
         return 2
-    tmp.replace(args.out)
     return 0
 
 

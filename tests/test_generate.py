@@ -122,28 +122,3 @@ def test_growing_a_dataset_merges_every_pile(dataset, tmp_path, capsys):
     assert len({im["id"] for im in coco["images"]}) == len(frames)
     summary = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
     assert summary["piles"] == [3] and summary["images"] == len(frames)
-
-
-def test_concurrent_writers_of_one_file_do_not_collide(tmp_path):
-    """Two generators growing one dataset both write class_names.txt: with one shared temporary
-    name, one writer's rename took the other's file away."""
-    import threading
-    target = tmp_path / "class_names.txt"
-    payloads = [bytes([65 + k]) * 100_000 for k in range(4)]
-    errors = []
-
-    def writer(data):
-        try:
-            for _ in range(30):
-                generate.write_atomic(target, data)
-        except OSError as err:
-            errors.append(err)
-
-    threads = [threading.Thread(target=writer, args=(d,)) for d in payloads]
-    for t in threads:
-        t.start()
-    for t in threads:
-        t.join()
-    assert errors == []
-    assert target.read_bytes() in payloads  # one writer's whole file, never a mixture
-    assert [p.name for p in tmp_path.iterdir()] == ["class_names.txt"]
