@@ -13,7 +13,7 @@ import cv2
 import numpy as np
 
 from scenes.catalog import ObjectSpec, Part
-from scenes.files import replaced_atomically, write_text_atomic
+from scenes.files import replaced_atomically
 from scenes.textures import texture
 
 CYLINDER_SEGMENTS = 24  # facets around a cylinder
@@ -113,7 +113,8 @@ class AssetDir:
     def mesh(self, spec: ObjectSpec) -> str:
         path = self.root / f"{spec.id:02d}_{spec.name}.obj"
         if not path.exists():
-            write_text_atomic(path, object_obj_text(spec))
+            with replaced_atomically(path) as tmp:  # a scratch file: no fsync
+                tmp.write_text(object_obj_text(spec))
         return str(path)
 
     def texture(self, spec: ObjectSpec) -> str:
