@@ -29,6 +29,7 @@ from perception.cli import apply_threads
 from perception.data import OcclusionDataset, read_class_names
 from perception.decoding import RAW
 from perception.evaluate import evaluate_model, write_json
+from perception.metrics import paired_difference
 from perception.train import TrainConfig, train
 
 
@@ -165,13 +166,11 @@ def paired_differences(records: list[dict]) -> list[str]:
         seed, group = r["experiment"]["seed"], r["experiment"]["group"]
         if group == BASELINE_GROUP or seed not in base:
             continue
-        d = np.array([r["pile_mpq"][p] - base[seed][p] for p in r["pile_mpq"]
-                      if r["pile_mpq"][p] is not None and base[seed].get(p) is not None])
-        if len(d) < 2:
+        d = paired_difference(base[seed], r["pile_mpq"])
+        if d.pairs < 2:
             continue
-        se = d.std(ddof=1) / np.sqrt(len(d))
-        lines.append(f"| {group} | {seed} | {100 * d.mean():+.2f} ± {100 * se:.2f} | "
-                     f"{100 * (d > 0).mean():.0f}% of {len(d)} |")
+        lines.append(f"| {group} | {seed} | {100 * d.mean:+.2f} ± {100 * d.standard_error:.2f} | "
+                     f"{100 * d.higher / d.pairs:.0f}% of {d.pairs} |")
     if lines:
         lines = ["", f"mPQ minus {BASELINE_GROUP}, paired by pile (same seed): mean ± standard "
                  "error, and the piles where it is higher", "",

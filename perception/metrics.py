@@ -92,7 +92,8 @@ def voc_ap(tp_sorted: np.ndarray, n_gt: int) -> float:
     return float(np.sum((mrec[i + 1] - mrec[i]) * mpre[i + 1]))
 
 
-def _nanmean(x) -> float:
+def nanmean(x) -> float:
+    """The mean of the figures that are not NaN; NaN when there are none."""
     x = np.asarray(x, dtype=float)
     if x.size == 0 or np.all(np.isnan(x)):
         return float("nan")
@@ -125,9 +126,9 @@ def panoptic_quality(frames: Iterable[tuple[dict, dict]], iou_thresh: float = 0.
         sq[label] = (sq_vis[label] + sq_occ[label]) / 2
         dq[label] = n_tp / (n_tp + 0.5 * n_fp + 0.5 * n_fn)
         pq[label] = sq[label] * dq[label]
-    return {"mpq": _nanmean(list(pq.values())), "msq": _nanmean(list(sq.values())),
-            "mdq": _nanmean(list(dq.values())), "map": _nanmean(list(ap.values())),
-            "msq_vis": _nanmean(list(sq_vis.values())), "msq_occ": _nanmean(list(sq_occ.values())),
+    return {"mpq": nanmean(list(pq.values())), "msq": nanmean(list(sq.values())),
+            "mdq": nanmean(list(dq.values())), "map": nanmean(list(ap.values())),
+            "msq_vis": nanmean(list(sq_vis.values())), "msq_occ": nanmean(list(sq_occ.values())),
             "pq_per_class": pq}
 
 
@@ -147,7 +148,7 @@ def visible_miou(frames: Iterable[tuple[np.ndarray, np.ndarray]]) -> float:
     diag = np.diag(conf).astype(float)
     with np.errstate(invalid="ignore", divide="ignore"):
         iou = diag / (conf.sum(0) + conf.sum(1) - diag)
-    return _nanmean(iou)
+    return nanmean(iou)
 
 
 def occluded_miou(frames: Iterable[tuple[np.ndarray, np.ndarray]]) -> float:
@@ -173,10 +174,38 @@ def occluded_miou(frames: Iterable[tuple[np.ndarray, np.ndarray]]) -> float:
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", RuntimeWarning)
         iou = [np.nanmean(np.nanmean(np.asarray(r, dtype=float), axis=0)) for r in per_class]
-    return _nanmean(iou)
+    return nanmean(iou)
 
 
 def mean_over_sequences(results: list[dict]) -> dict:
     """Nanmean of each scalar metric over sequences (piles)."""
     keys = [k for k in results[0] if not isinstance(results[0][k], dict)] if results else []
-    return {k: _nanmean([r[k] for r in results]) for k in keys}
+    return {k: nanmean([r[k] for r in results]) for k in keys}
+
+
+@dataclass(frozen=True)
+class PairedDifference:
+    """`other` minus `base`, sequence by sequence: pairing removes the spread between the
+    piles themselves, which is much larger than the difference between two models."""
+
+    mean: float
+    standard_error: float  # of the mean, over the pairs (NaN for fewer than two)
+    higher: int  # pairs where `other` is above `base`
+    lower: int
+    pairs: int
+
+
+def paired_difference(base: dict[str, float | None], other: dict[str, float | None]
+                      ) -> PairedDifference:
+    """The difference over the sequences that both score (a None or NaN on either side, as for
+    a pile without ground truth, drops the pair)."""
+    def scored(v) -> bool:
+        return v is not None and not np.isnan(v)
+
+    d = np.array([other[k] - base[k] for k in base
+                  if k in other and scored(base[k]) and scored(other[k])], dtype=float)
+    n = len(d)
+    return PairedDifference(mean=float(d.mean()) if n else float("nan"),
+                            standard_error=float(d.std(ddof=1) / np.sqrt(n)) if n > 1
+                            else float("nan"),
+                            higher=int((d > 0).sum()), lower=int((d < 0).sum()), pairs=n)

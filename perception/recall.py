@@ -134,12 +134,11 @@ def measure(model, dataset: OcclusionDataset, progress: bool = False) -> dict:
               "n_frames": len(dataset), "piles": piles}
     for name in DECODINGS:
         result[name] = metrics.mean_over_sequences(list(piles[name].values()))
+    mpq = {name: {p: r["mpq"] for p, r in piles[name].items()} for name in DECODINGS}
     for name in DECODINGS[1:]:
-        d = np.array([piles[name][p]["mpq"] - piles["as_is"][p]["mpq"] for p in piles[name]])
-        result[f"{name}_minus_as_is"] = {
-            "mean": float(d.mean()) if len(d) else float("nan"),
-            "standard_error": float(d.std(ddof=1) / np.sqrt(len(d))) if len(d) > 1 else float("nan"),
-            "piles_higher": int((d > 0).sum()), "piles": len(d)}
+        d = metrics.paired_difference(mpq["as_is"], mpq[name])
+        result[f"{name}_minus_as_is"] = {"mean": d.mean, "standard_error": d.standard_error,
+                                         "piles_higher": d.higher, "piles": d.pairs}
     return result
 
 
