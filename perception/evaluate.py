@@ -227,6 +227,10 @@ def main(argv=None) -> int:
     result["checkpoint"] = str(args.checkpoint)
     result["data"] = str(args.data)
     result["mask_mirrors"] = list(mirrors)
+    result["inference"] = {"proposals": model.rpn.post_nms_test,  # what ran, defaults included
+                           "score_thresh": model.roi_heads.score_thresh,
+                           "nms_thresh": model.roi_heads.nms_thresh,
+                           "max_detections": model.roi_heads.max_detections}
     if args.json:
         print(json.dumps(json_safe(result)))
     else:

@@ -542,6 +542,7 @@ def test_evaluate_command_line(toy_data, tmp_path, capsys):
             n_raw, n_scored = n_raw + len(r["labels"]), n_scored + len(s["labels"])
     assert n_raw > n_scored  # an untrained model's many overlapping boxes: the filters drop some
     assert result["mask_mirrors"] == []
+    assert raw["inference"]["score_thresh"] == 0.0  # the settings that ran are recorded
     # --complete needs each frame's camera, which toy frames lack, and the robot's instances
     assert evaluate_main(["--checkpoint", str(tmp_path / "m.pt"), "--data", str(toy_data),
                           "--json", "--score-thresh", "0", "--complete"]) == 2
@@ -562,6 +563,11 @@ def test_evaluate_command_line(toy_data, tmp_path, capsys):
             assert np.array_equal(r["labels"], m["labels"]) and np.allclose(r["scores"], m["scores"])
             masks_differ |= not np.array_equal(r["masks"], m["masks"])
     assert masks_differ
+    # the inference settings that ran are recorded, the asked-for and the checkpoint's alike
+    assert evaluate_main(["--checkpoint", str(tmp_path / "m.pt"), "--data", str(toy_data),
+                          "--json", "--raw", "--proposals", "7"]) == 0
+    inference = json.loads(capsys.readouterr().out)["inference"]
+    assert inference["proposals"] == 7 and inference["score_thresh"] == 0.05
     assert evaluate_main(["--checkpoint", str(tmp_path / "missing.pt"), "--data",
                           str(toy_data)]) == 2
     err = capsys.readouterr().err
