@@ -7,6 +7,8 @@ mirrored, ROBOT_PROPOSALS proposals, masks completed from the fitted object mode
 - posterior: the box head's probability of the true class on the whole box of each true
   object with a visible pixel, binned by how much of the object is hidden. Run on training piles and on held-out piles, it
   tells a classifier that cannot tell the objects apart from one that learnt its training set;
+  beside it, the share of those objects that the robot's kept detections find (the right class,
+  whole-mask IoU >= 0.5): where the two part, the loss lies after the box head;
 - true_boxes: mPQ with every true whole box added to the RPN's proposals: what better
   proposals could recover at most;
 - true_classes: mPQ when every detection of the right class on a true object (whole-mask IoU
@@ -49,11 +51,12 @@ def hidden_fraction(masks: np.ndarray) -> np.ndarray:
 
 
 def posterior_table(hidden: np.ndarray, p_true: np.ndarray, top_right: np.ndarray,
-                    bins: tuple[float, ...] = HIDDEN_BINS) -> list[dict]:
+                    found: np.ndarray, bins: tuple[float, ...] = HIDDEN_BINS) -> list[dict]:
     """Per bin of the hidden fraction (the last bin includes its upper edge): the objects, the
     mean probability of their true class, the shares above 0.5 and above 0.05 (the metric's
-    score threshold), and the share whose most probable class is the true one."""
-    hidden, p_true, top_right = map(np.asarray, (hidden, p_true, top_right))
+    score threshold), the share whose most probable class is the true one, and the share that
+    the robot's kept detections find (`found`, of `found_by_kept`)."""
+    hidden, p_true, top_right, found = map(np.asarray, (hidden, p_true, top_right, found))
     rows = []
     for k, (lo, hi) in enumerate(zip(bins[:-1], bins[1:])):
         last = k == len(bins) - 2
@@ -63,8 +66,19 @@ def posterior_table(hidden: np.ndarray, p_true: np.ndarray, top_right: np.ndarra
                      "p_true_mean": float(p_true[sel].mean()) if n else float("nan"),
                      "p_true_over_0.5": float((p_true[sel] > 0.5).mean()) if n else float("nan"),
                      "p_true_over_0.05": float((p_true[sel] > 0.05).mean()) if n else float("nan"),
-                     "top_class_right": float(top_right[sel].mean()) if n else float("nan")})
+                     "top_class_right": float(top_right[sel].mean()) if n else float("nan"),
+                     "found_by_kept": float(found[sel].mean()) if n else float("nan")})
     return rows
+
+
+def found_by(kept: dict, gt_labels: np.ndarray, gt_masks: np.ndarray,
+             iou_thresh: float = MATCH_IOU) -> np.ndarray:
+    """Per true object: whether a detection of its class lies on it (whole-mask IoU >=
+    iou_thresh), as the metric would count it found if no other took it first."""
+    if len(kept["labels"]) == 0 or len(gt_labels) == 0:
+        return np.zeros(len(gt_labels), dtype=bool)
+    iou = mask_iou(kept["masks"] > 0, gt_masks > 0)  # detections x objects
+    return ((iou >= iou_thresh) & (kept["labels"][:, None] == gt_labels[None])).any(axis=0)
 
 
 def true_classes_first(pred: dict, gt_labels: np.ndarray, gt_masks: np.ndarray,
@@ -98,7 +112,7 @@ def measure(model, dataset: OcclusionDataset, progress: bool = False) -> dict:
     by_pile = defaultdict(list)
     for i, ref in enumerate(dataset.refs):
         by_pile[ref.pile].append(i)
-    hidden, p_true, top_right = [], [], []
+    hidden, p_true, top_right, found = [], [], [], []
     piles = {name: {} for name in DECODINGS}
     for pile, indices in sorted(by_pile.items()):
         frames = {name: [] for name in DECODINGS}
@@ -122,6 +136,8 @@ def measure(model, dataset: OcclusionDataset, progress: bool = False) -> dict:
             for name, pred in preds.items():
                 kept = COMPLETED(pred, geometry)
                 frames[name].append(({k: kept[k] for k in ("labels", "scores", "masks")}, gt))
+                if name == "as_is" and seen.any():
+                    found.append(found_by(kept, labels[seen], masks[seen]))
         for name in DECODINGS:
             r = metrics.panoptic_quality(frames[name])
             r.pop("pq_per_class")
@@ -130,7 +146,8 @@ def measure(model, dataset: OcclusionDataset, progress: bool = False) -> dict:
             print(f"{pile}: mPQ " + ", ".join(f"{n} {100 * piles[n][pile]['mpq']:.1f}"
                                                for n in DECODINGS), file=sys.stderr)
     cat = (lambda xs: np.concatenate(xs) if xs else np.zeros(0))
-    result = {"posterior": posterior_table(cat(hidden), cat(p_true), cat(top_right)),
+    result = {"posterior": posterior_table(cat(hidden), cat(p_true), cat(top_right),
+                                           cat(found)),
               "n_frames": len(dataset), "piles": piles}
     for name in DECODINGS:
         result[name] = metrics.mean_over_sequences(list(piles[name].values()))
@@ -143,12 +160,13 @@ def measure(model, dataset: OcclusionDataset, progress: bool = False) -> dict:
 
 
 def _report(result: dict) -> str:
-    lines = ["| hidden | objects | p(true class) | over 0.5 | over 0.05 | top class right |",
-             "|---|---|---|---|---|---|"]
+    lines = ["| hidden | objects | p(true class) | over 0.5 | over 0.05 | top class right | "
+             "found by the kept detections |", "|---|---|---|---|---|---|---|"]
     for r in result["posterior"]:
         lines.append(f"| {r['hidden_from']:.1f} to {r['hidden_to']:.1f} | {r['objects']} | "
                      f"{r['p_true_mean']:.2f} | {r['p_true_over_0.5']:.2f} | "
-                     f"{r['p_true_over_0.05']:.2f} | {r['top_class_right']:.2f} |")
+                     f"{r['p_true_over_0.05']:.2f} | {r['top_class_right']:.2f} | "
+                     f"{r['found_by_kept']:.2f} |")
     lines.append("")
     lines.append(f"mPQ as the robot sees it: {100 * result['as_is']['mpq']:.2f}")
     for name in DECODINGS[1:]:

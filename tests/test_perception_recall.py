@@ -4,7 +4,7 @@ import pytest
 import torch
 
 from perception.model import ModelConfig, OcclusionSegmentationModel
-from perception.recall import hidden_fraction, posterior_table, true_classes_first
+from perception.recall import found_by, hidden_fraction, posterior_table, true_classes_first
 from perception.synthetic import toy_frame
 
 SMALL = dict(n_fg_class=5, width=8, min_size=192, max_size=256, anchor_scales=(4.0, 8.0),
@@ -23,7 +23,8 @@ def test_posterior_table_bins_by_hidden_fraction_the_last_bin_closed():
     hidden = np.array([0.0, 0.05, 0.3, 0.95, 1.0])
     p_true = np.array([0.9, 0.7, 0.04, 0.2, 0.6])
     top = np.array([True, True, False, False, True])
-    rows = posterior_table(hidden, p_true, top, bins=(0.0, 0.1, 0.5, 0.9, 1.0))
+    found = np.array([True, False, False, True, True])
+    rows = posterior_table(hidden, p_true, top, found, bins=(0.0, 0.1, 0.5, 0.9, 1.0))
     assert [r["objects"] for r in rows] == [2, 1, 0, 2]
     first, second, empty, last = rows
     assert first["p_true_mean"] == pytest.approx(0.8)
@@ -32,6 +33,26 @@ def test_posterior_table_bins_by_hidden_fraction_the_last_bin_closed():
     assert np.isnan(empty["p_true_mean"])
     assert last["p_true_mean"] == pytest.approx(0.4)  # 1.0 falls in the last bin
     assert last["p_true_over_0.5"] == 0.5 and last["p_true_over_0.05"] == 1.0
+    assert first["found_by_kept"] == 0.5 and second["found_by_kept"] == 0.0
+    assert last["found_by_kept"] == 1.0
+
+
+def test_found_by_needs_the_class_and_half_the_whole_mask():
+    gt = np.zeros((2, 8, 8), dtype=np.uint8)
+    gt[0, 0:4, 0:4] = 1  # 16 px
+    gt[0, 0:4, 4:6] = 2  # 8 px hidden: the whole mask is 24 px
+    gt[1, 6:8, 6:8] = 1
+    masks = np.zeros((2, 8, 8), dtype=np.uint8)
+    masks[0, 0:4, 0:4] = 1  # the visible part only: IoU 16 / 24, over 0.5
+    masks[1, 6:8, 6:8] = 1  # on object 1, but named as object 0's class
+    kept = {"labels": np.array([5, 5]), "masks": masks}
+    assert found_by(kept, np.array([5, 7]), gt).tolist() == [True, False]
+    small = masks.copy()
+    small[0, 0:4, 2:4] = 0  # 8 px: IoU 8 / 24, under 0.5
+    assert found_by({"labels": np.array([5, 5]), "masks": small}, np.array([5, 7]),
+                    gt).tolist() == [False, False]
+    assert found_by({"labels": np.zeros(0, int), "masks": masks[:0]}, np.array([5, 7]),
+                    gt).tolist() == [False, False]
 
 
 def test_true_classes_first_raises_only_right_class_detections_on_an_object():
