@@ -71,14 +71,21 @@ def posterior_table(hidden: np.ndarray, p_true: np.ndarray, top_right: np.ndarra
     return rows
 
 
+def right_class_on_object(pred: dict, gt_labels: np.ndarray, gt_masks: np.ndarray,
+                          iou_thresh: float = MATCH_IOU) -> np.ndarray:
+    """Detections x true objects: the detection has the object's class and lies on it
+    (whole-mask IoU >= iou_thresh), as the metric would match them."""
+    if len(pred["labels"]) == 0 or len(gt_labels) == 0:
+        return np.zeros((len(pred["labels"]), len(gt_labels)), dtype=bool)
+    iou = mask_iou(pred["masks"] > 0, gt_masks > 0)
+    return (iou >= iou_thresh) & (pred["labels"][:, None] == gt_labels[None])
+
+
 def found_by(kept: dict, gt_labels: np.ndarray, gt_masks: np.ndarray,
              iou_thresh: float = MATCH_IOU) -> np.ndarray:
-    """Per true object: whether a detection of its class lies on it (whole-mask IoU >=
-    iou_thresh), as the metric would count it found if no other took it first."""
-    if len(kept["labels"]) == 0 or len(gt_labels) == 0:
-        return np.zeros(len(gt_labels), dtype=bool)
-    iou = mask_iou(kept["masks"] > 0, gt_masks > 0)  # detections x objects
-    return ((iou >= iou_thresh) & (kept["labels"][:, None] == gt_labels[None])).any(axis=0)
+    """Per true object: whether a detection of `kept` matches it, as the metric would count
+    it found if no other took it first."""
+    return right_class_on_object(kept, gt_labels, gt_masks, iou_thresh).any(axis=0)
 
 
 def true_classes_first(pred: dict, gt_labels: np.ndarray, gt_masks: np.ndarray,
@@ -89,8 +96,7 @@ def true_classes_first(pred: dict, gt_labels: np.ndarray, gt_masks: np.ndarray,
     out = dict(pred)
     if len(pred["labels"]) == 0 or len(gt_labels) == 0:
         return out
-    iou = mask_iou(pred["masks"] > 0, gt_masks > 0)
-    right = ((iou >= iou_thresh) & (pred["labels"][:, None] == gt_labels[None])).any(axis=1)
+    right = right_class_on_object(pred, gt_labels, gt_masks, iou_thresh).any(axis=1)
     out["scores"] = pred["scores"] + right.astype(pred["scores"].dtype)
     return out
 
