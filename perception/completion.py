@@ -11,7 +11,11 @@ least is kept, and the solids are rendered into the camera:
 
 - where the camera sees their surface (the seen depth within DEPTH_TOLERANCE_M of the model's)
   the object is visible, which adds what the network's visible mask missed;
-- where something lies in front of them, the object is occluded.
+- where something lies in front of them, the object is occluded;
+- when the image hardly contradicts the fit (TRUSTED_CONTRADICTED_SHARE), the network's visible
+  mask is kept only on the model's silhouette, and not where the camera sees something well in
+  front of the model's surface (IN_FRONT_M): the network's masks bleed a pixel or two onto the
+  neighbours, and a trusted fit says where the object ends.
 
 A fit is contradicted where the camera sees farther than the model's surface (the model would be
 in view there) and where the network's visible mask lies off the model. Instances whose visible
@@ -64,6 +68,13 @@ SAME_POSE_DEG, SAME_POSE_M = 3.0, 0.003
 # network's masks are kept (a book two thirds under another, fitted tilted through it; on the 4
 # validation piles mPQ 56.8 with this rule against 56.9 without)
 MAX_CONTRADICTED_SHARE = 0.2
+# A fit the camera sees through over no more than this share of its silhouette is trusted over
+# the network: its visible mask is clipped to the silhouette, and pixels of it the camera sees
+# more than IN_FRONT_M (m) nearer than the model's surface are something lying on the object
+# (on the 30 validation piles mPQ 61.4 -> 63.6; shares 0.01 and 0.03 within 0.1, 7 and 14 mm
+# within 0.2; clipping every fit that is not refused, 62.4)
+TRUSTED_CONTRADICTED_SHARE = 0.02
+IN_FRONT_M = 0.01
 SCORE_STRIDE_PX = 2  # the refined fits are judged on every second row and column
 # When only a face of an object is in view, its points fit wherever the face extends, and the
 # fits the starts placed around them poke out where the camera sees past the object: such a fit
@@ -272,11 +283,13 @@ def _judge_poses(parts, corners, rotations, translations, cam_r, cam_p, fx, fy, 
     pixel box the solids project into, grown by `margin` (row0, row1, col0, col1; row1 = 0 when
     out of view), and over its every `stride`-th row and column the counts of the silhouette's
     pixels, of those where the seen `depth` lies more than `seen_behind` (m) beyond the model's
-    surface, and of those in `visible`. cam_r, cam_p: the camera's rotation and centre, world."""
+    surface, of those in `visible`, and of those in `visible` seen more than `seen_behind` in
+    front of it. cam_r, cam_p: the camera's rotation and centre, world."""
     n = rotations.shape[0]
     h, w = depth.shape
     boxes = np.zeros((n, 4), dtype=np.int64)
-    counts = np.zeros((n, 3), dtype=np.int64)  # silhouette, contradicted, visible on it
+    # silhouette, contradicted, visible on it, visible on it but seen in front of the surface
+    counts = np.zeros((n, 4), dtype=np.int64)
     for s in numba.prange(n):
         r, t = rotations[s], translations[s]
         # the corners in the camera: x_c = cam_r^T (r^T (x_o - t) - cam_p)
@@ -311,7 +324,7 @@ def _judge_poses(parts, corners, rotations, translations, cam_r, cam_p, fx, fy, 
             for b in range(3):
                 for c in range(3):
                     m[a, b] += r[a, c] * cam_r[c, b]
-        on = contradicted = seen = 0
+        on = contradicted = seen = in_front = 0
         for row in range(r0, r1, stride):
             for col in range(c0, c1, stride):
                 z = _pixel_depth(parts, m, ox, oy, oz, row, col, fx, fy, cx, cy)
@@ -321,7 +334,9 @@ def _judge_poses(parts, corners, rotations, translations, cam_r, cam_p, fx, fy, 
                         contradicted += 1
                     if visible[row, col]:
                         seen += 1
-        counts[s, 0], counts[s, 1], counts[s, 2] = on, contradicted, seen
+                        if depth[row, col] < z - seen_behind:
+                            in_front += 1
+        counts[s, 0], counts[s, 1], counts[s, 2], counts[s, 3] = on, contradicted, seen, in_front
     return boxes, counts
 
 
@@ -346,13 +361,16 @@ class Fit:
     rmse_m: float  # of those points
     contradicted_px: int  # pixels where the camera sees farther than the model's surface
     missed_px: int  # visible pixels off the model's silhouette
+    # visible pixels on it that the camera sees in front of its surface: a model sunk behind
+    # what was seen is never seen through, yet explains none of it
+    sunk_px: int
     box: tuple[int, int, int, int]  # pixels rendered (row0, row1, col0, col1)
     silhouette_px: int  # pixels of the model's silhouette
 
     @property
     def against_px(self) -> int:
         """The pixels that speak against the fit: the one the image contradicts least is kept."""
-        return self.contradicted_px + self.missed_px
+        return self.contradicted_px + self.missed_px + self.sunk_px
 
 
 def _as_icp(fits: list[Fit]) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
@@ -384,7 +402,7 @@ def _judge(model: ObjectModel, rotations: np.ndarray, translations: np.ndarray, 
            cam_pose: np.ndarray, stride: int = SCORE_STRIDE_PX) -> list[Fit]:
     """The fits of ICP's poses (object from world: rotations S x 3 x 3, translations S x 3) in
     view, the image contradicting least first, with the pixels that speak against each
-    (contradicted, missed of the `n_visible` pixels of `visible`) counted on every `stride`-th
+    (contradicted, missed of the `n_visible` pixels of `visible`, sunk) counted on every `stride`-th
     row and column and scaled back."""
     if len(rotations) == 0:
         return []
@@ -393,14 +411,15 @@ def _judge(model: ObjectModel, rotations: np.ndarray, translations: np.ndarray, 
                                  cam_pose[:3, :3], cam_pose[:3, 3], K[0, 0], K[1, 1], K[0, 2],
                                  K[1, 2], depth, visible, stride, BOX_MARGIN_PX, SEEN_BEHIND_M)
     fits = []
-    for r, t, f, e, box, (on, contradicted, seen) in zip(rotations, translations, fitness, rmse,
-                                                         boxes, counts * stride * stride):
+    for r, t, f, e, box, (on, contradicted, seen, sunk) in zip(
+            rotations, translations, fitness, rmse, boxes, counts * stride * stride):
         if box[1] == 0:
             continue
         pose = np.eye(4)
         pose[:3, :3], pose[:3, 3] = r.T, -r.T @ t
         fits.append(Fit(pose, float(f), float(e), int(contradicted),
-                        max(n_visible - int(seen), 0), tuple(int(b) for b in box), int(on)))
+                        max(n_visible - int(seen), 0), int(sunk), tuple(int(b) for b in box),
+                        int(on)))
     return sorted(fits, key=lambda f: f.against_px)  # stable: ties keep ICP's order
 
 
@@ -500,9 +519,11 @@ def complete_mask(mask: np.ndarray, label: int, depth: np.ndarray, K: np.ndarray
                   cam_pose: np.ndarray) -> np.ndarray:
     """One instance's H x W 0/1/2 mask completed from its fitted model: visible where the
     network drew it or where the camera sees the model's surface, occluded where something lies
-    in front of the model (but for specks under MIN_OCCLUDED_SPECK_PX). The mask itself when no
-    model can be fitted, or when the camera sees through the fit over more than
-    MAX_CONTRADICTED_SHARE of its silhouette."""
+    in front of the model (but for specks under MIN_OCCLUDED_SPECK_PX). A trusted fit
+    (TRUSTED_CONTRADICTED_SHARE) keeps of the network's visible mask only what lies on its
+    silhouette and not IN_FRONT_M in front of its surface. The mask itself when no model can be
+    fitted, or when the camera sees through the fit over more than MAX_CONTRADICTED_SHARE of its
+    silhouette."""
     visible = mask == VISIBLE
     fit = fit_object(label, visible, depth, K, cam_pose)
     if fit is None:
@@ -510,10 +531,16 @@ def complete_mask(mask: np.ndarray, label: int, depth: np.ndarray, K: np.ndarray
     r0, r1, c0, c1 = fit.box
     z = render_depth(object_model(label), fit.pose, K, cam_pose, fit.box)
     on = np.isfinite(z)
-    if fit.contradicted_px > MAX_CONTRADICTED_SHARE * np.count_nonzero(on):
+    n_on = np.count_nonzero(on)
+    if fit.contradicted_px > MAX_CONTRADICTED_SHARE * n_on:
         return mask
     seen = depth[r0:r1, c0:c1]
-    visible = visible.copy()
+    if fit.contradicted_px <= TRUSTED_CONTRADICTED_SHARE * n_on:
+        kept = np.zeros_like(visible)
+        kept[r0:r1, c0:c1] = on & ~(seen < z - IN_FRONT_M)
+        visible = visible & kept
+    else:
+        visible = visible.copy()
     visible[r0:r1, c0:c1] |= on & (np.abs(seen - z) <= DEPTH_TOLERANCE_M)
     hidden = on & (seen < z - DEPTH_TOLERANCE_M) & ~visible[r0:r1, c0:c1]
     out = np.zeros_like(mask)

@@ -1,12 +1,13 @@
 """Amodal completion from the fitted object models, on frames of a freshly simulated pile: given
 the true visible masks, the occluded regions drawn from the fitted models must overlap the truth,
 where the masks alone say nothing of them (IoU 0)."""
+import cv2
 import numpy as np
 import pytest
 
 from perception import shapes
 import perception.completion as completion
-from perception.completion import (BOX_MARGIN_PX, _judge, complete_mask, complete_masks,
+from perception.completion import (BOX_MARGIN_PX, Fit, _judge, complete_mask, complete_masks,
                                    fit_object, object_model, render_depth, slid_starts,
                                    start_rotations, without_specks)
 from perception.data import OCCLUDED, VISIBLE, load_frame
@@ -127,6 +128,9 @@ def test_judged_counts_are_those_of_the_rendered_model(frame):
                 on & (seen > z + completion.SEEN_BEHIND_M)) * area
             seen_on = np.count_nonzero(on & visible[r0:r1:stride, c0:c1:stride]) * area
             assert fit.missed_px == max(len(rows) - seen_on, 0)
+            assert fit.sunk_px == np.count_nonzero(
+                on & visible[r0:r1:stride, c0:c1:stride]
+                & (seen < z - completion.SEEN_BEHIND_M)) * area
         assert [f.against_px for f in fits] == sorted(f.against_px for f in fits)
 
 
@@ -168,8 +172,45 @@ def test_a_box_mostly_under_a_plate_is_slid_under_it(monkeypatch):
     assert whole_iou() < 0.5
 
 
+def test_a_trusted_fit_says_where_the_network_bled_onto_the_neighbours(monkeypatch):
+    # the binder on the floor, its left 30% under a plate 7.75 cm nearer the camera; the
+    # network's visible mask bleeds 2 px beyond the true one, onto the floor and onto the plate.
+    # Given the true pose as the fit, contradicted nowhere, the mask is kept on its silhouette:
+    # the bleed onto the floor is dropped, that onto the plate (in front of the binder's top) is
+    # occluded.
+    K, cam_pose = _looking_down()
+    box = (0, 480, 0, 640)
+    z = render_depth(object_model(1), np.eye(4), K, cam_pose, box)
+    silhouette = np.isfinite(z)
+    depth = np.where(silhouette, z, 1.0225)  # the floor under the binder (4.5 cm thick)
+    cols = np.nonzero(silhouette.any(axis=0))[0]
+    plate = np.zeros_like(silhouette)
+    plate[:, :cols[0] + int(0.3 * len(cols))] = True
+    depth = np.where(plate, 0.9, depth)
+    visible = silhouette & ~plate
+    bleed = cv2.dilate(visible.astype(np.uint8), np.ones((5, 5), np.uint8)).astype(bool) & ~visible
+    mask = np.where(visible | bleed, VISIBLE, 0).astype(np.uint8)
+    on_floor, on_plate = bleed & ~silhouette, bleed & silhouette
+    assert on_floor.any() and on_plate.any()
+
+    def completed(contradicted_px: int) -> np.ndarray:
+        fit = Fit(np.eye(4), 1.0, 0.0, contradicted_px, 0, 0, box, int(silhouette.sum()))
+        monkeypatch.setattr(completion, "fit_object", lambda *args: fit)
+        return complete_mask(mask, 1, depth, K, cam_pose)
+
+    trusted = completed(0)
+    assert np.array_equal(trusted == VISIBLE, visible)
+    assert np.array_equal(trusted == OCCLUDED, silhouette & plate)
+    # a fit seen through over more of its silhouette than TRUSTED_CONTRADICTED_SHARE keeps what
+    # the network drew visible, and adds the model's surface seen
+    share = completion.TRUSTED_CONTRADICTED_SHARE
+    untrusted = completed(int(2 * share * silhouette.sum()))
+    assert np.array_equal(untrusted == VISIBLE, visible | bleed)
+    assert np.array_equal(untrusted == OCCLUDED, silhouette & plate & ~bleed)
+
+
 def test_completion_draws_the_hidden_parts_of_the_objects(frames):
-    hidden_ious = []
+    hidden_ious, kept_visible = [], []
     for frame in frames:
         depth, K, cam_pose = frame["depth"], frame["K"], frame["cam_pose"]
         for label, mask in zip(frame["labels"], frame["masks"]):
@@ -180,7 +221,10 @@ def test_completion_draws_the_hidden_parts_of_the_objects(frames):
             assert fit_object(int(label), visible, depth, K, cam_pose) is not None
             completed = complete_mask(np.where(visible, VISIBLE, 0).astype(np.uint8), int(label),
                                       depth, K, cam_pose)
-            assert np.all(completed[visible] == VISIBLE)  # what the camera saw stays visible
+            # a trusted fit clips the visible mask to its silhouette: of the true visible
+            # pixels, some at the edge of a fit slightly off
+            kept_visible.append(np.count_nonzero(completed[visible] == VISIBLE)
+                                / np.count_nonzero(visible))
             hidden_ious.append(_iou(completed == OCCLUDED, occluded))
     assert len(hidden_ious) >= 8
     # The pile's physics differs with the CPU's vector instructions (docs/RESULTS.md, Data), so
@@ -190,6 +234,9 @@ def test_completion_draws_the_hidden_parts_of_the_objects(frames):
     # all 17 scored a mean of 0.64, their first six 0.55. Without the completion, the occluded
     # region is empty: 0.
     assert np.mean(hidden_ious) >= 0.5, hidden_ious
+    # on an AVX2-only machine 19 instances: all but two kept over 99.5%, those 98.3% and 76.7%
+    # (a fit turned on a small face: its hidden IoU 0.32)
+    assert np.median(kept_visible) >= 0.99 and np.mean(kept_visible) >= 0.95, kept_visible
 
 
 def test_the_completed_decoding_needs_the_frames_geometry(frame):
@@ -200,7 +247,8 @@ def test_the_completed_decoding_needs_the_frames_geometry(frame):
     with pytest.raises(ValueError, match="depth, K and cam_pose"):
         COMPLETED(pred)
     out = COMPLETED(pred, (frame["depth"], frame["K"], frame["cam_pose"]))
-    assert np.all(out["masks"][0][frame["masks"][0] == VISIBLE] == VISIBLE)
+    seen = frame["masks"][0] == VISIBLE
+    assert np.count_nonzero(out["masks"][0][seen] == VISIBLE) >= 0.95 * np.count_nonzero(seen)
 
 
 def test_the_robots_segmenter_completes_its_masks(frame, tmp_path):
