@@ -72,7 +72,7 @@ MAX_CONTRADICTED_SHARE = 0.2
 # the network: its visible mask is clipped to the silhouette, and pixels of it the camera sees
 # more than IN_FRONT_M (m) nearer than the model's surface are something lying on the object
 # (on the 30 validation piles mPQ 61.4 -> 63.6; shares 0.01 and 0.03 within 0.1, 7 and 14 mm
-# within 0.2; clipping every fit that is not refused, 62.4)
+# within 0.2; clipping every fit that is not refused, 62.4; with the sunk pixels judged, 64.2)
 TRUSTED_CONTRADICTED_SHARE = 0.02
 IN_FRONT_M = 0.01
 SCORE_STRIDE_PX = 2  # the refined fits are judged on every second row and column
@@ -361,8 +361,9 @@ class Fit:
     rmse_m: float  # of those points
     contradicted_px: int  # pixels where the camera sees farther than the model's surface
     missed_px: int  # visible pixels off the model's silhouette
-    # visible pixels on it that the camera sees in front of its surface: a model sunk behind
-    # what was seen is never seen through, yet explains none of it
+    # visible pixels on it that the camera sees more than SEEN_BEHIND_M in front of its surface:
+    # a model sunk behind what was seen is never seen through, yet explains none of it (on the
+    # 30 validation piles, with the trusted fits' clipping: mPQ 63.6 -> 64.2)
     sunk_px: int
     box: tuple[int, int, int, int]  # pixels rendered (row0, row1, col0, col1)
     silhouette_px: int  # pixels of the model's silhouette
