@@ -20,6 +20,7 @@ import numpy as np
 
 from perception.data import OCCLUDED, VISIBLE
 from perception.types import MASK_NMS_THRESH, MIN_VISIBLE_RATIO
+from scenes.masks import mask_bbox
 # Scoring only: on the shipped model's 30 validation piles, +1.3 ± 0.2 mPQ (better on 24)
 # at 5%; 3% and 7% scored the same within 0.1.
 MIN_OCCLUDED_FRACTION = 0.05
@@ -88,6 +89,18 @@ def robot_filter(masks: np.ndarray, scores, boxes, min_visible_ratio: float | No
     return [cand[k] for k in keep]
 
 
+def refilter_completed(masks: np.ndarray, scores,
+                       min_visible_ratio: float | None = MIN_VISIBLE_RATIO,
+                       mask_nms_thresh: float | None = MASK_NMS_THRESH) -> list[int]:
+    """`robot_filter` once more, on the kept masks after their completion (N x H x W 0/1/2, by
+    decreasing score): indices of those kept. A trusted fit clips the network's visible mask to
+    the object, so two detections of one object that the network's bleeding masks kept apart
+    now overlap (on the 30 validation piles, mPQ +0.7; the visible-ratio rule alone +0.1)."""
+    frame = (0.0, 0.0, float(masks.shape[1]), float(masks.shape[2]))  # of an emptied mask
+    boxes = [mask_bbox(m > 0) if m.any() else frame for m in masks]
+    return robot_filter(masks, scores, boxes, min_visible_ratio, mask_nms_thresh)
+
+
 def drop_small_occluded(masks: np.ndarray, min_fraction: float, in_place: bool = False
                         ) -> np.ndarray:
     """The N x H x W 0/1/2 masks with every occluded region smaller than `min_fraction` of its
@@ -116,8 +129,8 @@ class Decoding:
     def __call__(self, pred: dict, geometry: tuple | None = None) -> dict:
         """`pred` (labels, scores, boxes, masks as numpy arrays, and any semantic maps) with
         the detections left out that the filters drop, by decreasing score, the masks completed
-        (with `complete`, from the frame's `geometry`: depth, K, cam_pose), and the small
-        occluded regions dropped."""
+        (with `complete`, from the frame's `geometry`: depth, K, cam_pose, and the filters
+        applied again to the completed masks), and the small occluded regions dropped."""
         if (self.min_visible_ratio is None and self.mask_nms_thresh is None
                 and self.min_occluded_fraction <= 0 and not self.complete):
             return dict(pred)
@@ -132,6 +145,11 @@ class Decoding:
                 raise ValueError("completing the masks needs the frame's depth, K and cam_pose")
             from perception.completion import complete_masks  # numba, only when asked for
             masks = complete_masks(masks, out["labels"], *geometry)
+            again = np.asarray(refilter_completed(masks, out["scores"], self.min_visible_ratio,
+                                                  self.mask_nms_thresh), dtype=int)
+            for k in ("labels", "scores", "boxes"):
+                out[k] = out[k][again]
+            masks = masks[again]
         out["masks"] = drop_small_occluded(masks, self.min_occluded_fraction, in_place=True)
         return out
 

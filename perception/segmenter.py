@@ -9,7 +9,7 @@ import torch
 
 from perception.checkpoint import load_model
 from perception.data import OCCLUDED, VISIBLE, model_image
-from perception.decoding import robot_filter
+from perception.decoding import refilter_completed, robot_filter
 from perception.shipped import ROBOT_COMPLETES, SHIPPED_CHECKPOINT
 from perception.types import MASK_NMS_THRESH, MIN_VISIBLE_RATIO, Instance, mask_bbox
 
@@ -42,7 +42,7 @@ class LearnedSegmenter:
     pass of the backbone and the mask head each). With
     `complete` (the robot's default, `perception.shipped.ROBOT_COMPLETES`), the kept masks are
     then completed from the objects' models fitted to the depth image (perception.completion),
-    which needs the observation's depth, K and cam_pose.
+    which needs the observation's depth, K and cam_pose, and filtered again as completed.
 
     Without a checkpoint, the model shipped in the package is used. A missing, truncated or
     foreign checkpoint raises perception.checkpoint.CheckpointError with
@@ -82,6 +82,9 @@ class LearnedSegmenter:
                                  "cam_pose (or complete=False)")
             from perception.completion import complete_masks  # numba, only when asked for
             masks = complete_masks(masks, [labels[i] for i in keep], *geometry)
+            again = refilter_completed(masks, [scores[i] for i in keep], self.min_visible_ratio,
+                                       self.mask_nms_thresh)
+            keep, masks = [keep[i] for i in again], masks[np.asarray(again, dtype=int)]
         instances = []
         for i, mask in zip(keep, masks):
             vis, occ = mask == VISIBLE, mask == OCCLUDED

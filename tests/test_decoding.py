@@ -6,7 +6,7 @@ import pytest
 from perception import metrics
 from perception.data import OCCLUDED, VISIBLE
 from perception.decoding import (MIN_OCCLUDED_FRACTION, RAW, SCORED, Decoding,
-                                 drop_small_occluded, robot_filter)
+                                 drop_small_occluded, refilter_completed, robot_filter)
 
 
 def _four_detections():
@@ -78,6 +78,28 @@ def test_robot_filter_matches_a_brute_force_reference():
         ratio, thresh = float(rng.choice([0.1, 0.5])), float(rng.choice([0.1, 0.3]))
         assert robot_filter(masks, scores, boxes, ratio, thresh) == \
             _brute_force_filter(masks, scores, ratio, thresh)
+
+
+def test_completed_masks_are_filtered_again_by_hand():
+    # completed masks, by hand: two detections of one 8 x 8 object, which a trusted fit clipped
+    # to the same visible square (visible IoU 1), and another object, half hidden
+    masks = np.zeros((3, 20, 40), np.uint8)
+    masks[0, 2:10, 2:10] = VISIBLE
+    masks[1, 2:10, 2:10] = VISIBLE
+    masks[1, 10:12, 2:10] = OCCLUDED  # the same object, drawn 20% hidden
+    masks[2, 2:10, 30:38] = VISIBLE  # another object
+    masks[2, 10:19, 30:38] = OCCLUDED  # 72 of 136 px hidden: a ratio of 0.47
+    scores = np.array([0.7, 0.9, 0.8], np.float32)
+    assert refilter_completed(masks, scores) == [1, 2]  # by score; 0 overlaps 1 by IoU 1
+    assert refilter_completed(masks, scores, mask_nms_thresh=None) == [1, 2, 0]
+    # a completion that hides an object under 10% visible drops it; an emptied mask goes too
+    hidden = masks.copy()
+    hidden[2, 2:10, 30:38] = OCCLUDED
+    hidden[2, 2, 30] = VISIBLE  # 1 of 136 px visible
+    hidden[0] = 0
+    assert refilter_completed(hidden, scores) == [1]
+    assert refilter_completed(hidden, scores, min_visible_ratio=None) == [1, 2, 0]
+    assert refilter_completed(masks[:0], scores[:0]) == []
 
 
 def test_small_occluded_regions_are_dropped_by_hand():
