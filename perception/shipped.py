@@ -10,7 +10,7 @@ WEIGHTS_DIR = Path(__file__).resolve().parent / "weights"
 SHIPPED_CHECKPOINT = WEIGHTS_DIR / "occlusion_segmentation.pt"
 SHIPPED_METRICS = WEIGHTS_DIR / "test_metrics.json"  # its figures on the held-out test set
 # The robot's masks completed from the objects' models fitted to the depth image
-# (perception.completion): test mPQ 49.6 -> 61.2 (63.9 since trusted fits clip the network's
+# (perception.completion): test mPQ 49.6 -> 61.2 (65.2 since trusted fits clip the network's
 # visible masks), `segment` some 50 ms slower. Over 150 random
 # piles the planner's attempt success was the same within chance (97.3% against 97.5%) and its
 # double picks halved, but it left more objects in the bin (12.9% against 9.3%), the truer
