@@ -18,8 +18,9 @@ least is kept, and the solids are rendered into the camera:
   neighbours, and a trusted fit says where the object ends.
 
 A fit is contradicted where the camera sees farther than the model's surface (the model would be
-in view there) and where the network's visible mask lies off the model. Instances whose visible
-mask is too small to fit keep the network's masks. When little of an object is in view, its
+in view there), where the network's visible mask lies off the model, and where that mask lies
+on the model but the camera sees it well in front (a model sunk behind the seen surface).
+Instances whose visible mask is too small to fit keep the network's masks. When little of an object is in view, its
 points leave it free to slide along the face they lie on: a fit the camera sees through is slid
 along the object's axes and fitted again (SLIDE_PASSES), and the image judges once more.
 

@@ -88,7 +88,7 @@ def test_completed_masks_are_filtered_again_by_hand():
     masks[1, 2:10, 2:10] = VISIBLE
     masks[1, 10:12, 2:10] = OCCLUDED  # the same object, drawn 20% hidden
     masks[2, 2:10, 30:38] = VISIBLE  # another object
-    masks[2, 10:19, 30:38] = OCCLUDED  # 72 of 136 px hidden: a ratio of 0.47
+    masks[2, 10:19, 30:38] = OCCLUDED  # 72 of 136 px hidden: visible ratio 0.47
     scores = np.array([0.7, 0.9, 0.8], np.float32)
     assert refilter_completed(masks, scores) == [1, 2]  # by score; 0 overlaps 1 by IoU 1
     assert refilter_completed(masks, scores, mask_nms_thresh=None) == [1, 2, 0]
