@@ -101,6 +101,25 @@ def refilter_completed(masks: np.ndarray, scores,
     return robot_filter(masks, scores, boxes, min_visible_ratio, mask_nms_thresh)
 
 
+def robot_instances(masks: np.ndarray, scores, boxes, labels, geometry: tuple | None = None,
+                    min_visible_ratio: float | None = MIN_VISIBLE_RATIO,
+                    mask_nms_thresh: float | None = MASK_NMS_THRESH
+                    ) -> tuple[np.ndarray, np.ndarray]:
+    """The detections the robot keeps (`robot_filter`), with `geometry` (depth, K, cam_pose)
+    their masks completed from the fitted object models and filtered again as completed
+    (`refilter_completed`): (the kept indices by decreasing score, their N x H x W masks)."""
+    keep = np.asarray(robot_filter(masks, scores, boxes, min_visible_ratio, mask_nms_thresh),
+                      dtype=int)
+    kept = masks[keep]  # indexing by `keep` copies the masks
+    if geometry is None:
+        return keep, kept
+    from perception.completion import complete_masks  # numba, only when asked for
+    kept = complete_masks(kept, [labels[i] for i in keep], *geometry)
+    again = np.asarray(refilter_completed(kept, [scores[i] for i in keep], min_visible_ratio,
+                                          mask_nms_thresh), dtype=int)
+    return keep[again], kept[again]
+
+
 def drop_small_occluded(masks: np.ndarray, min_fraction: float, in_place: bool = False
                         ) -> np.ndarray:
     """The N x H x W 0/1/2 masks with every occluded region smaller than `min_fraction` of its
@@ -134,22 +153,14 @@ class Decoding:
         if (self.min_visible_ratio is None and self.mask_nms_thresh is None
                 and self.min_occluded_fraction <= 0 and not self.complete):
             return dict(pred)
-        keep = np.asarray(robot_filter(pred["masks"], pred["scores"], pred["boxes"],
-                                       self.min_visible_ratio, self.mask_nms_thresh), dtype=int)
+        if self.complete and geometry is None:
+            raise ValueError("completing the masks needs the frame's depth, K and cam_pose")
+        keep, masks = robot_instances(pred["masks"], pred["scores"], pred["boxes"],
+                                      pred["labels"], geometry if self.complete else None,
+                                      self.min_visible_ratio, self.mask_nms_thresh)
         out = dict(pred)
         for k in ("labels", "scores", "boxes"):
             out[k] = pred[k][keep]
-        masks = pred["masks"][keep]  # indexing by `keep` already copies the masks
-        if self.complete:
-            if geometry is None:
-                raise ValueError("completing the masks needs the frame's depth, K and cam_pose")
-            from perception.completion import complete_masks  # numba, only when asked for
-            masks = complete_masks(masks, out["labels"], *geometry)
-            again = np.asarray(refilter_completed(masks, out["scores"], self.min_visible_ratio,
-                                                  self.mask_nms_thresh), dtype=int)
-            for k in ("labels", "scores", "boxes"):
-                out[k] = out[k][again]
-            masks = masks[again]
         out["masks"] = drop_small_occluded(masks, self.min_occluded_fraction, in_place=True)
         return out
 

@@ -4,12 +4,11 @@ from __future__ import annotations
 
 from pathlib import Path
 
-import numpy as np
 import torch
 
 from perception.checkpoint import load_model
 from perception.data import OCCLUDED, VISIBLE, model_image
-from perception.decoding import refilter_completed, robot_filter
+from perception.decoding import robot_instances
 from perception.shipped import ROBOT_COMPLETES, SHIPPED_CHECKPOINT
 from perception.types import MASK_NMS_THRESH, MIN_VISIBLE_RATIO, Instance, mask_bbox
 
@@ -72,19 +71,14 @@ class LearnedSegmenter:
             out = self.model([image])[0]
         masks = out["masks"].numpy()
         scores, labels = out["scores"].tolist(), out["labels"].tolist()
-        keep = robot_filter(masks, scores, out["boxes"].tolist(), self.min_visible_ratio,
-                            self.mask_nms_thresh)
-        masks = masks[np.asarray(keep, dtype=int)]
+        geometry = None
         if self.complete:
-            geometry = [getattr(observation, k, None) for k in ("depth", "K", "cam_pose")]
+            geometry = tuple(getattr(observation, k, None) for k in ("depth", "K", "cam_pose"))
             if any(g is None for g in geometry):
                 raise ValueError("completing the masks needs the observation's depth, K and "
                                  "cam_pose (or complete=False)")
-            from perception.completion import complete_masks  # numba, only when asked for
-            masks = complete_masks(masks, [labels[i] for i in keep], *geometry)
-            again = refilter_completed(masks, [scores[i] for i in keep], self.min_visible_ratio,
-                                       self.mask_nms_thresh)
-            keep, masks = [keep[i] for i in again], masks[np.asarray(again, dtype=int)]
+        keep, masks = robot_instances(masks, scores, out["boxes"].tolist(), labels, geometry,
+                                      self.min_visible_ratio, self.mask_nms_thresh)
         instances = []
         for i, mask in zip(keep, masks):
             vis, occ = mask == VISIBLE, mask == OCCLUDED
