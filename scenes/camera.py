@@ -75,7 +75,13 @@ class Camera:
 
     def render(self, client: int, rng: np.random.Generator | None = None
                ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """(rgb H×W×3 uint8, depth H×W float32 m, segmentation H×W int32 body ids, -1 empty)."""
+        """(rgb H×W×3 uint8, depth H×W float32 m, segmentation H×W int32 body ids, -1 empty),
+        the depth with the camera's noise (`with_noise`)."""
+        rgb, depth, seg = self.render_exact(client)
+        return rgb, self.with_noise(depth, rng), seg
+
+    def render_exact(self, client: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """`render` without the depth noise: what the ground truth is drawn from."""
         view, proj = self._matrices()
         _, _, rgba, zbuf, seg = pb.getCameraImage(
             self.width, self.height, view, proj, renderer=pb.ER_TINY_RENDERER,
@@ -83,14 +89,15 @@ class Camera:
         rgb = np.asarray(rgba, dtype=np.uint8).reshape(self.height, self.width, 4)[..., :3]
         depth = depth_from_zbuffer(np.asarray(zbuf).reshape(self.height, self.width),
                                    self.near, self.far)
-        if self.depth_noise_std > 0:
-            if rng is None:
-                raise ValueError("depth noise needs a seeded rng")
-            depth = depth + rng.normal(0.0, self.depth_noise_std, depth.shape).astype(np.float32)
         seg = np.asarray(seg, dtype=np.int32).reshape(self.height, self.width)
         # pybullet packs link indices into the high bits when asked; we render body ids only.
         return np.ascontiguousarray(rgb), depth, seg
 
-    def segmentation(self, client: int) -> np.ndarray:
-        """Only the segmentation image (body ids), for the per-object amodal renders."""
-        return self.render(client)[2]
+    def with_noise(self, depth: np.ndarray, rng: np.random.Generator | None) -> np.ndarray:
+        """The depth image with the camera's Gaussian noise (`depth_noise_std`) added."""
+        if self.depth_noise_std <= 0:
+            return depth
+        if rng is None:
+            raise ValueError("depth noise needs a seeded rng")
+        return depth + rng.normal(0.0, self.depth_noise_std, depth.shape).astype(np.float32)
+

@@ -61,10 +61,10 @@ def pile_frames(world: World, seed: int, pile_id: int, n_objects: int | None = N
                 object_ids: list[int] | None = None):
     """Yields the frames of one pile, the first with every object in the bin."""
     world.spawn_pile(pile_rng(seed, pile_id), n_objects, object_ids)
-    whole = world.whole_masks()
+    whole = world.whole_views()
     index = 0
     while world.objects:
-        obs = world.observe(whole_masks=whole)
+        obs = world.observe(whole_views=whole)
         seen = [t for t in obs.truth if t.visible.any()]
         if not seen:  # whatever is left lies out of the camera's view
             break

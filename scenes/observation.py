@@ -20,7 +20,7 @@ class ObjectTruth:
     label: int  # catalog id, 1..40
     name: str
     visible: np.ndarray  # H×W bool
-    occluded: np.ndarray  # H×W bool: the whole (amodal) mask minus the visible one
+    occluded: np.ndarray  # H×W bool: of the whole (amodal) mask, what lies hidden (scenes.truth)
 
     @property
     def whole(self) -> np.ndarray:

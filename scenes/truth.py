@@ -1,6 +1,15 @@
 """Exact ground truth: visible masks from the full render, whole (amodal) masks from rendering each
-object alone, in a second pybullet client that holds only visual copies of the objects."""
+object alone, in a second pybullet client that holds only visual copies of the objects.
+
+An object is occluded where its whole mask is hidden by a surface that lies more than
+CONTACT_TIE_M in front of its own. Where two surfaces touch (a face resting on a face, an object
+pressed into the bin's floor or wall) the renderer's depth test is a tie that float rounding
+breaks, pixel by pixel: without the tolerance, the objects' touching edges are strewn with
+occluded dots that no image can show (docs/RESULTS.md, "Contact ties in the truth"). Those tie
+pixels are neither visible nor occluded for the object that lost them."""
 from __future__ import annotations
+
+from dataclasses import dataclass
 
 import numpy as np
 import pybullet as pb
@@ -11,6 +20,11 @@ from scenes.camera import Camera
 from scenes.catalog import ObjectSpec
 
 _PARKED = ((0.0, 0.0, -50.0), (0.0, 0.0, 0.0, 1.0))  # out of every camera's view
+# m: a surface seen less than this in front of an object's own touches it rather than hides it.
+# In 24 frames of 8 piles, 0.1% of the occluded pixels lay within 1 mm (a tenth of those within
+# 0.1 mm), and 13 of the 17 occluded regions under 30 px lay wholly within 0.5 mm; the thinnest
+# part of the catalog (the ice cube tray's walls) is 4 mm thick.
+CONTACT_TIE_M = 0.001
 
 
 class AmodalRenderer:
@@ -33,21 +47,31 @@ class AmodalRenderer:
         for instance_id in list(self._bodies):
             self.remove(instance_id)
 
-    def whole_mask(self, instance_id: int, position, orientation) -> np.ndarray:
+    def whole_view(self, instance_id: int, position, orientation) -> "WholeView":
+        """The object's render with nothing else in the world."""
         body = self._bodies[instance_id]
         pb.resetBasePositionAndOrientation(body, position, orientation, physicsClientId=self.client)
-        seg = self.camera.segmentation(self.client)
+        _, depth, seg = self.camera.render_exact(self.client)
         pb.resetBasePositionAndOrientation(body, *_PARKED, physicsClientId=self.client)
-        return seg == body
+        return WholeView(seg == body, depth)
 
     def close(self) -> None:
         if pb.isConnected(self.client):
             pb.disconnect(self.client)
 
 
-def split_masks(segmentation: np.ndarray, body_id: int, whole: np.ndarray
-                ) -> tuple[np.ndarray, np.ndarray]:
-    """(visible, occluded) of one object: visible where the full render shows it, occluded where
-    its whole mask is hidden by something else."""
+@dataclass(frozen=True)
+class WholeView:
+    """An object rendered alone: its whole (amodal) mask and its surface's depth (m, inf off it)."""
+
+    mask: np.ndarray  # H×W bool
+    depth: np.ndarray  # H×W float
+
+
+def split_masks(segmentation: np.ndarray, depth: np.ndarray, body_id: int, whole: WholeView,
+                tie_m: float = CONTACT_TIE_M) -> tuple[np.ndarray, np.ndarray]:
+    """(visible, occluded) of one object from the full render's exact `segmentation` and
+    `depth`: visible where the full render shows it, occluded where its whole mask is hidden by
+    a surface more than `tie_m` (m) in front of its own."""
     visible = segmentation == body_id
-    return visible, whole & ~visible
+    return visible, whole.mask & ~visible & (depth < whole.depth - tie_m)

@@ -16,7 +16,7 @@ from scenes.camera import Camera
 from scenes.observation import ObjectTruth, Observation
 from scenes.catalog import DEFAULT_PILE_SIZE, GRAVITY_M_S2, OBJECTS, ObjectSpec, by_id
 from scenes.cell import Cell, CellLayout
-from scenes.truth import AmodalRenderer, split_masks
+from scenes.truth import AmodalRenderer, WholeView, split_masks
 
 TIME_STEP_S = 1.0 / 240.0
 REST_LINEAR_SPEED_M_S = 0.01  # below this, and the angular speed below the next, a body rests
@@ -208,28 +208,30 @@ class World:
         return None
 
     # -- the camera -----------------------------------------------------------------------------
-    def whole_masks(self) -> dict[int, np.ndarray]:
-        """Each object's whole (amodal) mask: its render with nothing else in the world."""
-        masks = {}
+    def whole_views(self) -> dict[int, WholeView]:
+        """Each object's whole (amodal) mask and surface: its render with nothing else in the
+        world."""
+        views = {}
         for obj in self.objects:
             pos, quat = pb.getBasePositionAndOrientation(obj.body_id, physicsClientId=self.client)
-            masks[obj.instance_id] = self._amodal.whole_mask(obj.instance_id, pos, quat)
-        return masks
+            views[obj.instance_id] = self._amodal.whole_view(obj.instance_id, pos, quat)
+        return views
 
     def observe(self, rng: np.random.Generator | None = None,
-                whole_masks: dict[int, np.ndarray] | None = None) -> Observation:
-        """A camera frame with ground truth for every object in view. `whole_masks` may be
+                whole_views: dict[int, WholeView] | None = None) -> Observation:
+        """A camera frame with ground truth for every object in view. `whole_views` may be
         passed when the objects have not moved since they were computed."""
-        rgb, depth, seg = self.camera.render(self.client, rng)
-        whole_masks = whole_masks if whole_masks is not None else self.whole_masks()
+        rgb, depth, seg = self.camera.render_exact(self.client)
+        whole_views = whole_views if whole_views is not None else self.whole_views()
         truth = []
         for obj in self.objects:
-            whole = whole_masks[obj.instance_id]
-            if not whole.any():
+            whole = whole_views[obj.instance_id]
+            if not whole.mask.any():
                 continue
-            visible, occluded = split_masks(seg, obj.body_id, whole)
+            visible, occluded = split_masks(seg, depth, obj.body_id, whole)
             truth.append(ObjectTruth(obj.instance_id, obj.spec.id, obj.spec.name, visible, occluded))
-        return Observation(rgb, depth, self.camera.K, self.camera.pose, truth)
+        return Observation(rgb, self.camera.with_noise(depth, rng), self.camera.K,
+                           self.camera.pose, truth)
 
     def close(self) -> None:
         self._amodal.close()

@@ -7,6 +7,7 @@ import pytest
 from scenes.masks import mask_bbox
 from scenes.catalog import ObjectSpec, Part, by_id
 from scenes.dataset import pile_frames
+from scenes.truth import CONTACT_TIE_M, WholeView, split_masks
 from scenes.world import World
 
 
@@ -93,6 +94,42 @@ def test_thin_box_on_a_book_occludes_exactly_the_overlap():
     assert wrong.sum() < 0.1 * expected.sum()
     assert not truth[t.instance_id].occluded.any()
     assert truth[t.instance_id].visible.sum() == pytest.approx(box_proj.sum(), rel=0.05)
+
+
+def test_a_surface_touching_the_object_does_not_occlude_it_by_hand():
+    # a 1 x 4 strip of the object (body 7), its surface 0.5 m away; in front of it: nothing, a
+    # neighbour 2 cm nearer, a neighbour touching it (0.05 mm nearer), its own visible pixel
+    whole = WholeView(np.ones((1, 4), bool), np.full((1, 4), 0.5))
+    segmentation = np.array([[-1, 3, 3, 7]])
+    depth = np.array([[0.9, 0.48, 0.49995, 0.5]])
+    visible, occluded = split_masks(segmentation, depth, 7, whole)
+    np.testing.assert_array_equal(visible, [[False, False, False, True]])
+    np.testing.assert_array_equal(occluded, [[False, True, False, False]])
+    # without the tolerance the tie is an occluded pixel
+    _, occluded = split_masks(segmentation, depth, 7, whole, tie_m=0.0)
+    np.testing.assert_array_equal(occluded, [[False, True, True, False]])
+    assert 0.00005 < CONTACT_TIE_M < 0.004  # below the catalog's thinnest part (4 mm)
+
+
+def test_contact_ties_lie_only_along_the_objects_outlines():
+    """In a settled pile, the pixels the tolerance takes out of the occluded masks are few, and
+    ties along an edge where a surface meets the object: its own outline, or where what lies on
+    it begins (next to what the camera sees of it)."""
+    n_ties = n_occluded = 0
+    with World() as world:
+        world.spawn_pile(seed=5, n_objects=12)
+        views = world.whole_views()
+        _, depth, seg = world.camera.render_exact(world.client)
+        for obj in world.objects:
+            whole = views[obj.instance_id]
+            visible, occluded = split_masks(seg, depth, obj.body_id, whole)
+            _, with_ties = split_masks(seg, depth, obj.body_id, whole, tie_m=0.0)
+            assert not (occluded & ~with_ties).any()
+            ties = with_ties & ~occluded
+            edges = _near_border(whole.mask, visible)
+            assert not (ties & ~edges).any(), obj.spec.name
+            n_ties, n_occluded = n_ties + ties.sum(), n_occluded + occluded.sum()
+    assert n_occluded > 10000 and n_ties < 0.01 * n_occluded
 
 
 def test_piles_settle_inside_the_source_bin():
