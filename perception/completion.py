@@ -94,6 +94,12 @@ SLIDE_STRIDE_PX = 8  # the slid fits are judged coarser; the SLIDE_FITS best of 
 # along the fitted silhouette's edge, where a neighbour a few mm higher begins (on the 30
 # validation piles +0.7 mPQ; 10 px +0.5, 100 px +0.2)
 MIN_OCCLUDED_SPECK_PX = 30
+# A fit against which more pixels speak than this share of the network's visible region does
+# not explain what the network saw: the shape named is not the one in view. The robot drops
+# such a detection when it also scores low (perception.decoding.UNEXPLAINED_MAX_SCORE): of the
+# completed detections of the 30 validation piles, the median share is 0.05 for the true
+# positives and 0.43 for the false positives of a class the pile holds.
+UNEXPLAINED_SHARE = 0.4
 
 
 @dataclass(frozen=True)
@@ -519,6 +525,12 @@ def without_specks(mask: np.ndarray, min_px: int) -> np.ndarray:
 
 def complete_mask(mask: np.ndarray, label: int, depth: np.ndarray, K: np.ndarray,
                   cam_pose: np.ndarray) -> np.ndarray:
+    """`completed` without its fit."""
+    return completed(mask, label, depth, K, cam_pose)[0]
+
+
+def completed(mask: np.ndarray, label: int, depth: np.ndarray, K: np.ndarray,
+              cam_pose: np.ndarray) -> tuple[np.ndarray, Fit | None]:
     """One instance's H x W 0/1/2 mask completed from its fitted model: visible where the
     network drew it or where the camera sees the model's surface, occluded where something lies
     in front of the model (but for specks under MIN_OCCLUDED_SPECK_PX). A trusted fit
@@ -529,13 +541,13 @@ def complete_mask(mask: np.ndarray, label: int, depth: np.ndarray, K: np.ndarray
     visible = mask == VISIBLE
     fit = fit_object(label, visible, depth, K, cam_pose)
     if fit is None:
-        return mask
+        return mask, None
     r0, r1, c0, c1 = fit.box
     z = render_depth(object_model(label), fit.pose, K, cam_pose, fit.box)
     on = np.isfinite(z)
     n_on = np.count_nonzero(on)
     if fit.contradicted_px > MAX_CONTRADICTED_SHARE * n_on:
-        return mask
+        return mask, fit
     seen = depth[r0:r1, c0:c1]
     if fit.contradicted_px <= TRUSTED_CONTRADICTED_SHARE * n_on:
         kept = np.zeros_like(visible)
@@ -548,11 +560,27 @@ def complete_mask(mask: np.ndarray, label: int, depth: np.ndarray, K: np.ndarray
     out = np.zeros_like(mask)
     out[r0:r1, c0:c1][without_specks(hidden, MIN_OCCLUDED_SPECK_PX)] = OCCLUDED
     out[visible] = VISIBLE
-    return out
+    return out, fit
 
 
 def complete_masks(masks: np.ndarray, labels, depth: np.ndarray, K: np.ndarray,
                    cam_pose: np.ndarray) -> np.ndarray:
     """`complete_mask` of each of N instances (masks N x H x W 0/1/2, labels N)."""
-    return np.stack([complete_mask(m, int(lab), depth, K, cam_pose)
-                     for m, lab in zip(masks, labels)]) if len(masks) else masks.copy()
+    return completed_masks(masks, labels, depth, K, cam_pose)[0]
+
+
+def completed_masks(masks: np.ndarray, labels, depth: np.ndarray, K: np.ndarray,
+                    cam_pose: np.ndarray) -> tuple[np.ndarray, list[Fit | None]]:
+    """`completed` of each of N instances (masks N x H x W 0/1/2, labels N): the N completed
+    masks and the N fits."""
+    if not len(masks):
+        return masks.copy(), []
+    pairs = [completed(m, int(lab), depth, K, cam_pose) for m, lab in zip(masks, labels)]
+    return np.stack([m for m, _ in pairs]), [f for _, f in pairs]
+
+
+def unexplained(fit: Fit | None, mask: np.ndarray) -> bool:
+    """Whether the object's best fit leaves the network's visible region of `mask` (0/1/2, as
+    the network drew it) unexplained: more pixels speak against the fit (`Fit.against_px`) than
+    UNEXPLAINED_SHARE of that region. False when nothing could be fitted."""
+    return fit is not None and fit.against_px > UNEXPLAINED_SHARE * np.count_nonzero(mask == VISIBLE)

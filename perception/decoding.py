@@ -24,6 +24,10 @@ from scenes.masks import mask_bbox
 # Scoring only: on the shipped model's 30 validation piles, +1.3 ± 0.2 mPQ (better on 24)
 # at 5%; 3% and 7% scored the same within 0.1.
 MIN_OCCLUDED_FRACTION = 0.05
+# With the completion: a detection scored under this whose fit leaves what the network saw
+# unexplained is dropped (on the 30 validation piles, 153 false positives and 28 true ones of
+# 2,119: mPQ +0.57; 0.5 +0.55, 0.95 +0.48, every score +0.13).
+UNEXPLAINED_MAX_SCORE = 0.8
 
 
 def box_region(box, size: tuple[int, int]) -> tuple[slice, slice]:
@@ -106,17 +110,22 @@ def robot_instances(masks: np.ndarray, scores, boxes, labels, geometry: tuple | 
                     mask_nms_thresh: float | None = MASK_NMS_THRESH
                     ) -> tuple[np.ndarray, np.ndarray]:
     """The detections the robot keeps (`robot_filter`), with `geometry` (depth, K, cam_pose)
-    their masks completed from the fitted object models and filtered again as completed
-    (`refilter_completed`): (the kept indices by decreasing score, their N x H x W masks)."""
+    their masks completed from the fitted object models, filtered again as completed
+    (`refilter_completed`), and those left out that score under UNEXPLAINED_MAX_SCORE and whose
+    fitted model does not explain what the network saw (`perception.completion.unexplained`):
+    (the kept indices by decreasing score, their N x H x W masks)."""
     keep = np.asarray(robot_filter(masks, scores, boxes, min_visible_ratio, mask_nms_thresh),
                       dtype=int)
     kept = masks[keep]  # indexing by `keep` copies the masks
     if geometry is None:
         return keep, kept
-    from perception.completion import complete_masks  # numba, only when asked for
-    kept = complete_masks(kept, [labels[i] for i in keep], *geometry)
+    from perception.completion import completed_masks, unexplained  # numba, only when asked for
+    network = kept
+    kept, fits = completed_masks(network, [labels[i] for i in keep], *geometry)
     again = np.asarray(refilter_completed(kept, [scores[i] for i in keep], min_visible_ratio,
                                           mask_nms_thresh), dtype=int)
+    again = np.asarray([k for k in again if scores[keep[k]] >= UNEXPLAINED_MAX_SCORE
+                        or not unexplained(fits[k], network[k])], dtype=int)
     return keep[again], kept[again]
 
 

@@ -102,6 +102,32 @@ def test_completed_masks_are_filtered_again_by_hand():
     assert refilter_completed(masks[:0], scores[:0]) == []
 
 
+def test_low_scored_detections_their_fits_do_not_explain_are_dropped_by_hand(monkeypatch):
+    # three objects apart, 100 visible px each as the network drew them; the fits of 0 and 1 are
+    # spoken against by 80 px (0.8 of what was seen), that of 2 by 10 px, and 3 had none
+    from perception import completion
+    from perception.completion import Fit, unexplained
+    from perception.decoding import UNEXPLAINED_MAX_SCORE, robot_instances
+
+    masks = np.zeros((4, 20, 80), np.uint8)
+    for k in range(4):
+        masks[k, 2:12, 2 + 20 * k:12 + 20 * k] = VISIBLE
+    boxes = np.array([[2, 2 + 20 * k, 12, 12 + 20 * k] for k in range(4)], np.float32)
+
+    def fit(against_px: int) -> Fit:
+        return Fit(np.eye(4), 1.0, 0.0, against_px, 0, 0, (0, 20, 0, 80), 100)
+
+    fits = [fit(80), fit(80), fit(10), None]
+    assert [unexplained(f, m) for f, m in zip(fits, masks)] == [True, True, False, False]
+    assert not unexplained(fit(40), masks[0]) and unexplained(fit(41), masks[0])  # 0.4 of 100
+    monkeypatch.setattr(completion, "completed_masks", lambda m, labels, *geometry: (m.copy(), fits))
+    scores = np.array([0.9, UNEXPLAINED_MAX_SCORE - 0.01, 0.3, 0.2], np.float32)
+    keep, kept = robot_instances(masks, scores, boxes, [1, 2, 3, 4], geometry=(None, None, None))
+    # 0 scores high enough to stay unexplained; 1 does not; 2's fit explains it; 3 had no fit
+    assert keep.tolist() == [0, 2, 3]
+    np.testing.assert_array_equal(kept, masks[[0, 2, 3]])
+
+
 def test_small_occluded_regions_are_dropped_by_hand():
     masks = np.zeros((3, 10, 20), np.uint8)
     masks[0, :, :10] = VISIBLE  # 100 visible
