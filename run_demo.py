@@ -52,8 +52,8 @@ def build_parser() -> argparse.ArgumentParser:
                             "RUN/best.pt; default: the model shipped in the package)")
         p.add_argument("--complete", action=argparse.BooleanOptionalAction, default=None,
                        help="--perception learned: the model's masks completed from the objects' "
-                            "models fitted to the depth image, the default (test mPQ 65.2); "
-                            "--no-complete: the masks as the network draws them (49.6)")
+                            "models fitted to the depth image, the default (test mPQ 68.3); "
+                            "--no-complete: the masks as the network draws them")
         p.add_argument("--strategy", default="occlusion",
                        help="occlusion | naive" + (", or both: occlusion,naive" if many_strategies
                                                    else "") + " (default occlusion)")
