@@ -100,4 +100,3 @@ class Camera:
         if rng is None:
             raise ValueError("depth noise needs a seeded rng")
         return depth + rng.normal(0.0, self.depth_noise_std, depth.shape).astype(np.float32)
-

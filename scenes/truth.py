@@ -62,7 +62,8 @@ class AmodalRenderer:
 
 @dataclass(frozen=True)
 class WholeView:
-    """An object rendered alone: its whole (amodal) mask and its surface's depth (m, inf off it)."""
+    """An object rendered alone: its whole (amodal) mask and the depth image (m) of its surface,
+    the camera's far plane off it."""
 
     mask: np.ndarray  # H×W bool
     depth: np.ndarray  # H×W float
