@@ -54,9 +54,14 @@ def build_parser() -> argparse.ArgumentParser:
                        help="--perception learned: the model's masks completed from the objects' "
                             "models fitted to the depth image, the default (test mPQ 68.3); "
                             "--no-complete: the masks as the network draws them")
-        p.add_argument("--strategy", default="occlusion",
-                       help="occlusion | naive" + (", or both: occlusion,naive" if many_strategies
-                                                   else "") + " (default occlusion)")
+        p.add_argument("--strategy", default="support",
+                       help="support (what rests on what) | occlusion (the paper's 10%% rule) | "
+                            "naive" + (", or several: support,occlusion,naive" if many_strategies
+                                       else "") + " (default support)")
+        p.add_argument("--cups", default="large,small",
+                       help="the cup's lips the planner may choose between per pick: large (the "
+                            "outer lip), small (the inner lip, for faces narrower than the cup); "
+                            "default large,small")
         p.add_argument("--out", type=Path, default=None, help="folder for the records")
         p.add_argument("--last-resort", action="store_true",
                        help="random picking lifts an object from under those it cannot pick or "
@@ -79,6 +84,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--json", action="store_true", help="print the summary as JSON")
     common(p, many_strategies=True)
     return parser
+
+
+def _names(text: str) -> tuple[str, ...]:
+    """The names of a comma-separated option."""
+    return tuple(n.strip() for n in text.split(",") if n.strip())
 
 
 def _check_perception(config: TrialConfig) -> None:
@@ -112,6 +122,10 @@ def _print_summary(s: dict) -> None:
           f"{'–' if pph is None else f'{pph:.0f}'}; mean plan time "
           f"{'–' if plan is None else f'{plan:.1f} ms'}")
     if s.get("objects"):
+        print(f"objects cleared {s['objects_cleared']}/{s['objects']} "
+              f"({pct(s['objects_cleared_rate'])}); bins cleared {s['bins_cleared']}/"
+              f"{s['episodes']} ({pct(s['bins_cleared_rate'])}); {s['seed_set']} seeds; "
+              f"picks per hour with compute as CPU time {s['picks_per_hour_cpu'] or 0:.0f}")
         print(f"objects left in the source bin {s['objects_left']}/{s['objects']}; pushes "
               f"{s['pushes']} ({s['pushes_moved']} moved something); attempts on the wider cone "
               f"{s['steep_cone_attempts']} ({s['steep_cone_successes']} successes)")
@@ -125,7 +139,7 @@ def demo(args) -> int:
                          strategy=args.strategy, perception=args.perception,
                          target=args.object if args.command == "target" else None,
                          checkpoint=args.checkpoint, last_resort=args.last_resort,
-                         complete=args.complete)
+                         complete=args.complete, cups=_names(args.cups))
     _check_perception(config)
     from picker.episode import run_episode
     target = config.target
@@ -171,7 +185,8 @@ def stats(args) -> int:
     configs = {s: TrialConfig(task=task, episodes=args.episodes, seed=args.seed,
                               n_objects=args.objects, strategy=s, perception=args.perception,
                               target=args.object, checkpoint=args.checkpoint,
-                              last_resort=args.last_resort, complete=args.complete)
+                              last_resort=args.last_resort, complete=args.complete,
+                              cups=_names(args.cups))
                for s in strategies}
     if args.workers < 1:
         raise UsageError(f"--workers must be at least 1, got {args.workers}")

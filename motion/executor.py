@@ -39,14 +39,14 @@ from __future__ import annotations
 import math
 import time
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 import pybullet as pb
 
 from motion.collision import obstacles_from_pybullet
 from motion.robot import Robot, RobotBody
-from motion.suction import SuctionEvent, SuctionGripper, SuctionSettings
+from motion.suction import LARGE, SuctionEvent, SuctionGripper, SuctionSettings
 from motion.trajectory import (CartesianLimits, HoldSegment, JointLimits, JointSegment, Line,
                                LineSegment, PlanningError, Segment, pass_speed,
                                peak_sideways_acceleration)
@@ -237,6 +237,7 @@ class PickPlan:
     planning_time_s: float  # wall-clock
     loaded_limits: JointLimits  # the joint limits of everything run while holding
     loaded_speed: float  # those limits relative to the Panda's (ArmSettings.speed included)
+    cup: str = LARGE  # the lip whose valve opens (motion.suction.CUPS)
 
 
 class Arm:
@@ -299,11 +300,12 @@ class Arm:
 
     # Planning ----------------------------------------------------------------------------------
     def plan_pick(self, suction_point, place_position, approach=DOWN,
-                  payload: Payload | None = None) -> PickPlan | None:
+                  payload: Payload | None = None, cup: str = LARGE) -> PickPlan | None:
         """Plan a pick from the arm's present configuration; None when some part of it is
         unreachable or would hit the cell (the reason is in `last_plan_error`). With a
-        `payload`, the transfer is slowed as far as its accelerations would peel the cup
-        (`ArmSettings.inertial_moment_share`)."""
+        `payload`, the transfer is slowed as far as its accelerations would peel the `cup`'s
+        lip (`ArmSettings.inertial_moment_share`)."""
+        zone = self.gripper.settings.zone(cup)  # ValueError for an unknown cup
         p = _vector(suction_point, "suction_point")
         place = _vector(place_position, "place_position")
         a = _vector(approach, "approach")
@@ -314,9 +316,12 @@ class Arm:
         start = time.perf_counter()
         try:
             way = self._pick_way(p, place, a)
-            plan = self._timed_pick(way, self.settings.speed * self.settings.loaded_speed)
+            def timed(speed: float) -> PickPlan:
+                return replace(self._timed_pick(way, speed), cup=cup)
+
+            plan = timed(self.settings.speed * self.settings.loaded_speed)
             if payload is not None:
-                plan = self._slowed_for(payload, plan, lambda speed: self._timed_pick(way, speed))
+                plan = self._slowed_for(payload, plan, timed, zone.max_moment_nm)
         except PlanningError as err:
             self.last_plan_error = str(err)
             return None
@@ -324,15 +329,14 @@ class Arm:
         self.last_plan_error = ""
         return plan
 
-    def _slowed_for(self, payload: Payload, plan: PickPlan,
-                    at: Callable[[float], PickPlan]) -> PickPlan:
+    def _slowed_for(self, payload: Payload, plan: PickPlan, at: Callable[[float], PickPlan],
+                    peel: float | None) -> PickPlan:
         """The plan again, `at` a lower loaded speed, while the transfer's peak sideways
         acceleration would give the payload more than its share of the cup's peel moment.
         Accelerations scale with the square of a uniform slow-down, so each step slows by the
         square root of the excess; ruckig's profile changes a little with its limits, hence the
         check again."""
         s = self.settings
-        peel = self.gripper.settings.max_moment_nm
         lever = payload.mass_kg * payload.com_depth_m  # kg·m
         if peel is None or lever <= 0.0:
             return plan
@@ -691,7 +695,7 @@ class Arm:
         if plan.entry is not None:  # tilted approach: down to the pre-pick point first
             stages.append(self._run_stage(plan.entry))
         # the descent: vacuum on, fast then at the guard speed, stopping on contact
-        self.gripper.activate()
+        self.gripper.activate(plan.cup)
         segs = plan.descent
         contact_body, struck_body, s_stop, stopped_by = None, None, line.length, "travel"
         descend = StageRecord("descend", 0.0, None, 0.0)

@@ -9,17 +9,26 @@ vacuum's capacity: a body heavier than that, or one held back by others, slides 
 the grasp point has drifted more than `drop_drift_m` from the cup, or the moment about it exceeded
 what the cup's rim can resist (it peels) for `peel_time_s`, the seal breaks and the constraint is
 removed. Nothing is scripted: what the body does while held, and what it drags along, is physics.
+
+The cup has two concentric lips, each with its own valve, chosen per pick: the outer lip ("large",
+the whole cup) and an inner one ("small") flush with it, which seals on a face narrower than the
+cup (a box on its side, a pencil box on edge) where the outer lip leaks over the edges. The same
+pressure acts over the smaller area, so the inner lip holds less and peels sooner.
 """
 from __future__ import annotations
 
 import math
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 import pybullet as pb
 
 from motion.robot import RobotBody, quaternion_xyzw
+
+
+LARGE, SMALL = "large", "small"  # the cup's outer and inner lips
+CUPS = (LARGE, SMALL)
 
 
 @dataclass(frozen=True)
@@ -43,6 +52,29 @@ class SuctionSettings:
     lip_radius_fraction: float = 0.9
     lip_gap_m: float = 0.005
     touch_distance_m: float = 2e-4  # a contact point this close (or penetrating) is a touch
+    # The inner lip's radius (m); the physical face stays the outer cup's.
+    inner_radius_m: float = 0.008
+    # the lip that seals: the outer one (None: the cup's radius) or, in zone("small"), the inner
+    lip_radius_m: float | None = None
+
+    def zone(self, cup: str) -> "SuctionSettings":
+        """The settings of one lip: the inner one seals over its own radius, with the force and
+        peel moment of the same pressure over its smaller area. ValueError naming the valid
+        cups for another name."""
+        if cup == LARGE:
+            return self
+        if cup != SMALL:
+            raise ValueError(f"unknown cup {cup!r}; valid: {', '.join(CUPS)}")
+        share = (self.inner_radius_m / self.cup_radius_m) ** 2
+        force = self.max_force_n * share
+        return replace(self, max_force_n=force, lip_radius_m=self.inner_radius_m,
+                       max_moment_nm=None if self.max_moment_nm is None
+                       else force * self.inner_radius_m)
+
+    @property
+    def lip_circle_m(self) -> float:
+        """Radius of the circle of lip points checked about the cup's axis."""
+        return self.lip_radius_fraction * (self.lip_radius_m or self.cup_radius_m)
 
 
 @dataclass(frozen=True)
@@ -66,6 +98,8 @@ class SuctionGripper:
         self.time_step = time_step if time_step is not None else float(
             pb.getPhysicsEngineParameters(physicsClientId=client)["fixedTimeStep"])
         self.active = False  # vacuum on
+        self.cup = LARGE  # the lip whose valve is open
+        self._zone = self.settings
         self._constraint: int | None = None
         self._body: int | None = None
         self._cup_point = np.zeros(3)  # the grasp point in the cup link's inertial frame
@@ -82,9 +116,11 @@ class SuctionGripper:
         """The body held by the seal, or None."""
         return self._body
 
-    def activate(self) -> SuctionEvent | None:
-        """Turn the vacuum on; seal at once if the cup touches a suitable surface."""
-        self.active = True
+    def activate(self, cup: str = LARGE) -> SuctionEvent | None:
+        """Turn the vacuum on through one lip (`CUPS`); seal at once if the cup touches a
+        suitable surface."""
+        self._zone = self.settings.zone(cup)
+        self.cup, self.active = cup, True
         return self._try_seal()
 
     def release(self) -> SuctionEvent | None:
@@ -103,7 +139,7 @@ class SuctionGripper:
             return self._try_seal()
         if self.drift() > self.settings.drop_drift_m:
             return self._drop("dropped")
-        limit = self.settings.max_moment_nm
+        limit = self._zone.max_moment_nm
         if limit is not None and self._hangs_free():
             # only a freely hanging body: while it also rests on something, the solver shares the
             # load between the seal and the contacts arbitrarily
@@ -183,13 +219,13 @@ class SuctionGripper:
         axis meets the surface), in the surface's tangent plane there (a compliant lip follows the tilt, which max_tilt_deg
         bounds), must each be within lip_gap_m of the body: not over an edge, not beyond a body
         smaller than the cup, not off a tightly curved surface."""
-        s = self.settings
+        s = self._zone
         n = normal / np.linalg.norm(normal)
         ref = np.array([1.0, 0.0, 0.0]) if abs(n[0]) < 0.9 else np.array([0.0, 1.0, 0.0])
         u = np.cross(n, ref)
         u /= np.linalg.norm(u)
         v = np.cross(n, u)
-        rho = s.lip_radius_fraction * s.cup_radius_m
+        rho = s.lip_circle_m
         for k in range(s.lip_points):
             angle = 2.0 * math.pi * k / s.lip_points
             probe = point + rho * (math.cos(angle) * u + math.sin(angle) * v)
@@ -236,7 +272,7 @@ class SuctionGripper:
             childFramePosition=self._body_point.tolist(),
             parentFrameOrientation=rel, childFrameOrientation=[0, 0, 0, 1],
             physicsClientId=self.client)
-        pb.changeConstraint(cid, maxForce=self.settings.max_force_n, physicsClientId=self.client)
+        pb.changeConstraint(cid, maxForce=self._zone.max_force_n, physicsClientId=self.client)
         self._constraint, self._body = cid, body
         self._over_moment_s = 0.0
         return SuctionEvent("sealed", body)

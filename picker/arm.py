@@ -13,17 +13,21 @@ from ruckig import RuckigError
 
 from motion import Arm as PandaArm
 from motion import ArmSettings, Payload, PickPlan, PlanningError, SuctionSettings
+from motion.suction import LARGE
 from picker.episode import PickResult, PushResult
 from picker.push import Push, PushParams
 from picker.suction_point import STEEP_MAX_TILT_DEG, SuctionParams, SuctionPoint
-from scenes.catalog import ObjectSpec, by_id
+from scenes.catalog import GRAVITY_M_S2, ObjectSpec, by_id
 
 
 def suction_params(settings: SuctionSettings | None = None, steep: bool = False,
-                   arm: ArmSettings | None = None) -> SuctionParams:
-    """The suction-point search sized for the arm's cup; with `steep`, surfaces too steep for
-    the usual cone of approaches are met on a wider one (STEEP_MAX_TILT_DEG)."""
-    s = settings or SuctionSettings()
+                   arm: ArmSettings | None = None, cup: str = LARGE) -> SuctionParams:
+    """The suction-point search sized for one lip of the arm's cup (`motion.suction.CUPS`); with
+    `steep`, surfaces too steep for the usual cone of approaches are met on a wider one
+    (STEEP_MAX_TILT_DEG). The cup's whole face, whatever lip seals, must stay clear of the
+    walls and of what stands around."""
+    whole = settings or SuctionSettings()
+    s = whole.zone(cup)
     # The transfer is slowed until a held object's swing takes at most the arm's inertial share
     # of the cup's peel moment; the rest is left to its weight, hanging off the grasp.
     share = (arm or ArmSettings()).inertial_moment_share
@@ -32,10 +36,13 @@ def suction_params(settings: SuctionSettings | None = None, steep: bool = False,
     # the simulated lip is checked about the point where the cup first touches, which may lie
     # off its axis, up to its rim. Where that first touch is found (`first_touch_seals`), the
     # lip's own circle is checked (`touch_lip_radius_m`).
-    params = SuctionParams(cup_radius_m=s.cup_radius_m, seal_max_tilt_deg=s.max_tilt_deg,
-                           lip_radius_m=s.cup_radius_m, lip_gap_m=s.lip_gap_m,
-                           touch_lip_radius_m=s.lip_radius_fraction * s.cup_radius_m,
-                           weight_moment_nm=weight_moment)
+    # The inner lip lifts only what weighs at most half its force: the rest is the lift's
+    # acceleration and the margin of a seal on a narrow face.
+    max_mass = None if cup == LARGE else 0.5 * s.max_force_n / GRAVITY_M_S2
+    params = SuctionParams(cup_radius_m=whole.cup_radius_m, seal_max_tilt_deg=s.max_tilt_deg,
+                           lip_radius_m=s.lip_radius_m or s.cup_radius_m, lip_gap_m=s.lip_gap_m,
+                           touch_lip_radius_m=s.lip_circle_m,
+                           weight_moment_nm=weight_moment, cup=cup, max_mass_kg=max_mass)
     return replace(params, steep_max_tilt_deg=STEEP_MAX_TILT_DEG) if steep else params
 
 
@@ -97,7 +104,7 @@ class MotionArm:
                    expected_payload(label, suction, self.world.layout.source_bin.floor_z))
         try:
             plan = self.arm.plan_pick(suction.position, self.place_position(destination),
-                                      suction.approach, payload)
+                                      suction.approach, payload, cup=suction.cup)
         except (PlanningError, RuckigError) as err:
             # The planner is meant to answer None, not raise: count it, and treat the candidate
             # as unplannable so that the loop tries the next one.

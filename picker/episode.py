@@ -24,7 +24,8 @@ from picker.outcomes import (SOURCE_BIN, AttemptFacts, Outcome, Verdict, above_r
                              container_of, containers, match_instance, truth_obstacles)
 from picker.push import Push, PushParams, plan_topple
 from picker.report import pack_frame
-from picker.strategies import CARDBOARD_BOX, DESTINATION_BIN, Decision, decide, last_resort_picking
+from picker.strategies import (CARDBOARD_BOX, DESTINATION_BIN, Decision, decide, last_resort,
+                               relations)
 from picker.suction_point import (BinGeometry, SuctionParams, SuctionPoint, approach_variants,
                                   find_suction_point, first_touch_seals, project_point,
                                   surface_mask)
@@ -90,7 +91,7 @@ class Arm(Protocol):
 
 @dataclass(frozen=True)
 class TaskSpec:
-    strategy: str = "occlusion"
+    strategy: str = "support"
     target_label: int | None = None  # None: random picking (clear the bin)
     max_attempts: int = 30
     max_failures_in_a_row: int = MAX_FAILURES_IN_A_ROW
@@ -109,6 +110,18 @@ class TaskSpec:
     steep_suction: SuctionParams | None = None
     max_pushes: int = MAX_PUSHES
     push: PushParams = field(default_factory=PushParams)
+    # The cup's inner lip, tried on an object where the outer one cannot seal (a face narrower
+    # than the cup); None: the outer lip only.
+    inner_suction: SuctionParams | None = None
+
+    def inner_of(self, params: SuctionParams) -> SuctionParams | None:
+        """The inner lip's search for the cone of `params` (the usual one only)."""
+        return self.inner_suction if params is self.suction else None
+
+    def lip_params(self, params: SuctionParams, cup: str) -> SuctionParams:
+        """`params`, or the inner lip's search when the suction point is the inner lip's."""
+        inner = self.inner_of(params)
+        return inner if inner is not None and cup == inner.cup else params
 
 
 @dataclass
@@ -266,7 +279,7 @@ def run_task(world, segmenter: Segmenter, arm: Arm, spec: TaskSpec,
         if not instances:
             status = "bin_empty" if target is None else "target_not_found"
             break
-        graph = OcclusionGraph(instances)
+        graph = relations(spec.strategy, instances, obs.depth, obs.K, obs.cam_pose)
 
         def mass_kg(i: int) -> float:
             """The catalog's mass of instance i's class: how far off its centroid it may hang."""
@@ -280,21 +293,30 @@ def run_task(world, segmenter: Segmenter, arm: Arm, spec: TaskSpec,
                                       bin_geo, params, avoid=(pixel, radius_px),
                                       mass_kg=mass_kg(i))
 
+        def lip_point(i: int, params: SuctionParams) -> SuctionPoint | None:
+            """Instance i's suction point for one lip, away from where the cup last failed to
+            seal on it when the object offers a place there that can seal."""
+            failed_place = unsealed_at.get(instances[i].label)
+            seen = (None if failed_place is None
+                    else project_point(failed_place, obs.K, obs.cam_pose))
+            sp = None if seen is None else point_away(i, *seen, params)
+            return (sp if sp is not None and sp.quality > 0.0 else
+                    find_suction_point(obs.depth, obs.K, obs.cam_pose, instances[i].visible,
+                                       bin_geo, params, mass_kg=mass_kg(i)))
+
         def suction_points(params: SuctionParams) -> Callable[[int], SuctionPoint | None]:
-            """Instance index -> its suction point (searched once), away from where the cup
-            last failed to seal on it when the object offers a place there that can seal."""
+            """Instance index -> its suction point (searched once): for the cup's outer lip,
+            or, where that cannot seal (a face narrower than the cup), for its inner lip."""
             cache: dict[int, SuctionPoint | None] = {}
 
             def suction_of(i: int) -> SuctionPoint | None:
                 if i not in cache:
-                    failed_place = unsealed_at.get(instances[i].label)
-                    seen = (None if failed_place is None
-                            else project_point(failed_place, obs.K, obs.cam_pose))
-                    sp = None if seen is None else point_away(i, *seen, params)
-                    cache[i] = (sp if sp is not None and sp.quality > 0.0 else
-                                find_suction_point(obs.depth, obs.K, obs.cam_pose,
-                                                   instances[i].visible, bin_geo, params,
-                                                   mass_kg=mass_kg(i)))
+                    sp = lip_point(i, params)
+                    inner = spec.inner_of(params)
+                    if (sp is None or sp.quality <= 0.0) and inner is not None:
+                        small = lip_point(i, inner)
+                        sp = small if small is not None and small.quality > 0.0 else sp
+                    cache[i] = sp
                 return cache[i]
             return suction_of
 
@@ -315,8 +337,10 @@ def run_task(world, segmenter: Segmenter, arm: Arm, spec: TaskSpec,
             # MAX_TRIES_PER_OBJECT times is not tried again.
             decision = _demote(decision, lambda i: failed.get(instances[i].label, 0))
 
-        def elsewhere(i: int, sp: SuctionPoint) -> SuctionPoint | None:
-            return point_away(i, sp.pixel, float(obs.depth[sp.pixel]))
+        def elsewhere(i: int, sp: SuctionPoint,
+                      params: SuctionParams = spec.suction) -> SuctionPoint | None:
+            return point_away(i, sp.pixel, float(obs.depth[sp.pixel]),
+                              spec.lip_params(params, sp.cup))
 
         def label_of(i: int) -> int:
             return instances[i].label
@@ -325,12 +349,13 @@ def run_task(world, segmenter: Segmenter, arm: Arm, spec: TaskSpec,
             """The approaches to try at instance i's suction point: its own, then the less
             tilted one when the cup, coming that way, would also seal where it first touches."""
             def of(i: int, sp: SuctionPoint) -> list[np.ndarray]:
-                first, *others = approach_variants(sp, params.seal_max_tilt_deg)
+                lip = spec.lip_params(params, sp.cup)
+                first, *others = approach_variants(sp, lip.seal_max_tilt_deg)
                 if not others:
                     return [first]
-                member = surface_mask(instances[i].visible, obs.depth, params)
+                member = surface_mask(instances[i].visible, obs.depth, lip)
                 return [first, *(a for a in others if first_touch_seals(
-                    obs.depth, obs.K, obs.cam_pose, member, sp.position, a, sp.pixel, params))]
+                    obs.depth, obs.K, obs.cam_pose, member, sp.position, a, sp.pixel, lip))]
             return of
 
         steep_suction_of = (suction_points(spec.steep_suction)
@@ -347,8 +372,7 @@ def run_task(world, segmenter: Segmenter, arm: Arm, spec: TaskSpec,
                 steep = spec.steep_suction
                 tilted = choose(decision, steep_suction_of, arm,
                                 variants=variants(steep),
-                                elsewhere=lambda i, sp: point_away(
-                                    i, sp.pixel, float(obs.depth[sp.pixel]), steep),
+                                elsewhere=lambda i, sp: elsewhere(i, sp, steep),
                                 label_of=label_of)
                 if tilted.plan is not None:
                     return tilted, True
@@ -374,8 +398,8 @@ def run_task(world, segmenter: Segmenter, arm: Arm, spec: TaskSpec,
                 continue
             # Nothing to push either. Random picking may still lift an object from under what
             # cannot be picked, when the task allows it; otherwise the episode ends.
-            last = (last_resort_picking(instances, graph)
-                    if spec.last_resort and random_task and spec.strategy == "occlusion" else None)
+            last = (last_resort(spec.strategy, instances, graph, spec.last_resort)
+                    if random_task else None)
             if last is not None:
                 last = _demote(last, lambda i: failed.get(instances[i].label, 0))
                 choice, steep_cone = plan(last)
@@ -433,7 +457,8 @@ def run_task(world, segmenter: Segmenter, arm: Arm, spec: TaskSpec,
             "suction": None if choice.suction is None else {
                 "position": _vec(choice.suction.position), "normal": _vec(choice.suction.normal),
                 "approach": _vec(choice.suction.approach),
-                "quality": round(choice.suction.quality, 4), "pixel": list(choice.suction.pixel)},
+                "quality": round(choice.suction.quality, 4), "pixel": list(choice.suction.pixel),
+                "cup": choice.suction.cup},
             "outcome": verdict.outcome.value, "detail": verdict.detail,
             "left_source": list(verdict.left_source),
             "perception_ms": round(1e3 * (t1 - t0), 3),
@@ -490,6 +515,9 @@ def run_task(world, segmenter: Segmenter, arm: Arm, spec: TaskSpec,
                   target_boxed=target is not None and completed,
                   picks_to_target=picks_to_target,
                   left_in_source=sum(1 for i in pile_ids if final.get(i) == SOURCE_BIN),
+                  # objects that ended in a destination (the box included)
+                  cleared=sum(1 for i in pile_ids
+                              if final.get(i) in (DESTINATION_BIN, CARDBOARD_BOX)),
                   left_objects=[name for i, name in zip(pile_ids, record["objects"])
                                 if final.get(i) == SOURCE_BIN],
                   plan_errors=getattr(arm, "plan_errors", 0), tote_swaps=swaps,
@@ -598,7 +626,8 @@ def run_episode(config: TrialConfig, index: int, seed: int, emit: Callable[[dict
                     "target_boxed": False, "attempts": 0,
                     "detail": f"{target.name} is not in the scene: it fell out of the source bin "
                               f"while the pile was dropped; try another --seed"}
-        from picker.arm import MotionArm, push_params, suction_params  # where an episode runs
+        from motion.suction import SMALL  # the simulator loads only where an episode runs
+        from picker.arm import MotionArm, push_params, suction_params
         arm = MotionArm(world)
         spec = TaskSpec(strategy=config.strategy, target_label=target.id if target else None,
                         max_attempts=(ATTEMPTS_PER_OBJECT * len(pile) + 2
@@ -609,5 +638,7 @@ def run_episode(config: TrialConfig, index: int, seed: int, emit: Callable[[dict
                         # only when nothing else can be sealed on
                         suction=suction_params(steep=target is not None),
                         steep_suction=None if target is not None else suction_params(steep=True),
-                        push=push_params(), last_resort=config.last_resort)
+                        push=push_params(), last_resort=config.last_resort,
+                        inner_suction=(suction_params(steep=target is not None, cup=SMALL)
+                                       if SMALL in config.cups else None))
         return {**record, **run_task(world, segmenter, arm, spec, emit)}

@@ -152,6 +152,9 @@ TABLE_ROWS = (  # (label, summary key, as percentage, digits)
     ("episodes", "episodes", False, 0), ("attempts", "attempts", False, 0),
     ("successes", "successes", False, 0), ("attempt success rate", "success_rate", True, 1),
     ("double-pick rate", "double_pick_rate", True, 2),
+    ("collisions", "collisions", False, 0),
+    ("objects cleared (in a destination)", "objects_cleared_rate", True, 1),
+    ("bins cleared (source bin empty)", "bins_cleared_rate", True, 1),
     ("episodes completed", "completion_rate", True, 1),
     ("objects left in the source bin", "left_rate", True, 1),
     ("pushes", "pushes", False, 0),
@@ -170,6 +173,20 @@ TABLE_ROWS = (  # (label, summary key, as percentage, digits)
 )
 
 
+def _unfinished(summaries: Mapping[str, dict]) -> list[str]:
+    """Why each bin left with objects in it stopped, per run: the episodes' statuses and what
+    they left."""
+    lines = ["## Unfinished bins", ""]
+    for name, s in summaries.items():
+        left = s.get("unfinished", [])
+        lines.append(f"**{name}**: {len(left)} of {s['episodes']} episodes ended with objects in "
+                     f"the source bin" + (":" if left else "."))
+        lines += [f"- episode {u['episode']}: {u['status']}, left {', '.join(u['left']) or '–'}"
+                  for u in left]
+        lines.append("")
+    return lines
+
+
 def write_report(runs: Mapping[str, Path], out: Path, title: str | None = None) -> Path:
     """report.md in `out` over one or more run folders (name -> folder), side by side."""
     out = Path(out)
@@ -181,7 +198,8 @@ def write_report(runs: Mapping[str, Path], out: Path, title: str | None = None) 
     lines = [f"# {title or f'{task} picking'}", ""]
     cfg_line = (f"task `{task}`" + (f", target `{first['target']}`" if first.get("target") else "")
                 + f", perception `{first['perception']}`, {first['n_objects']} objects per pile, "
-                f"seed {first['seed']}")
+                f"seed {first['seed']} ({first.get('seed_set', 'other')} seeds), cups "
+                f"{', '.join(first.get('cups', ['large']))}")
     lines += [cfg_line, ""]
     names = list(summaries)
     lines.append("| | " + " | ".join(f"{n} (`{summaries[n]['strategy']}`)" for n in names) + " |")
@@ -199,6 +217,7 @@ def write_report(runs: Mapping[str, Path], out: Path, title: str | None = None) 
     lines += ["", "Floors (✓ met, ✗ not): " + "; ".join(
         f"{k} {'≤' if k in ('mean_plan_ms', 'double_pick_rate', 'mean_picks_to_target') else '≥'} "
         f"{_fmt(v['bound'], digits=3)}" for k, v in first["floors"].items() if v["bound"] is not None), ""]
+    lines += _unfinished(summaries)
 
     outcome_figure(summaries, out / "outcomes.png")
     success_figure({n: loaded[n][1] for n in names}, out / "success_vs_occlusion.png")

@@ -16,13 +16,16 @@ from typing import TYPE_CHECKING, Callable, Iterator, Sequence
 import numpy as np
 
 from picker.occlusion import OcclusionGraph
+from picker.support import SupportGraph
 
 if TYPE_CHECKING:  # the type only: perception's module pulls in the simulator's camera
     from perception.types import Instance
 
 DESTINATION_BIN = "destination_bin"
 CARDBOARD_BOX = "cardboard_box"
-STRATEGIES = ("occlusion", "naive")
+# support: what rests on what (`picker.support`), the default; occlusion: the paper's rule (an
+# object at most 10% hidden is free); naive: the largest visible area, whatever lies on it
+STRATEGIES = ("support", "occlusion", "naive")
 # A hidden object is tried as a last resort (a hidden target when none of its obstacles can be
 # picked; in random picking, one that only unpickable objects lie on) only while most of it is
 # in view: more hidden than this, lifting it would drag more of what lies on it than itself.
@@ -138,6 +141,57 @@ def random_picking(instances: Sequence[Instance], graph: OcclusionGraph,
     return Decision(tuple(ranked), DESTINATION_BIN, "least_occluded")
 
 
+def support_picking(instances: Sequence[Instance], graph: OcclusionGraph,
+                    quality: Quality | None = None, raised: Raised | None = None) -> Decision:
+    """Clearing the bin by what rests on what (`graph` a `picker.support.SupportGraph`): only
+    objects nothing rests on are candidates. Those at most 10% hidden by what might rest on them
+    come first, ranked as `random_picking` ranks them, then the others, least hidden first. An
+    object that something rests on is never lifted: it would drag that along."""
+    quality = quality or _no_quality
+    raised = raised or _not_raised
+    free = [i for i in range(len(instances)) if not graph.occluders(i)]
+    clear = [i for i in free if graph.occluded_ratio(i) <= graph.fully_visible_max_occluded]
+    hidden = tuple(sorted((i for i in free if i not in clear),
+                          key=lambda i: (graph.occluded_ratio(i), -instances[i].score, i)))
+    if not clear:
+        return Decision(hidden, DESTINATION_BIN, "least_occluded")
+    first, others = _ranked_lazily(clear, instances, quality, raised)
+
+    def more() -> tuple[int, ...]:
+        return (*others(), *hidden)
+
+    further = len(clear) > 1 or bool(hidden)
+    return Decision(first, DESTINATION_BIN, "fully_visible", more=more if further else None)
+
+
+LIFT_LOADED = "lift_loaded"  # the reason of support picking's last resort
+
+
+def loaded_picking(instances: Sequence[Instance], graph: SupportGraph) -> Decision | None:
+    """Support picking's last resort, when no free object can be picked or pushed over: an
+    object something rests on, the least loaded first (the fewest objects on it, then the
+    fewest of their pixels straight above it). What rests on it may slide off or come along (a
+    double pick); giving up would leave both in the bin for good. None when nothing is loaded."""
+    loaded = [i for i in range(len(instances)) if graph.occluders(i)]
+    if not loaded:
+        return None
+    ranked = sorted(loaded, key=lambda i: (len(graph.occluders(i)), graph.load_px(i),
+                                           graph.occluded_ratio(i), -instances[i].score, i))
+    return Decision(tuple(ranked), DESTINATION_BIN, LIFT_LOADED)
+
+
+def last_resort(strategy: str, instances: Sequence[Instance], graph: OcclusionGraph,
+                lift_from_under: bool = False) -> Decision | None:
+    """What random picking tries before it gives the bin up: for `support`, the least loaded
+    object; for `occlusion`, with `lift_from_under`, an object from under unpickable ones
+    (`last_resort_picking`); None otherwise."""
+    if strategy == "support":
+        return loaded_picking(instances, graph)
+    if strategy == "occlusion" and lift_from_under:
+        return last_resort_picking(instances, graph)
+    return None
+
+
 def last_resort_picking(instances: Sequence[Instance], graph: OcclusionGraph) -> Decision | None:
     """What random picking may still try when none of its candidates can be picked or pushed
     over (the loop asks, before it gives the bin up): the objects that nothing but fully visible
@@ -241,16 +295,33 @@ def naive_target_picking(instances: Sequence[Instance], target_label: int) -> De
     return Decision((target,), CARDBOARD_BOX, "target", target)
 
 
+def check_strategy(strategy: str) -> None:
+    if strategy not in STRATEGIES:
+        raise ValueError(f"unknown strategy {strategy!r}; valid: {', '.join(STRATEGIES)}")
+
+
+def relations(strategy: str, instances: Sequence[Instance], depth: np.ndarray, K: np.ndarray,
+              cam_pose: np.ndarray) -> OcclusionGraph:
+    """The graph a strategy decides on: what rests on what for `support`, what hides what
+    otherwise."""
+    check_strategy(strategy)
+    if strategy == "support":
+        return SupportGraph(instances, depth, K, cam_pose)
+    return OcclusionGraph(instances)
+
+
 def decide(strategy: str, instances: Sequence[Instance], graph: OcclusionGraph,
            target_label: int | None = None, quality: Quality | None = None,
            raised: Raised | None = None) -> Decision:
-    """The next pick for the task (random when `target_label` is None) and strategy."""
-    if strategy not in STRATEGIES:
-        raise ValueError(f"unknown strategy {strategy!r}; valid: {', '.join(STRATEGIES)}")
+    """The next pick for the task (random when `target_label` is None) and strategy; for
+    `support`, `graph` is the support graph (`relations`)."""
+    check_strategy(strategy)
     if target_label is not None:
         if strategy == "naive":
             return naive_target_picking(instances, target_label)
         return target_picking(instances, graph, target_label, quality, raised)
     if strategy == "naive":
         return naive_picking(instances, graph, quality)
+    if strategy == "support":
+        return support_picking(instances, graph, quality, raised)
     return random_picking(instances, graph, quality, raised)

@@ -93,6 +93,7 @@ class SuctionPoint:
     # where the cup first touches the surface, on a face it can seal on (else quality 0); None
     # when not checked, the place failing another test
     touch_seals: bool | None = True
+    cup: str = "large"  # the cup's lip that is to seal here (motion.suction.CUPS)
 
     @property
     def tilt_deg(self) -> float:
@@ -136,6 +137,9 @@ class SuctionParams:
     obstacle_margin_m: float = OBSTACLE_MARGIN_M
     obstacle_tolerance_m: float = OBSTACLE_TOLERANCE_M
     obstacle_height_m: float = OBSTACLE_HEIGHT_M
+    cup: str = "large"  # the lip these radii are of, named in the suction points found
+    # heaviest object (kg) the lip may lift; None: any (its weight moment still applies)
+    max_mass_kg: float | None = None
 
 
 def _erode(mask: np.ndarray, px: int) -> np.ndarray:
@@ -232,6 +236,8 @@ def find_suction_point(depth: np.ndarray, K: np.ndarray, cam_pose: np.ndarray,
     place on the same surface, when the arm could not reach the first one. With the object's
     `mass_kg` (and `params.weight_moment_nm`), the point lies near enough to the centroid for
     the cup to bear the object's weight there."""
+    if mass_kg is not None and params.max_mass_kg is not None and mass_kg > params.max_mass_kg:
+        return None  # too heavy for this lip
     visible = np.asarray(visible, bool)
     rows_any, cols_any = np.flatnonzero(visible.any(axis=1)), np.flatnonzero(visible.any(axis=0))
     if rows_any.size == 0:
@@ -417,7 +423,7 @@ def _evaluate(depth, K, cam_pose, d, Kc, member, position, pixel, offset, bin_ge
     return SuctionPoint(position=np.asarray(position, float), normal=normal, approach=approach,
                         pixel=full_px, quality=quality, flatness_rms_m=rms, cup_fill=fill,
                         n_points=n_cluster_px, obstructed=obstructed, lip_on=lip_on,
-                        touch_seals=touch_seals)
+                        touch_seals=touch_seals, cup=params.cup)
 
 
 def _misalign_deg(approach: np.ndarray, normal: np.ndarray) -> float:

@@ -19,6 +19,7 @@ import queue
 import sys
 import time
 import traceback
+from collections import Counter
 from dataclasses import asdict, dataclass, fields
 from pathlib import Path
 from typing import Callable, Iterable
@@ -32,6 +33,8 @@ from scenes.catalog import SUCTIONABLE_IDS, ObjectSpec, resolve
 from scenes.files import replaced_atomically, write_text_atomic
 
 TASKS = ("random", "target")
+CUPS = ("large", "small")  # motion.suction.CUPS, named here without loading the simulator
+LARGE = CUPS[0]
 DEFAULT_N_OBJECTS = 8  # objects per pile of the demo and the trials
 PERCEPTIONS = ("oracle", "learned")
 RUN_FILE, ATTEMPTS_FILE, EPISODES_FILE, SUMMARY_FILE = (
@@ -39,14 +42,32 @@ RUN_FILE, ATTEMPTS_FILE, EPISODES_FILE, SUMMARY_FILE = (
 FRAMES_DIR = "frames"
 MAX_FRAMES = 40  # decision frames kept per run folder
 
-# The issues' floors. Learned perception has lower success floors of its own (the paper's real
-# robot reached 94.0%); double picks and picks to target are bounded for the oracle only.
-FLOOR_SUCCESS_RATE = {"oracle": 0.97, "learned": 0.95}
+# The evaluation protocol: piles are told apart by the run's --seed (episode i of seed S is
+# seeded by SeedSequence([S, i])). Rules are developed on tuning seeds only; the figures a
+# release reports come from reporting seeds, which nobody looks at while tuning.
+TUNING_SEEDS = range(0, 100_000)
+REPORTING_SEEDS = range(100_000, 200_000)
+REPORTING_SEED = REPORTING_SEEDS.start  # the headline runs: --seed 100000 --episodes 200
+HEADLINE_PILES = 200
+
+
+def seed_set(seed: int) -> str:
+    """Which of the protocol's seed ranges a run's seed lies in: tuning, reporting or other."""
+    if seed in TUNING_SEEDS:
+        return "tuning"
+    return "reporting" if seed in REPORTING_SEEDS else "other"
+
+
+# The issues' floors, on reporting seeds over at least HEADLINE_PILES piles; learned perception
+# has floors of its own.
+FLOOR_SUCCESS_RATE = {"oracle": 0.99, "learned": 0.98}
 FLOOR_MIN_ATTEMPTS = 100
-FLOOR_DOUBLE_PICK_RATE = 0.01  # oracle
-FLOOR_TARGET_SUCCESS_RATE = {"oracle": 0.95, "learned": 0.90}
+FLOOR_DOUBLE_PICK_RATE = {"oracle": 0.005, "learned": 0.01}
+FLOOR_OBJECTS_CLEARED = {"oracle": 0.99, "learned": 0.97}
+FLOOR_BINS_CLEARED = {"oracle": 0.95, "learned": 0.90}
+FLOOR_TARGET_SUCCESS_RATE = {"oracle": 0.99, "learned": 0.97}
 FLOOR_PICKS_TO_TARGET_FACTOR = 1.1  # oracle; mean picks ≤ factor × (mean minimal obstacles + 1)
-FLOOR_PICKS_PER_HOUR = 600.0
+FLOOR_PICKS_PER_HOUR = {"oracle": 750.0, "learned": 700.0}  # compute counted as CPU time
 FLOOR_PLAN_MS = 20.0
 
 
@@ -78,7 +99,7 @@ class TrialConfig:
     episodes: int = 1
     seed: int = 0
     n_objects: int = DEFAULT_N_OBJECTS  # objects dropped into the source bin per episode
-    strategy: str = "occlusion"
+    strategy: str = "support"
     perception: str = "learned"  # the shipped model; "oracle" reads the simulator's truth
     target: str | None = None  # catalog name of the target (target task)
     checkpoint: str | None = None  # the learned perception's model; None: the shipped one
@@ -89,6 +110,9 @@ class TrialConfig:
     # random picking's last resort (`picker.strategies.last_resort_picking`): fewer objects left
     # in the bin, for more double picks
     last_resort: bool = False
+    # the cup's lips the planner may choose between per pick: "large" (the outer lip) and
+    # "small" (the inner lip, for faces narrower than the cup)
+    cups: tuple[str, ...] = CUPS
 
     def __post_init__(self):
         if self.task not in TASKS:
@@ -106,6 +130,12 @@ class TrialConfig:
         if self.perception == "learned" and self.checkpoint is None:
             # the run records which model it used
             object.__setattr__(self, "checkpoint", str(SHIPPED_CHECKPOINT))
+        cups = tuple(self.cups)
+        unknown = [c for c in cups if c not in CUPS]
+        if unknown or not cups or len(set(cups)) < len(cups) or LARGE not in cups:
+            raise UsageError(f"--cups takes distinct names of {', '.join(CUPS)} joined by commas, "
+                             f"{LARGE} among them; got {','.join(cups) or 'nothing'}")
+        object.__setattr__(self, "cups", cups)  # a list read back from run.json compares equal
         if self.episodes < 1:
             raise UsageError(f"--episodes must be at least 1, got {self.episodes}")
         if (self.task == "target") != (self.target is not None):
@@ -248,10 +278,7 @@ def check_run_dir(config: TrialConfig, out: Path, resume: bool) -> None:
     if not run_file.exists():
         raise UsageError(f"{out} holds results but no {RUN_FILE}: cannot resume it")
     try:
-        recorded = dict(json.loads(run_file.read_text())["config"])
-        # a run recorded before the completion of the masks was a setting ran without it
-        recorded.setdefault("complete", False)
-        previous = TrialConfig(**recorded)
+        previous = config_of(json.loads(run_file.read_text())["config"])
     except (ValueError, KeyError, TypeError) as err:
         raise UsageError(f"{run_file} is not a run description ({err})") from None
     diff = previous.differences(config)
@@ -280,8 +307,17 @@ def prepare_run(config: TrialConfig, out: Path, resume: bool) -> list[int]:
     return [i for i in range(config.episodes) if i not in done]
 
 
+def config_of(recorded: dict) -> TrialConfig:
+    """The configuration a run.json records; settings added since take the value the older
+    runs ran with."""
+    recorded = dict(recorded)
+    recorded.setdefault("complete", False)  # before the completion of the masks: without it
+    recorded.setdefault("cups", [LARGE])  # before the cup's inner lip: the outer one alone
+    return TrialConfig(**recorded)
+
+
 def load_run(out: Path) -> tuple[TrialConfig, list[dict], list[dict]]:
-    config = TrialConfig(**json.loads((out / RUN_FILE).read_text())["config"])
+    config = config_of(json.loads((out / RUN_FILE).read_text())["config"])
     return config, read_jsonl(out / ATTEMPTS_FILE), read_jsonl(out / EPISODES_FILE)
 
 
@@ -405,10 +441,18 @@ def summarize(config: TrialConfig, attempts: list[dict], episodes: list[dict]) -
     completed = sum(1 for e in episodes if e.get("completed"))
     n_objects = sum(e.get("n_objects", 0) for e in episodes)
     n_left = sum(e.get("left_in_source", 0) for e in episodes)
+    n_cleared = sum(e.get("cleared", 0) for e in episodes)
+    # a bin is cleared when its episode ends with nothing in it (an error is never a clear bin)
+    bins_cleared = sum(1 for e in episodes if e.get("status") != "error"
+                       and "left_in_source" in e and e["left_in_source"] == 0)
+    unfinished = [{"episode": e.get("episode"), "status": e.get("status"),
+                   "left": e.get("left_objects", [])} for e in episodes
+                  if e.get("status") == "error" or e.get("left_in_source", 0) > 0]
     steep = [a for a in attempts if a.get("steep_cone")]
     summary = {
         "task": config.task, "perception": config.perception, "strategy": config.strategy,
-        "seed": config.seed, "n_objects": config.n_objects, "target": config.target,
+        "seed": config.seed, "seed_set": seed_set(config.seed), "cups": list(config.cups),
+        "n_objects": config.n_objects, "target": config.target,
         "episodes": len(episodes), "episodes_planned": config.episodes,
         "attempts": n_att, "successes": successes, "success_rate": _rate(successes, n_att),
         "failures": {o: outcomes.count(o) for o in FAILURES},
@@ -419,6 +463,13 @@ def summarize(config: TrialConfig, attempts: list[dict], episodes: list[dict]) -
         "episodes_completed": completed, "completion_rate": _rate(completed, len(episodes)),
         # how much of the piles stayed in the source bin when the episodes ended
         "objects": n_objects, "objects_left": n_left, "left_rate": _rate(n_left, n_objects),
+        # the share of the piles' objects that ended in a destination, and the episodes that
+        # ended with the source bin empty; why each of the others stopped
+        "objects_cleared": n_cleared, "objects_cleared_rate": _rate(n_cleared, n_objects),
+        "bins_cleared": bins_cleared, "bins_cleared_rate": _rate(bins_cleared, len(episodes)),
+        "collisions": outcomes.count(Outcome.COLLISION.value),
+        "unfinished": unfinished,
+        "unfinished_by_status": dict(sorted(Counter(u["status"] for u in unfinished).items())),
         # pushes made when nothing could be sealed on (not attempts), and those that moved
         # something; attempts planned on the wider cone of approaches, and their successes
         "pushes": len(pushes), "pushes_moved": sum(1 for p in pushes if p.get("moved")),
@@ -466,15 +517,17 @@ def floors(s: dict) -> dict:
         met = None if value is None else (value >= bound if at_least else value <= bound)
         return {"value": value, "bound": bound, "met": met}
 
-    out = {"picks_per_hour": check(s["picks_per_hour"], FLOOR_PICKS_PER_HOUR),
+    p = s["perception"]
+    out = {"picks_per_hour_cpu": check(s["picks_per_hour_cpu"], FLOOR_PICKS_PER_HOUR[p]),
            "mean_plan_ms": check(s["mean_plan_ms"], FLOOR_PLAN_MS, at_least=False)}
-    oracle = s["perception"] == "oracle"
+    oracle = p == "oracle"
     if s["task"] == "random":
-        out["success_rate"] = check(s["success_rate"], FLOOR_SUCCESS_RATE[s["perception"]])
+        out["success_rate"] = check(s["success_rate"], FLOOR_SUCCESS_RATE[p])
         out["attempts"] = check(s["attempts"], FLOOR_MIN_ATTEMPTS)
-        if oracle:
-            out["double_pick_rate"] = check(s["double_pick_rate"], FLOOR_DOUBLE_PICK_RATE,
-                                            at_least=False)
+        out["double_pick_rate"] = check(s["double_pick_rate"], FLOOR_DOUBLE_PICK_RATE[p],
+                                        at_least=False)
+        out["objects_cleared_rate"] = check(s["objects_cleared_rate"], FLOOR_OBJECTS_CLEARED[p])
+        out["bins_cleared_rate"] = check(s["bins_cleared_rate"], FLOOR_BINS_CLEARED[p])
         return out
     out["target_success_rate"] = check(s["target_success_rate"],
                                        FLOOR_TARGET_SUCCESS_RATE[s["perception"]])

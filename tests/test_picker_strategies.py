@@ -168,7 +168,7 @@ def test_naive_target_picking_ignores_what_lies_on_the_target():
 
 
 def test_unknown_strategy_is_refused():
-    with pytest.raises(ValueError, match="valid: occlusion, naive"):
+    with pytest.raises(ValueError, match="valid: support, occlusion, naive"):
         decide("greedy", [], OcclusionGraph([]))
 
 

@@ -434,3 +434,34 @@ def test_the_edge_distance_of_a_window_agrees_with_the_whole_image_on_the_lip_fi
             box = (max(r - half, 0), min(r + half + 1, h), max(c - half, 0), min(c + half + 1, w))
             window = _edge_distance_px(d, member, box)
             assert (window[r - box[0], c - box[2]] >= need) == (full[r, c] >= need)
+
+
+@pytest.mark.parametrize("half_width", [0.0125, 0.0175])
+def test_on_a_face_narrower_than_the_cup_only_the_inner_lip_seals(half_width):
+    # A box on its side: a strip 2.5 or 3.5 cm wide, 3 cm above the floor. The outer lip (1.9 cm
+    # radius) hangs over its edges; the inner lip (0.8 cm) lies on it.
+    from picker.arm import suction_params
+    depth, hits = plane_depth(np.array([0.5, 0.0, 0.03]), np.array([0.0, 0.0, 1.0]))
+    strip = (np.abs(hits[..., 0] - 0.5) < 0.06) & (np.abs(hits[..., 1]) < half_width)
+    depth = depth.copy()
+    depth[~strip] = 0.95
+    large = find_suction_point(depth, K, POSE, strip, params=suction_params(cup="large"))
+    small = find_suction_point(depth, K, POSE, strip, params=suction_params(cup="small"),
+                               mass_kg=0.05)
+    assert large.quality == 0.0 and not large.lip_on and large.cup == "large"
+    assert small.quality > 0.0 and small.lip_on and small.cup == "small"
+    assert abs(small.position[1]) < half_width - 0.008  # the whole inner lip on the strip
+
+
+def test_the_inner_lip_lifts_only_what_half_its_force_holds():
+    from motion.suction import SuctionSettings
+    from picker.arm import suction_params
+    s = SuctionSettings()
+    small = suction_params(cup="small")
+    force = s.max_force_n * (s.inner_radius_m / s.cup_radius_m) ** 2  # same pressure
+    assert small.max_mass_kg == pytest.approx(0.5 * force / 9.81)
+    assert suction_params(cup="large").max_mass_kg is None
+    assert small.cup_radius_m == s.cup_radius_m  # the whole face keeps clear of the walls
+    depth, hits = plane_depth(np.array([0.5, 0.0, 0.03]), np.array([0.0, 0.0, 1.0]))
+    top = (np.abs(hits[..., 0] - 0.5) < 0.06) & (np.abs(hits[..., 1]) < 0.0125)
+    assert find_suction_point(depth, K, POSE, top, params=small, mass_kg=0.9) is None

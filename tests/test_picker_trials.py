@@ -7,8 +7,9 @@ import numpy as np
 import pytest
 
 from perception.shipped import ROBOT_COMPLETES
-from picker.trials import (TrialConfig, UsageError, episode_seed, read_jsonl, run_trials,
-                           summarize)
+from picker.trials import (TrialConfig, UsageError, config_of, episode_seed, read_jsonl,
+                           run_trials, seed_set, summarize)
+
 
 
 def fake_episode(config, index, seed, emit):
@@ -118,7 +119,7 @@ def test_resume_finishes_an_interrupted_run_without_repeating_episodes(tmp_path)
     ran.clear()
     run_trials(CFG, out, fake_episode, resume=True, on_episode=lambda e: ran.append(e["episode"]))
     assert ran == []
-    more = TrialConfig(task="random", episodes=8, seed=11)
+    more = TrialConfig(task="random", episodes=8, seed=11, strategy="occlusion")
     assert run_trials(more, out, fake_episode, resume=True,
                       on_episode=lambda e: ran.append(e["episode"]))["episodes"] == 8
     assert ran == [6, 7]
@@ -178,27 +179,70 @@ def test_target_summary_compares_picks_with_obstacles_on_the_same_episodes():
 
 
 def test_floors_follow_the_perception():
-    """A 96% run meets the learned floor (95%) and misses the oracle's (97%); a 92% target run
-    meets the learned floor (90%) only. The bounds on double picks and on picks to target are the
-    oracle's, so a learned run does not report them."""
+    """A 98.5% run meets the learned floor (98%) and misses the oracle's (99%); its 0.75% double
+    picks miss the oracle's bound (0.5%) and meet the learned one (1%). A 96% target run (24 of
+    25 boxed) misses both target floors (99%, 97%); 25 of 25 meets them. Picks to target are
+    bounded for the oracle only."""
     attempts = ([{"episode": 0, "attempt": i, "outcome": "success", "plan_ms": 2.0,
-                  "motion_s": 5.0, "compute_s": 1.0} for i in range(96)]
-                + [{"episode": 0, "attempt": 96 + i, "outcome": "double_pick", "plan_ms": 2.0,
-                    "motion_s": 5.0, "compute_s": 1.0} for i in range(4)])
+                  "motion_s": 5.0, "compute_s": 1.0} for i in range(394)]
+                + [{"episode": 0, "attempt": 394 + i, "outcome": "double_pick", "plan_ms": 2.0,
+                    "motion_s": 5.0, "compute_s": 1.0} for i in range(3)]
+                + [{"episode": 0, "attempt": 397 + i, "outcome": "grasp_failed", "plan_ms": 2.0,
+                    "motion_s": 5.0, "compute_s": 1.0} for i in range(3)])
     episodes = [{"episode": 0, "status": "completed"}]
     for perception, met in (("oracle", False), ("learned", True)):
         s = summarize(TrialConfig(task="random", episodes=1, perception=perception),
                       attempts, episodes)
+        assert s["success_rate"] == pytest.approx(0.985)
         assert s["floors"]["success_rate"]["met"] is met
+        assert s["floors"]["double_pick_rate"]["met"] is met
         assert s["floors"]["attempts"]["met"] is True
-        assert ("double_pick_rate" in s["floors"]) is (perception == "oracle")
-    boxed = [{"episode": i, "target_boxed": i < 23, "picks_to_target": 2, "min_obstacles": 1}
-             for i in range(25)]
-    for perception, met in (("oracle", False), ("learned", True)):
-        s = summarize(TrialConfig(task="target", episodes=25, target="green_book",
-                                  perception=perception), attempts, boxed)
-        assert s["floors"]["target_success_rate"]["met"] is met
-        assert ("mean_picks_to_target" in s["floors"]) is (perception == "oracle")
+    for boxed_n, met in ((24, False), (25, True)):
+        boxed = [{"episode": i, "target_boxed": i < boxed_n, "picks_to_target": 2,
+                  "min_obstacles": 1} for i in range(25)]
+        for perception in ("oracle", "learned"):
+            s = summarize(TrialConfig(task="target", episodes=25, target="green_book",
+                                      perception=perception), attempts, boxed)
+            assert s["floors"]["target_success_rate"]["met"] is met
+            assert ("mean_picks_to_target" in s["floors"]) is (perception == "oracle")
+
+
+def test_summary_counts_cleared_objects_and_bins_and_says_why_bins_stopped():
+    cfg = TrialConfig(task="random", episodes=3, perception="oracle", seed=100_000)
+    attempts = [{"episode": 0, "attempt": 0, "outcome": "success", "motion_s": 4.0,
+                 "compute_s": 1.0, "compute_cpu_s": 0.5},
+                {"episode": 1, "attempt": 0, "outcome": "collision", "motion_s": 4.0,
+                 "compute_s": 1.0, "compute_cpu_s": 0.5}]
+    episodes = [{"episode": 0, "status": "completed", "n_objects": 8, "left_in_source": 0,
+                 "cleared": 8, "left_objects": []},
+                {"episode": 1, "status": "nothing_pickable", "n_objects": 8, "left_in_source": 2,
+                 "cleared": 6, "left_objects": ["expo_eraser", "crayons"]},
+                {"episode": 2, "status": "incomplete", "n_objects": 8, "left_in_source": 0,
+                 "cleared": 7, "left_objects": []}]  # one object fell outside every container
+    s = summarize(cfg, attempts, episodes)
+    assert s["seed_set"] == "reporting" and s["cups"] == ["large", "small"]
+    assert (s["objects_cleared"], s["objects"]) == (21, 24)
+    assert s["objects_cleared_rate"] == pytest.approx(21 / 24)
+    assert (s["bins_cleared"], s["bins_cleared_rate"]) == (2, pytest.approx(2 / 3))
+    assert s["collisions"] == 1
+    assert s["unfinished"] == [{"episode": 1, "status": "nothing_pickable",
+                                "left": ["expo_eraser", "crayons"]}]
+    assert s["unfinished_by_status"] == {"nothing_pickable": 1}
+    assert s["picks_per_hour_cpu"] == pytest.approx(3600 * 1 / 9.0)
+    assert s["floors"]["bins_cleared_rate"]["met"] is False
+
+
+def test_the_seed_ranges_of_the_protocol():
+    assert [seed_set(s) for s in (0, 4242, 99_999, 100_000, 199_999, 200_000)] == [
+        "tuning", "tuning", "tuning", "reporting", "reporting", "other"]
+
+
+def test_unknown_cups_are_refused_and_old_runs_read_as_the_outer_lip_only():
+    for bad in (("large", "medium"), ("small",), ("large", "large"), ()):
+        with pytest.raises(UsageError, match="--cups takes distinct names of large, small"):
+            TrialConfig(cups=bad)
+    assert TrialConfig(cups=["large"]).cups == ("large",)
+    assert config_of({"task": "random", "episodes": 2, "perception": "oracle"}).cups == ("large",)
 
 
 def test_summary_counts_what_stayed_in_the_bin_and_the_pushes():

@@ -16,7 +16,10 @@ import run_demo  # noqa: E402
     (["target"], "--object"),
     (["random", "--objects", "0"], "--objects must lie in 1..23"),
     (["random", "--objects", "24"], "--objects must lie in 1..23"),
-    (["random", "--strategy", "greedy"], "unknown strategy 'greedy'; valid: occlusion, naive"),
+    (["random", "--strategy", "greedy"], "unknown strategy 'greedy'; valid: support, occlusion, naive"),
+    (["random", "--cups", "large,medium"], "--cups takes distinct names of large, small"),
+    (["stats", "--task", "random", "--episodes", "2", "--cups", "small"],
+     "--cups takes distinct names of large, small joined by commas, large among them; got small"),
     (["random", "--perception", "magic"], "unknown perception 'magic'; valid: oracle, learned"),
     (["random", "--seed", "x"], "invalid int value: 'x'"),
     (["random", "--perception", "oracle", "--checkpoint", "m.pt"],
@@ -54,18 +57,20 @@ def test_a_folder_holding_another_run_is_refused(tmp_path, capsys):
                                   '"target": null}}')
     assert run_demo.main(["stats", "--task", "random", "--episodes", "1", "--out", str(out),
                           "--perception", "oracle", "--resume"]) == 2
-    assert "other settings (strategy)" in capsys.readouterr().err
+    # a run recorded before the cup's inner lip used the outer one alone
+    assert "other settings (strategy, cups)" in capsys.readouterr().err
     # a run recorded before the last resort was a setting is one without it
     assert run_demo.main(["stats", "--task", "random", "--episodes", "1", "--out", str(out),
                           "--perception", "oracle", "--strategy", "naive", "--last-resort",
-                          "--resume"]) == 2
+                          "--cups", "large", "--resume"]) == 2
     assert "other settings (last_resort)" in capsys.readouterr().err
     # and one recorded before the completion of the masks was a setting, one without it
     (out / "run.json").write_text('{"config": {"task": "random", "episodes": 1, "seed": 0, '
                                   '"n_objects": 8, "strategy": "occlusion", '
                                   '"perception": "learned", "target": null}}')
     assert run_demo.main(["stats", "--task", "random", "--episodes", "1", "--out", str(out),
-                          "--complete", "--resume"]) == 2
+                          "--complete", "--strategy", "occlusion", "--cups", "large",
+                          "--resume"]) == 2
     assert "other settings (complete)" in capsys.readouterr().err
 
 
