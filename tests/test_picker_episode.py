@@ -93,13 +93,19 @@ def test_absent_target_ends_as_target_not_found(world):
     assert len(arm.picked) == 3  # random picking emptied the bin looking for it
 
 
-def test_an_arm_that_reaches_nothing_gives_up_at_once(world):
+@pytest.mark.parametrize("strategy, reasons", [
+    ("occlusion", ["fully_visible"]),
+    # support picking lifts the book from under the crayons before it gives up
+    ("support", ["fully_visible", "lift_loaded"])])
+def test_an_arm_that_reaches_nothing_gives_up_at_once(world, strategy, reasons):
     # Nothing moves after an unreachable attempt: the objects the arm could not plan are left
-    # alone, and the book under the crayons is no candidate while they lie on it.
+    # alone, and the book under the crayons is no candidate while they lie on it, but as the
+    # support strategy's last resort.
     records = []
     ep = run_task(world, OracleSegmenter(), TeleportArm(world, reachable=False),
-                  TaskSpec(max_attempts=10), records.append)
-    assert [r["outcome"] for r in records] == ["unreachable"]
+                  TaskSpec(strategy=strategy, max_attempts=10), records.append)
+    assert [r["outcome"] for r in records] == ["unreachable"] * len(reasons)
+    assert [r["reason"] for r in records] == reasons
     # every candidate worth a plan was tried, at a second place as well
     assert records[0]["candidates_tried"] == 4
     assert ep["status"] == "nothing_pickable" and ep["left_in_source"] == 3
@@ -318,7 +324,8 @@ def test_an_object_that_failed_twice_is_left_alone(world):
     arm = TeleportArm(world)
     arm.execute = lambda plan: PickResult(None, False, 2.0, "no seal")
     records = []
-    ep = run_task(world, OracleSegmenter(), arm, TaskSpec(max_attempts=20), records.append)
+    ep = run_task(world, OracleSegmenter(), arm, TaskSpec(strategy="occlusion", max_attempts=20),
+                  records.append)
     tried = [r["object"] for r in records]
     assert sorted(tried) == ["crayons", "crayons", "expo_eraser", "expo_eraser"]
     # The book stays under the crayons: never a candidate while they lie on it.
@@ -330,7 +337,8 @@ def test_with_the_last_resort_the_book_under_what_was_left_alone_is_tried(world)
     arm = TeleportArm(world)
     arm.execute = lambda plan: PickResult(None, False, 2.0, "no seal")
     records = []
-    ep = run_task(world, OracleSegmenter(), arm, TaskSpec(max_attempts=20, last_resort=True),
+    ep = run_task(world, OracleSegmenter(), arm, TaskSpec(strategy="occlusion", max_attempts=20,
+                                                          last_resort=True),
                   records.append)
     tried = [r["object"] for r in records]
     assert sorted(tried[:4]) == ["crayons", "crayons", "expo_eraser", "expo_eraser"]
@@ -358,7 +366,8 @@ def test_what_lies_under_an_object_that_cannot_be_picked_is_the_last_resort(worl
 
     arm.execute = execute
     records = []
-    ep = run_task(world, OracleSegmenter(), arm, TaskSpec(max_attempts=20, last_resort=True),
+    ep = run_task(world, OracleSegmenter(), arm, TaskSpec(strategy="occlusion", max_attempts=20,
+                                                          last_resort=True),
                   records.append)
     outcomes = [(r["object"], r["reason"], r["outcome"]) for r in records]
     assert sorted(outcomes[:3]) == [("crayons", "fully_visible", "grasp_failed")] * 2 + [
