@@ -53,7 +53,7 @@ class SuctionSettings:
     lip_gap_m: float = 0.005
     touch_distance_m: float = 2e-4  # a contact point this close (or penetrating) is a touch
     # The inner lip's radius (m); the physical face stays the outer cup's.
-    inner_radius_m: float = 0.008
+    inner_radius_m: float = 0.011
     # the lip that seals: the outer one (None: the cup's radius) or, in zone("small"), the inner
     lip_radius_m: float | None = None
 

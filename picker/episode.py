@@ -247,6 +247,10 @@ def run_task(world, segmenter: Segmenter, arm: Arm, spec: TaskSpec,
                     "target_instance": target_id}
     successes, failures_in_a_row, picks_to_target, n_attempts = 0, 0, None, 0
     failed: dict[int, int] = {}  # label -> failed attempts on it in this episode
+    retried: set[int] = set()  # labels given one more try after being left alone
+    # label -> successes and pushes made when it was left alone for being out of the arm's
+    # way (the arm struck something on the way down, or could not plan it)
+    blocked_at: dict[int, int] = {}
     # label -> where the cup last touched it without sealing (world, m): the lip met an edge or
     # a gap there, and would again; a retry goes elsewhere on the object when it can
     unsealed_at: dict[int, np.ndarray] = {}
@@ -406,6 +410,17 @@ def run_task(world, segmenter: Segmenter, arm: Arm, spec: TaskSpec,
                 decision = choice.decision or last
                 t2, c2 = time.perf_counter(), time.process_time()
             if choice.considered == 0:
+                # Before the bin is given up, what was left alone earlier (the arm struck
+                # something on the way down, or could not plan it) gets one more try: the bin has
+                # changed since, and what was in the way may have gone.
+                changes = successes + len(pushes)
+                again = [inst.label for inst in instances if inst.label not in retried
+                         and changes > blocked_at.get(inst.label, changes)]
+                if again:
+                    for label in again:
+                        failed[label] = MAX_TRIES_PER_OBJECT - 1
+                    retried.update(again)
+                    continue
                 status = "nothing_pickable"
                 break
 
@@ -435,6 +450,7 @@ def run_task(world, segmenter: Segmenter, arm: Arm, spec: TaskSpec,
                 # Tried again, the arm mostly strikes again (3 of 4 retries, elsewhere on the
                 # object too): leave it alone rather than hit the same thing twice.
                 failed[chosen.label] = MAX_TRIES_PER_OBJECT
+                blocked_at[chosen.label] = successes + len(pushes)
             if result is not None and result.sealed is None and choice.suction is not None:
                 unsealed_at[chosen.label] = choice.suction.position
         truth_of = {t.instance_id: t for t in obs.truth}
@@ -501,6 +517,7 @@ def run_task(world, segmenter: Segmenter, arm: Arm, spec: TaskSpec,
                 break
             for i in choice.unplannable:
                 failed[instances[i].label] = MAX_TRIES_PER_OBJECT
+                blocked_at[instances[i].label] = successes + len(pushes)
         if failures_in_a_row >= spec.max_failures_in_a_row:
             status = "stuck"
             break
@@ -615,7 +632,8 @@ def run_episode(config: TrialConfig, index: int, seed: int, emit: Callable[[dict
     with World(gui=gui) as world:
         draws = PILE_DRAWS if target is not None and redraw_missing_target else 1
         for draw in range(draws):
-            pile = world.spawn_pile(rng, config.n_objects, object_ids=pile_pool(target),
+            pile = world.spawn_pile(rng, config.n_objects,
+                                    object_ids=pile_pool(target, config.pool),
                                     must_include=target.id if target else None)
             if target is None or any(o.spec.id == target.id for o in pile):
                 break

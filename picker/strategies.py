@@ -169,13 +169,19 @@ LIFT_LOADED = "lift_loaded"  # the reason of support picking's last resort
 
 def loaded_picking(instances: Sequence[Instance], graph: SupportGraph) -> Decision | None:
     """Support picking's last resort, when no free object can be picked or pushed over: an
-    object something rests on, the least loaded first (the fewest objects on it, then the
-    fewest of their pixels straight above it). What rests on it may slide off or come along (a
-    double pick); giving up would leave both in the bin for good. None when nothing is loaded."""
+    object something rests on, the least loaded first: the fewest objects that rest on it
+    alone (one that also rests on another is held back by it, and more likely slides off),
+    then the fewest on it, then the fewest of their pixels straight above it. What rests on it
+    may slide off or come along (a double pick); giving up would leave both in the bin for
+    good. None when nothing is loaded."""
     loaded = [i for i in range(len(instances)) if graph.occluders(i)]
     if not loaded:
         return None
-    ranked = sorted(loaded, key=lambda i: (len(graph.occluders(i)), graph.load_px(i),
+
+    def alone_on(i: int) -> int:
+        return sum(1 for a in graph.occluders(i) if graph.occludees(a) == [i])
+
+    ranked = sorted(loaded, key=lambda i: (alone_on(i), len(graph.occluders(i)), graph.load_px(i),
                                            graph.occluded_ratio(i), -instances[i].score, i))
     return Decision(tuple(ranked), DESTINATION_BIN, LIFT_LOADED)
 

@@ -84,10 +84,10 @@ def target_spec(name: str) -> ObjectSpec:
         raise UsageError(str(err)) from None
 
 
-def pile_pool(target: ObjectSpec | None) -> list[int]:
-    """Catalog ids piles are drawn from: the objects a suction cup can hold, as in the paper's
-    trials, and the target whatever it is."""
-    ids = list(SUCTIONABLE_IDS)
+def pile_pool(target: ObjectSpec | None, names: tuple[str, ...] | None = None) -> list[int]:
+    """Catalog ids piles are drawn from: the named objects, or by default those a suction cup
+    can hold, as in the paper's trials; and the target whatever it is."""
+    ids = list(SUCTIONABLE_IDS) if names is None else [resolve(n).id for n in names]
     if target is not None and target.id not in ids:
         ids.append(target.id)
     return ids
@@ -113,6 +113,8 @@ class TrialConfig:
     # the cup's lips the planner may choose between per pick: "large" (the outer lip) and
     # "small" (the inner lip, for faces narrower than the cup)
     cups: tuple[str, ...] = CUPS
+    # catalog names the piles are drawn from; None: the suctionable objects
+    pool: tuple[str, ...] | None = None
 
     def __post_init__(self):
         if self.task not in TASKS:
@@ -143,7 +145,12 @@ class TrialConfig:
         target = target_spec(self.target) if self.target is not None else None
         if target is not None:
             object.__setattr__(self, "target", target.name)  # one spelling per object
-        pool = pile_pool(target)
+        if self.pool is not None:
+            names = tuple(target_spec(n).name for n in self.pool)  # one spelling per object
+            if not names or len(set(names)) < len(names):
+                raise UsageError("a pile pool takes distinct object names")
+            object.__setattr__(self, "pool", names)
+        pool = pile_pool(target, self.pool)
         if not 1 <= self.n_objects <= len(pool):
             raise UsageError(f"--objects must lie in 1..{len(pool)} (the objects a suction cup "
                              f"can hold), got {self.n_objects}")

@@ -125,6 +125,28 @@ OBJECTS: tuple[ObjectSpec, ...] = (
           "WINDEX"),
 )
 
+# Why the cell's cup (either of its lips) cannot take the objects marked not suctionable. Piles
+# of the trials draw only suctionable objects unless a target or a pool names others.
+NOT_SUCTIONABLE_BECAUSE: dict[str, str] = {
+    "balloons": "a loose plastic bag: the lip draws the film in and leaks",
+    "band_aid_tape": "a small roll whose faces are rings around a hole",
+    "bath_sponge": "porous foam: air passes through it",
+    "black_fashion_gloves": "knitted fabric: air passes through it",
+    "duct_tape": "a ring: its faces are annuli around a hole wider than the inner lip",
+    "fiskars_scissors": "thin metal blades and open finger loops, no face the lip covers",
+    "flashlight": "a cylinder of 1.6 cm radius, too tightly curved for either lip",
+    "hand_weight": "1.36 kg on cylinders: heavier than the inner lip holds, too curved for the outer",
+    "hanes_socks": "fabric: air passes through it",
+    "ice_cube_tray": "open cells: its top is walls 4 mm thick",
+    "marbles": "loose marbles in a net bag: no sealed surface",
+    "measuring_spoons": "4 mm handles and small bowls, no face the lip covers",
+    "mesh_cup": "mesh: air passes through it",
+    "plastic_wine_glass": "a thin stem and a curved bowl, no face the lip covers",
+    "table_cloth": "folded fabric: air passes through it",
+    "toilet_brush": "bristles and a 1.2 cm handle",
+    "white_facecloth": "terry cloth: air passes through it",
+}
+
 DEFAULT_PILE_SIZE = (10, 16)  # objects per generated pile, inclusive range
 SUCTIONABLE_IDS: tuple[int, ...] = tuple(o.id for o in OBJECTS if o.suctionable)
 CLASS_NAMES: tuple[str, ...] = ("__background__", *(o.name for o in OBJECTS))

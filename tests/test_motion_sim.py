@@ -426,9 +426,9 @@ def test_no_transfer_at_full_speed_swings_the_cup_harder_than_the_assumed_bound(
 def test_the_inner_lip_holds_less_by_the_area_it_seals():
     s = SuctionSettings()
     inner = s.zone("small")
-    assert inner.max_force_n == pytest.approx(s.max_force_n * (0.008 / 0.019) ** 2)
-    assert inner.max_moment_nm == pytest.approx(inner.max_force_n * 0.008)
-    assert inner.lip_circle_m == pytest.approx(0.9 * 0.008)
+    assert inner.max_force_n == pytest.approx(s.max_force_n * (0.011 / 0.019) ** 2)  # 10 N
+    assert inner.max_moment_nm == pytest.approx(inner.max_force_n * 0.011)
+    assert inner.lip_circle_m == pytest.approx(0.9 * 0.011)
     assert s.zone("large") is s
     with pytest.raises(ValueError, match="unknown cup 'medium'; valid: large, small"):
         s.zone("medium")
@@ -437,7 +437,7 @@ def test_the_inner_lip_holds_less_by_the_area_it_seals():
 @pytest.mark.parametrize("cup, mass, seals, held", [
     ("large", 0.1, False, False),  # the outer lip leaks over the edges of a 1.5 cm face
     ("small", 0.1, True, True),  # the inner lip lies on it, and holds 100 g
-    ("small", 0.9, True, False)])  # but not 900 g: it seals, and the box slides off
+    ("small", 1.5, True, False)])  # but not 1.5 kg: it seals, and the box slides off
 def test_on_a_narrow_face_the_inner_lip_seals_and_holds_what_its_force_allows(
         scene, cup, mass, seals, held):
     client, arm, box, settle = scene

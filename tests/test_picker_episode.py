@@ -135,10 +135,12 @@ def test_after_an_unreachable_attempt_an_object_not_yet_planned_is_picked():
         ep = run_task(w, OracleSegmenter(), arm, TaskSpec(max_attempts=10), records.append)
     finally:
         w.close()
-    assert [r["outcome"] for r in records] == ["unreachable", "success"]
+    # the fourth goes first; the three left alone get one more try before the bin is given up,
+    # since it has changed since they were, and the arm now plans them
+    assert [r["outcome"] for r in records] == ["unreachable"] + ["success"] * 4
     assert records[0]["candidates_tried"] == MAX_PLANS
-    assert len(arm.picked) == 1 and ep["left_in_source"] == 3
-    assert ep["status"] == "nothing_pickable"
+    assert len(arm.picked) == 4 and ep["left_in_source"] == 0
+    assert ep["status"] == "completed"
 
 
 def test_an_arm_that_never_seals_is_stuck_after_failures_in_a_row(world):

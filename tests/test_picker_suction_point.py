@@ -439,7 +439,7 @@ def test_the_edge_distance_of_a_window_agrees_with_the_whole_image_on_the_lip_fi
 @pytest.mark.parametrize("half_width", [0.0125, 0.0175])
 def test_on_a_face_narrower_than_the_cup_only_the_inner_lip_seals(half_width):
     # A box on its side: a strip 2.5 or 3.5 cm wide, 3 cm above the floor. The outer lip (1.9 cm
-    # radius) hangs over its edges; the inner lip (0.8 cm) lies on it.
+    # radius) hangs over its edges by more than its compliance; the inner lip (1.1 cm) does not.
     from picker.arm import suction_params
     depth, hits = plane_depth(np.array([0.5, 0.0, 0.03]), np.array([0.0, 0.0, 1.0]))
     strip = (np.abs(hits[..., 0] - 0.5) < 0.06) & (np.abs(hits[..., 1]) < half_width)
@@ -450,7 +450,9 @@ def test_on_a_face_narrower_than_the_cup_only_the_inner_lip_seals(half_width):
                                mass_kg=0.05)
     assert large.quality == 0.0 and not large.lip_on and large.cup == "large"
     assert small.quality > 0.0 and small.lip_on and small.cup == "small"
-    assert abs(small.position[1]) < half_width - 0.008  # the whole inner lip on the strip
+    inner = suction_params(cup="small")
+    # the inner lip's circle over the strip's edge by at most its compliance
+    assert abs(small.position[1]) + inner.lip_radius_m - half_width <= inner.lip_gap_m
 
 
 def test_the_inner_lip_lifts_only_what_half_its_force_holds():
@@ -464,4 +466,4 @@ def test_the_inner_lip_lifts_only_what_half_its_force_holds():
     assert small.cup_radius_m == s.cup_radius_m  # the whole face keeps clear of the walls
     depth, hits = plane_depth(np.array([0.5, 0.0, 0.03]), np.array([0.0, 0.0, 1.0]))
     top = (np.abs(hits[..., 0] - 0.5) < 0.06) & (np.abs(hits[..., 1]) < 0.0125)
-    assert find_suction_point(depth, K, POSE, top, params=small, mass_kg=0.9) is None
+    assert find_suction_point(depth, K, POSE, top, params=small, mass_kg=0.6) is None

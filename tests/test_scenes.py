@@ -153,3 +153,9 @@ def test_objects_have_their_catalog_mass_and_fall_freely():
         world.step(48)  # 0.2 s of free fall: 0.196 m
         z = world.object_pose(obj.instance_id)[2, 3]
         assert z == pytest.approx(0.5 - 0.5 * 9.81 * 0.2 ** 2, abs=0.01)
+
+
+def test_every_object_the_cup_cannot_take_says_why():
+    from scenes.catalog import NOT_SUCTIONABLE_BECAUSE, OBJECTS
+    assert set(NOT_SUCTIONABLE_BECAUSE) == {o.name for o in OBJECTS if not o.suctionable}
+    assert all(reason.strip() for reason in NOT_SUCTIONABLE_BECAUSE.values())
