@@ -47,7 +47,9 @@ MAX_FRAMES = 40  # decision frames kept per run folder
 # release reports come from reporting seeds, which nobody looks at while tuning.
 TUNING_SEEDS = range(0, 100_000)
 REPORTING_SEEDS = range(100_000, 200_000)
-REPORTING_SEED = REPORTING_SEEDS.start  # the headline runs: --seed 100000 --episodes 200
+# The headline runs: --seed 100001 --episodes 200. Seed 100000 gave a first report whose
+# figures led to a change (the inner lip's radius): it is spent, no longer held out.
+REPORTING_SEED = 100_001
 HEADLINE_PILES = 200
 
 
