@@ -127,7 +127,14 @@ class MotionArm:
         motion_s = rec.motion_time_s
         if rec.released is None:
             # Nothing was carried away: the arm still hangs over the bin, in the camera's view.
-            motion_s += self.arm.go_home().duration_s
+            try:
+                motion_s += self.arm.go_home().duration_s
+            except PlanningError as err:
+                # No way home from where the pick left the arm: a fault, as above; the arm is
+                # put back home for the loop to go on.
+                self.arm.reset()
+                return PickResult(sealed=None, held_after_lift=False, motion_s=motion_s,
+                                  detail="no way home", error=f"{type(err).__name__}: {err}")
         inst = self._instance_of.get
         held = rec.held_after_lift
         events = ", ".join(f"{e.kind}@{stage}" for stage, e in rec.events)

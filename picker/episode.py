@@ -401,7 +401,8 @@ def run_task(world, segmenter: Segmenter, arm: Arm, spec: TaskSpec,
                 pushes.append(made)
                 continue
             # Nothing to push either. Random picking may still lift an object from under what
-            # cannot be picked, when the task allows it; otherwise the episode ends.
+            # cannot be picked: support picking always (the least loaded), occlusion picking
+            # when the task allows it (`last_resort`); otherwise the episode ends.
             last = (last_resort(spec.strategy, instances, graph, spec.last_resort)
                     if random_task else None)
             if last is not None:

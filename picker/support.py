@@ -48,10 +48,11 @@ def _rays(K: np.ndarray, cam_pose: np.ndarray, rows: np.ndarray, cols: np.ndarra
 def _points(mask: np.ndarray, depth: np.ndarray, K: np.ndarray, cam_pose: np.ndarray
             ) -> np.ndarray:
     """World points of a mask's pixels with a depth reading, every STRIDE_PX-th pixel."""
-    sub = np.zeros_like(mask)
-    sub[::STRIDE_PX, ::STRIDE_PX] = mask[::STRIDE_PX, ::STRIDE_PX]
-    rows, cols = np.nonzero(sub & np.isfinite(depth) & (depth > 0))
+    rows, cols = np.nonzero(mask[::STRIDE_PX, ::STRIDE_PX])
+    rows, cols = rows * STRIDE_PX, cols * STRIDE_PX
     z = depth[rows, cols].astype(np.float64)
+    ok = np.isfinite(z) & (z > 0)
+    rows, cols, z = rows[ok], cols[ok], z[ok]
     cam = np.stack([(cols - K[0, 2]) * z / K[0, 0], (rows - K[1, 2]) * z / K[1, 1], z], axis=1)
     return cam @ cam_pose[:3, :3].T + cam_pose[:3, 3]
 
@@ -91,26 +92,31 @@ def footprint_xy(seen: np.ndarray, hidden: np.ndarray, plane: np.ndarray, K: np.
     return np.vstack([seen[:, :2], (c[None, :2] + t[ok, None] * d[ok, :2])])
 
 
-def rests_on(above: np.ndarray, footprint: np.ndarray, plane: np.ndarray) -> int:
-    """How many of the points `above` (N×3, world) lie straight above the footprint (M×2), at
-    least INSIDE_CELLS inside its edge, higher than the plane of its top by ABOVE_M: in pixels,
-    each point standing for the STRIDE_PX² pixels it was read for."""
-    if len(above) == 0 or len(footprint) == 0:
-        return 0
+def footprint_grid(footprint: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(corner, cells) of a footprint (M×2 points) on a grid of CELL_M: the cells its points
+    fall in, their gaps closed, less INSIDE_CELLS along its edge."""
     lo = footprint.min(axis=0) - 2 * CELL_M
     cells = np.floor((footprint - lo) / CELL_M).astype(int)
-    shape = tuple(cells.max(axis=0) + 3)
-    grid = np.zeros(shape, np.uint8)
+    grid = np.zeros(tuple(cells.max(axis=0) + 3), np.uint8)
     grid[cells[:, 0], cells[:, 1]] = 1
     # close the gaps between the sampled points, then keep the footprint's inside
     grid = cv2.morphologyEx(grid, cv2.MORPH_CLOSE, np.ones((3, 3), np.uint8))
     k = 2 * INSIDE_CELLS + 1
-    grid = cv2.erode(grid, np.ones((k, k), np.uint8), borderValue=0)
-    at = np.floor((above[:, :2] - lo) / CELL_M).astype(int)
-    inside = np.all((at >= 0) & (at < np.array(shape)), axis=1)
-    over = np.zeros(len(above), bool)
-    over[inside] = grid[at[inside, 0], at[inside, 1]].astype(bool)
-    higher = above[:, 2] > above[:, :2] @ plane[:2] + plane[2] + ABOVE_M
+    return lo, cv2.erode(grid, np.ones((k, k), np.uint8), borderValue=0).astype(bool)
+
+
+def rests_on(above: np.ndarray, corner: np.ndarray, grid: np.ndarray, plane: np.ndarray) -> int:
+    """How many of the points `above` (N×3, world) lie straight above a footprint's grid
+    (`footprint_grid`), higher than the plane of its top by ABOVE_M: in pixels, each point
+    standing for the STRIDE_PX² pixels it was read for."""
+    far = corner + CELL_M * np.array(grid.shape)
+    xy = above[:, :2]
+    pts = above[np.all((xy >= corner) & (xy < far), axis=1)]
+    if len(pts) == 0:
+        return 0
+    at = np.minimum(((pts[:, :2] - corner) / CELL_M).astype(int), np.array(grid.shape) - 1)
+    over = grid[at[:, 0], at[:, 1]]
+    higher = pts[:, 2] > pts[:, :2] @ plane[:2] + plane[2] + ABOVE_M
     return int(np.count_nonzero(over & higher)) * STRIDE_PX ** 2
 
 
@@ -133,8 +139,9 @@ def support_pixels(instances: Sequence[Masked], overlap: np.ndarray, depth: np.n
         hidden = np.nonzero(np.asarray(instances[b].occluded, bool)[::STRIDE_PX, ::STRIDE_PX])
         foot = footprint_xy(seen[b], (hidden[0] * STRIDE_PX, hidden[1] * STRIDE_PX), plane,
                             K, cam_pose)
+        corner, grid = footprint_grid(foot)
         for a in hiders:
-            S[a, b] = rests_on(seen[a], foot, plane)
+            S[a, b] = rests_on(seen[a], corner, grid, plane)
     return S
 
 

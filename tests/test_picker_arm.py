@@ -77,3 +77,20 @@ def test_the_suction_search_leaves_the_weight_the_moment_the_transfer_does_not_t
     assert suction_params(SuctionSettings(max_moment_nm=None)).weight_moment_nm is None
     # the lip's own circle where the cup first touches: 0.9 of the cup's 19 mm
     assert suction_params(cup).touch_lip_radius_m == pytest.approx(0.9 * 0.019)
+
+
+def test_no_way_home_after_a_pick_that_placed_nothing_is_an_error_and_the_arm_goes_home(
+        box_on_end):
+    from motion import PlanningError
+    arm, sp = box_on_end
+    planned = arm.plan(sp, "destination_bin", label=EPSOM.id)
+    arm.world.remove(0)  # nothing to seal on: the arm comes back holding nothing
+
+    def no_way_home():
+        raise PlanningError("home: the arm would hit the cell at t = 0.30 s")
+
+    arm.arm.go_home = no_way_home
+    result = arm.execute(planned)
+    assert result.sealed is None and result.detail == "no way home"
+    assert result.error == "PlanningError: home: the arm would hit the cell at t = 0.30 s"
+    assert np.allclose(arm.arm.q, arm.arm.robot.home, atol=1e-3)  # reset, for the loop to go on
