@@ -436,10 +436,10 @@ def test_the_edge_distance_of_a_window_agrees_with_the_whole_image_on_the_lip_fi
             assert (window[r - box[0], c - box[2]] >= need) == (full[r, c] >= need)
 
 
-@pytest.mark.parametrize("half_width", [0.0125, 0.0175])
+@pytest.mark.parametrize("half_width", [0.015, 0.0175])
 def test_on_a_face_narrower_than_the_cup_only_the_inner_lip_seals(half_width):
-    # A box on its side: a strip 2.5 or 3.5 cm wide, 3 cm above the floor. The outer lip (1.9 cm
-    # radius) hangs over its edges by more than its compliance; the inner lip (1.1 cm) does not.
+    # A box on its side: a strip 3 or 3.5 cm wide, 3 cm above the floor. The outer lip's circle
+    # (1.9 cm radius) does not lie on it all round; the inner lip's (1.1 cm) does.
     from picker.arm import suction_params
     depth, hits = plane_depth(np.array([0.5, 0.0, 0.03]), np.array([0.0, 0.0, 1.0]))
     strip = (np.abs(hits[..., 0] - 0.5) < 0.06) & (np.abs(hits[..., 1]) < half_width)
@@ -451,8 +451,7 @@ def test_on_a_face_narrower_than_the_cup_only_the_inner_lip_seals(half_width):
     assert large.quality == 0.0 and not large.lip_on and large.cup == "large"
     assert small.quality > 0.0 and small.lip_on and small.cup == "small"
     inner = suction_params(cup="small")
-    # the inner lip's circle over the strip's edge by at most its compliance
-    assert abs(small.position[1]) + inner.lip_radius_m - half_width <= inner.lip_gap_m
+    assert abs(small.position[1]) + inner.lip_radius_m <= half_width  # its circle on the strip
 
 
 def test_the_inner_lip_lifts_only_what_half_its_force_holds():
