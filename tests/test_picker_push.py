@@ -208,3 +208,27 @@ def test_a_top_against_a_wall_above_the_rim_is_not_pushed_along_it():
         assert strokes == []
     finally:
         w.close()
+
+
+@pytest.mark.parametrize("cups, outcome", [(("large", "small"), "success"), (("large",), None)])
+def test_glue_sticks_on_end_are_taken_with_the_inner_lip(cups, outcome):
+    # On end, the glue sticks show a 9 × 3 cm top: the outer lip cannot lie on it all round,
+    # the inner one can, and takes it at once. With the outer lip alone, the box is pushed over
+    # first, which costs a push and, against a wall, may not be possible.
+    w = World()
+    try:
+        w.add_object(resolve("glue_sticks"), (*SOAP_XY, w.layout.source_bin.floor_z + 0.081),
+                     tuple(pb.getQuaternionFromEuler((0.0, np.pi / 2, 0.0))))
+        w.settle()
+        spec = TaskSpec(max_attempts=1, suction=suction_params(), push=push_params(),
+                        inner_suction=suction_params(cup="small") if "small" in cups else None)
+        records = []
+        ep = run_task(w, OracleSegmenter(), MotionArm(w), spec, records.append)
+    finally:
+        w.close()
+    if outcome is None:  # pushed over first, then picked lying on its broad face
+        assert [p["object"] for p in ep["pushes"]] == ["glue_sticks"]
+        assert records[0]["outcome"] == "success" and records[0]["suction"]["cup"] == "large"
+    else:
+        assert records[0]["outcome"] == outcome and records[0]["suction"]["cup"] == "small"
+        assert ep["pushes"] == []
