@@ -176,11 +176,13 @@ TABLE_ROWS = (  # (label, summary key, as percentage, digits)
 def _unfinished(summaries: Mapping[str, dict]) -> list[str]:
     """Why each bin left with objects in it stopped, per run: the episodes' statuses and what
     they left."""
-    lines = ["## Unfinished bins", ""]
+    lines = ["## Unfinished episodes", ""]
     for name, s in summaries.items():
         left = s.get("unfinished", [])
-        lines.append(f"**{name}**: {len(left)} of {s['episodes']} episodes ended with objects in "
-                     f"the source bin" + (":" if left else "."))
+        undone = ("did not box the target" if s["task"] == "target"
+                  else "ended with objects in the source bin")
+        lines.append(f"**{name}**: {len(left)} of {s['episodes']} episodes {undone}"
+                     + (":" if left else "."))
         lines += [f"- episode {u['episode']}: {u['status']}, left {', '.join(u['left']) or '–'}"
                   for u in left]
         lines.append("")

@@ -454,9 +454,13 @@ def summarize(config: TrialConfig, attempts: list[dict], episodes: list[dict]) -
     # a bin is cleared when its episode ends with nothing in it (an error is never a clear bin)
     bins_cleared = sum(1 for e in episodes if e.get("status") != "error"
                        and "left_in_source" in e and e["left_in_source"] == 0)
+    # the episodes that did not do the task (for a target, those that did not box it), and
+    # what they left in the source bin
     unfinished = [{"episode": e.get("episode"), "status": e.get("status"),
                    "left": e.get("left_objects", [])} for e in episodes
-                  if e.get("status") == "error" or e.get("left_in_source", 0) > 0]
+                  if e.get("status") == "error" or (
+                      not e.get("target_boxed") if config.task == "target"
+                      else e.get("left_in_source", 0) > 0)]
     steep = [a for a in attempts if a.get("steep_cone")]
     summary = {
         "task": config.task, "perception": config.perception, "strategy": config.strategy,

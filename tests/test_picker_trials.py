@@ -266,3 +266,14 @@ def test_summary_counts_what_stayed_in_the_bin_and_the_pushes():
     assert (s["steep_cone_attempts"], s["steep_cone_successes"]) == (2, 1)
     assert s["cycle_s"] == pytest.approx(18.0 + 5.0)  # three attempts and two pushes
     assert s["picks_per_hour"] == pytest.approx(3600 * 2 / 23)
+
+
+def test_a_target_episode_is_unfinished_when_the_target_is_not_boxed():
+    cfg = TrialConfig(task="target", episodes=2, target="green_book", perception="oracle")
+    episodes = [{"episode": 0, "status": "completed", "target_boxed": True, "n_objects": 8,
+                 "left_in_source": 5, "left_objects": ["crayons"] * 5},
+                {"episode": 1, "status": "max_attempts", "target_boxed": False, "n_objects": 8,
+                 "left_in_source": 6, "left_objects": ["composition_book"] + ["crayons"] * 5}]
+    s = summarize(cfg, [], episodes)
+    assert [u["episode"] for u in s["unfinished"]] == [1]
+    assert s["unfinished_by_status"] == {"max_attempts": 1}
