@@ -40,6 +40,7 @@ PERCEPTIONS = ("oracle", "learned")
 RUN_FILE, ATTEMPTS_FILE, EPISODES_FILE, SUMMARY_FILE = (
     "run.json", "attempts.jsonl", "episodes.jsonl", "summary.json")
 FRAMES_DIR = "frames"
+ORPHAN_CHECK_S = 1.0  # how often an idle worker checks that the main process still runs
 MAX_FRAMES = 40  # decision frames kept per run folder
 
 # The evaluation protocol: piles are told apart by the run's --seed (episode i of seed S is
@@ -230,8 +231,20 @@ def _one_compute_thread() -> None:
 
 
 def _worker(slot: int, config: TrialConfig, episode_fn: EpisodeFn, tasks, results) -> None:
+    """Runs the episodes the main process hands out, until told to stop, or until the main
+    process is gone (killed: nobody would write what follows, so the worker does not go on)."""
     _one_compute_thread()
-    while (index := tasks.get()) is not None:
+    parent = os.getppid()
+    while True:
+        try:
+            index = tasks.get(timeout=ORPHAN_CHECK_S)
+        except queue.Empty:
+            if os.getppid() != parent:
+                results.cancel_join_thread()  # no reader is left for what is queued
+                return
+            continue
+        if index is None:
+            return
         record = _run_one(config, index, episode_fn,
                           lambda rec, i=index: results.put(("attempt", slot, i, rec)))
         results.put(("episode", slot, index, record))

@@ -277,3 +277,50 @@ def test_a_target_episode_is_unfinished_when_the_target_is_not_boxed():
     s = summarize(cfg, [], episodes)
     assert [u["episode"] for u in s["unfinished"]] == [1]
     assert s["unfinished_by_status"] == {"max_attempts": 1}
+
+
+def slow_episode(config, index, seed, emit):
+    """A stand-in episode of a second, naming the worker that ran it."""
+    import time
+    emit({"attempt": 0, "outcome": "success", "plan_ms": 1.0, "motion_s": 1.0, "compute_s": 0.0,
+          "pid": os.getpid()})
+    time.sleep(1.0)
+    return {"status": "completed", "completed": True}
+
+
+def test_workers_end_when_the_run_is_killed(tmp_path):
+    import signal
+    import subprocess
+    import sys
+    import time
+    out = tmp_path / "run"
+    code = ("import sys; sys.path.insert(0, sys.argv[1]); from pathlib import Path; "
+            "from picker.trials import TrialConfig, run_trials; "
+            "from test_picker_trials import slow_episode; "
+            "run_trials(TrialConfig(task='random', episodes=40, seed=1, strategy='occlusion'), "
+            "Path(sys.argv[2]), slow_episode, workers=2)")
+    proc = subprocess.Popen([sys.executable, "-c", code, os.path.dirname(__file__), str(out)])
+    try:
+        deadline = time.time() + 120
+        pids: set[int] = set()
+        while len(pids) < 2 and time.time() < deadline:
+            time.sleep(0.2)
+            pids = {a["pid"] for a in read_jsonl(out / "attempts.jsonl")}
+        assert len(pids) == 2, "the workers did not start"
+    finally:
+        proc.send_signal(signal.SIGKILL)
+        proc.wait()
+
+    def alive(pid: int) -> bool:
+        try:
+            os.kill(pid, 0)
+        except ProcessLookupError:
+            return False
+        # a zombie has ended: it waits only for its new parent to reap it
+        with open(f"/proc/{pid}/stat") as f:
+            return f.read().split(")")[-1].split()[0] != "Z"
+
+    deadline = time.time() + 15
+    while any(alive(p) for p in pids) and time.time() < deadline:
+        time.sleep(0.2)
+    assert not any(alive(p) for p in pids), "workers outlived the killed run"
