@@ -224,12 +224,19 @@ def stats(args) -> int:
 
 
 def main(argv: list[str] | None = None) -> int:
+    args = None
     try:
         args = build_parser().parse_args(argv)
         return demo(args) if args.command in ("random", "target") else stats(args)
     except UsageError as err:
         print(f"run_demo.py: error: {err}", file=sys.stderr)
         return 2
+    except KeyboardInterrupt:
+        resumable = args is not None and args.command == "stats" and args.out is not None
+        print("run_demo.py: interrupted" + (
+            f"; the finished episodes are kept in {args.out}: the same command with --resume "
+            "runs the others" if resumable else ""), file=sys.stderr)
+        return 130
 
 
 if __name__ == "__main__":

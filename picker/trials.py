@@ -16,6 +16,7 @@ import json
 import multiprocessing as mp
 import os
 import queue
+import signal
 import sys
 import time
 import traceback
@@ -234,6 +235,9 @@ def _worker(slot: int, config: TrialConfig, episode_fn: EpisodeFn, tasks, result
     """Runs the episodes the main process hands out, until told to stop, or until the main
     process is gone (killed: nobody would write what follows, so the worker does not go on)."""
     _one_compute_thread()
+    # Ctrl-C reaches the whole process group: the main process alone answers it, and stops
+    # the workers (`_run_parallel`)
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
     parent = os.getppid()
     while True:
         try:

@@ -88,3 +88,19 @@ def test_a_corrupt_checkpoint_is_refused_in_one_line(tmp_path, capsys):
     assert run_demo.main(["random", "--perception", "learned", "--checkpoint", str(bad)]) == 2
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and str(bad) in err
+
+
+def test_an_interrupted_run_says_how_to_continue_it(tmp_path, capsys, monkeypatch):
+    import picker.trials
+
+    def interrupted(*args, **kwargs):
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(picker.trials, "run_trials", interrupted)
+    monkeypatch.setattr(run_demo, "run_trials", interrupted)
+    code = run_demo.main(["stats", "--task", "random", "--episodes", "2", "--perception",
+                          "oracle", "--out", str(tmp_path / "o")])
+    err = capsys.readouterr().err.strip()
+    assert code == 130 and len(err.splitlines()) == 1
+    assert err == (f"run_demo.py: interrupted; the finished episodes are kept in {tmp_path / 'o'}: "
+                   "the same command with --resume runs the others")
