@@ -142,6 +142,8 @@ class TrialConfig:
             raise UsageError(f"--cups takes distinct names of {', '.join(CUPS)} joined by commas, "
                              f"{LARGE} among them; got {','.join(cups) or 'nothing'}")
         object.__setattr__(self, "cups", cups)  # a list read back from run.json compares equal
+        if self.seed < 0:
+            raise UsageError(f"--seed must be a non-negative integer, got {self.seed}")
         if self.episodes < 1:
             raise UsageError(f"--episodes must be at least 1, got {self.episodes}")
         if (self.task == "target") != (self.target is not None):
@@ -294,6 +296,8 @@ class _RunFiles:
 def check_run_dir(config: TrialConfig, out: Path, resume: bool) -> None:
     """Refuses a folder that holds another run, or a run to resume with other settings (reads
     only; safe to call before anything starts)."""
+    if out.exists() and not out.is_dir():
+        raise UsageError(f"--out {out} is a file, not a folder: choose a folder for the records")
     run_file = out / RUN_FILE
     has_data = any((out / name).exists() for name in (ATTEMPTS_FILE, EPISODES_FILE))
     if not (run_file.exists() or has_data):
@@ -317,7 +321,13 @@ def prepare_run(config: TrialConfig, out: Path, resume: bool) -> list[int]:
     """Checks the run folder, keeps the finished episodes of an earlier run (when resuming) and
     returns the indices still to run."""
     check_run_dir(config, out, resume)
-    out.mkdir(parents=True, exist_ok=True)
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+        if not os.access(out, os.W_OK):
+            raise PermissionError(13, "Permission denied")
+    except OSError as err:
+        raise UsageError(f"--out {out} cannot be written ({err.strerror}): choose a folder you "
+                         "can write to") from None
     run_file = out / RUN_FILE
     episodes = {}
     for rec in read_jsonl(out / EPISODES_FILE):

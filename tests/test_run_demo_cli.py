@@ -22,6 +22,9 @@ import run_demo  # noqa: E402
      "--cups takes distinct names of large, small joined by commas, large among them; got small"),
     (["random", "--perception", "magic"], "unknown perception 'magic'; valid: oracle, learned"),
     (["random", "--seed", "x"], "invalid int value: 'x'"),
+    (["random", "--seed", "-5"], "--seed must be a non-negative integer, got -5"),
+    (["stats", "--task", "random", "--episodes", "2", "--seed", "-5"],
+     "--seed must be a non-negative integer, got -5"),
     (["random", "--perception", "oracle", "--checkpoint", "m.pt"],
      "--checkpoint goes with --perception learned only"),
     (["random", "--perception", "oracle", "--complete"],
@@ -104,3 +107,18 @@ def test_an_interrupted_run_says_how_to_continue_it(tmp_path, capsys, monkeypatc
     assert code == 130 and len(err.splitlines()) == 1
     assert err == (f"run_demo.py: interrupted; the finished episodes are kept in {tmp_path / 'o'}: "
                    "the same command with --resume runs the others")
+
+
+def test_an_out_that_is_a_file_or_cannot_be_written_is_refused(tmp_path, capsys):
+    a_file = tmp_path / "records.txt"
+    a_file.write_text("not a folder")
+    argv = ["stats", "--task", "random", "--episodes", "1", "--perception", "oracle", "--out"]
+    assert run_demo.main(argv + [str(a_file)]) == 2
+    assert capsys.readouterr().err.strip() == (f"run_demo.py: error: --out {a_file} is a file, "
+                                               "not a folder: choose a folder for the records")
+    assert a_file.read_text() == "not a folder"
+    under_a_file = a_file / "run"
+    assert run_demo.main(argv + [str(under_a_file)]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.startswith(f"run_demo.py: error: --out {under_a_file} cannot be written (")
+    assert len(err.splitlines()) == 1
