@@ -135,9 +135,14 @@ class OcclusionGraph:
         n = len(self.instances)
         self._pred: dict[int, set[int]] = {v: set() for v in range(n)}  # occluders of v
         self._succ: dict[int, set[int]] = {v: set() for v in range(n)}  # what v occludes
-        for a, b in zip(*np.nonzero(self.coverage > cover_threshold)):
+        for a, b in zip(*np.nonzero(self._related())):
             self._add(int(a), int(b))
         self.broken_edges: list[Edge] = self._break_cycles()
+
+    def _related(self) -> np.ndarray:
+        """R[a, b]: the edge a → b, before cycles are broken (a graph of other relations, such as
+        `picker.support.SupportGraph`, says here which)."""
+        return self.coverage > self.cover_threshold
 
     def __len__(self) -> int:
         return len(self.instances)

@@ -24,6 +24,7 @@ import cv2
 import numpy as np
 
 from picker.occlusion import COVER_THRESHOLD, FULLY_VISIBLE_MAX_OCCLUDED, Masked, OcclusionGraph
+from scenes.observation import backproject_pixels
 
 CELL_M = 0.0025  # grid of the footprints, on the horizontal plane
 # A's points must lie this many cells inside B's footprint: a neighbour touching B's edge, seen
@@ -50,11 +51,9 @@ def _points(mask: np.ndarray, depth: np.ndarray, K: np.ndarray, cam_pose: np.nda
     """World points of a mask's pixels with a depth reading, every STRIDE_PX-th pixel."""
     rows, cols = np.nonzero(mask[::STRIDE_PX, ::STRIDE_PX])
     rows, cols = rows * STRIDE_PX, cols * STRIDE_PX
-    z = depth[rows, cols].astype(np.float64)
+    z = depth[rows, cols]
     ok = np.isfinite(z) & (z > 0)
-    rows, cols, z = rows[ok], cols[ok], z[ok]
-    cam = np.stack([(cols - K[0, 2]) * z / K[0, 0], (rows - K[1, 2]) * z / K[1, 1], z], axis=1)
-    return cam @ cam_pose[:3, :3].T + cam_pose[:3, 3]
+    return backproject_pixels(depth, K, cam_pose, rows[ok], cols[ok])
 
 
 def top_plane(points: np.ndarray) -> np.ndarray | None:
@@ -160,17 +159,16 @@ class SupportGraph(OcclusionGraph):
     def __init__(self, instances: Sequence[Masked], depth: np.ndarray, K: np.ndarray,
                  cam_pose: np.ndarray, cover_threshold: float = COVER_THRESHOLD,
                  fully_visible_max_occluded: float = FULLY_VISIBLE_MAX_OCCLUDED):
+        self._view = (depth, K, cam_pose)
         super().__init__(instances, cover_threshold, fully_visible_max_occluded)
-        self.resting_px = support_pixels(self.instances, self.overlap, depth, K, cam_pose)
+        self._camera_ratio = self._ratio
+        self._ratio = [self._load_ratio(i) for i in range(len(self))]
+
+    def _related(self) -> np.ndarray:
+        """The support relations, in place of the occlusion graph's."""
+        self.resting_px = support_pixels(self.instances, self.overlap, *self._view)
         self.supports = self.resting_px >= MIN_SUPPORT_PX
-        n = len(self.instances)
-        self._pred = {v: set() for v in range(n)}
-        self._succ = {v: set() for v in range(n)}
-        for a, b in zip(*np.nonzero(self.supports)):
-            self._add(int(a), int(b))
-        self.broken_edges = self._break_cycles()
-        self._camera_ratio = list(self._ratio)
-        self._ratio = [self._load_ratio(i) for i in range(n)]
+        return self.supports
 
     def _load_ratio(self, i: int) -> float:
         """Of i's pixels, the share hidden other than by neighbours that do not rest on it."""
