@@ -179,6 +179,7 @@ class PushPlan:
     down: LineSegment
     stroke: LineSegment
     planning_time_s: float
+    press: bool = False  # a drag: the cup goes down onto the object and strokes pressing on it
 
 
 @dataclass(frozen=True)
@@ -583,10 +584,12 @@ class Arm:
         if hit is not None:
             raise PlanningError(f"{seg.name}: the arm would hit the cell at t = {ts[hit]:.2f} s")
 
-    def plan_push(self, start, end) -> PushPlan | None:
+    def plan_push(self, start, end, press: bool = False) -> PushPlan | None:
         """Plan a push from the arm's present configuration: the cup, pointing down, goes down
         to `start` and moves horizontally to `end` (both tip positions, m, at one height); None
-        when some part is unreachable or would hit the cell (the reason in `last_plan_error`)."""
+        when some part is unreachable or would hit the cell (the reason in `last_plan_error`).
+        `press`: a drag, whose start lies just under an object's top; the descent goes on
+        through the cup's contact with it, so that the stroke pulls the top along by friction."""
         p0, p1 = _vector(start, "start"), _vector(end, "end")
         if abs(p1[2] - p0[2]) > 1e-6:
             raise ValueError("a push's stroke is horizontal: start and end need the same height")
@@ -614,12 +617,13 @@ class Arm:
             return None
         self.last_plan_error = ""
         return PushPlan(p0, p1, self.q, to_above, down_line, stroke_line, down, stroke,
-                        time.perf_counter() - t0)
+                        time.perf_counter() - t0, press)
 
     def execute_push(self, plan: PushPlan) -> PushRecord:
         """Run a push plan (it must start where the arm is), ending straight above where the
         stroke stopped. The descent stops at anything it touches, and then no stroke is made; the
-        stroke stops when a part of the arm other than the cup strikes something."""
+        stroke stops when a part of the arm other than the cup strikes something. A drag's
+        descent stops only where a push's stroke would."""
         if np.abs(self.q - plan.q_start).max() > 1e-3:
             raise ValueError("the plan starts elsewhere than the arm is: plan again from here")
         s = self.settings
@@ -627,7 +631,7 @@ class Arm:
         before = self._body_positions()
         stages = [self._run_stage(plan.to_above)]
         stopped_by, pushed = "travel", 0.0
-        for seg, line, cup_stops in ((plan.down, plan.down_line, True),
+        for seg, line, cup_stops in ((plan.down, plan.down_line, not plan.press),
                                      (plan.stroke, plan.stroke_line, False)):
             stage, hit = self._run(seg, stop_on_contact=True, cup_stops=cup_stops)
             if hit is not None:

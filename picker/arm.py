@@ -150,7 +150,7 @@ class MotionArm:
     def push(self, stroke: Push) -> PushResult | None:
         """Plan and run a push, then go home; None when it cannot be planned."""
         try:
-            plan = self.arm.plan_push(stroke.start, stroke.end)
+            plan = self.arm.plan_push(stroke.start, stroke.end, press=stroke.press)
         except (PlanningError, RuckigError) as err:
             self.plan_errors += 1
             self.last_plan_error = f"{type(err).__name__}: {str(err).strip()}"

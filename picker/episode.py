@@ -22,7 +22,7 @@ from picker.filters import filter_instances
 from picker.occlusion import OcclusionGraph
 from picker.outcomes import (SOURCE_BIN, AttemptFacts, Outcome, Verdict, above_rim, classify,
                              container_of, containers, match_instance, truth_obstacles)
-from picker.push import Push, PushParams, plan_topple
+from picker.push import Push, PushParams, plan_drag, plan_topple
 from picker.report import pack_frame
 from picker.strategies import (CARDBOARD_BOX, DESTINATION_BIN, Decision, decide, last_resort,
                                relations)
@@ -41,8 +41,7 @@ MAX_FAILURES_IN_A_ROW = 5  # an episode that fails this often in a row is stuck
 # before this rule) the cup failed to seal at 7 of 14 such points, and at 8 of 1,492 others.
 LOW_SEAL_QUALITY = 0.35
 MAX_TRIES_PER_OBJECT = 2  # failed attempts on one object after which it is left alone
-MAX_PUSHES = 3  # pushes in one episode, made when nothing seen can be sealed on
-MAX_PUSHES_PER_OBJECT = 1  # pushes at one object in one episode
+MAX_PUSHES = 4  # pushes and drags in one episode, made when nothing seen can be sealed on
 ATTEMPTS_PER_OBJECT = 3  # an episode ends after this many attempts per object of its pile
 FRAMES_OF_FIRST_EPISODES = 3  # decision frames kept: first attempt of these episodes, failures
 TOTE_FULL_ABOVE_RIM_M = 0.03  # m; an object in a destination rising higher over its rim fills the tote
@@ -261,7 +260,7 @@ def run_task(world, segmenter: Segmenter, arm: Arm, spec: TaskSpec,
         return {**delivered, **containers(world)}
 
     pushes: list[dict] = []  # the pushes made, in order
-    pushed: dict[int, int] = {}  # label -> pushes at it in this episode
+    pushed: dict[int, set[str]] = {}  # label -> the kinds of push made at it this episode
     push = getattr(arm, "push", None) if spec.max_pushes > 0 else None
     status = "max_attempts"
     looks = 0
@@ -545,24 +544,27 @@ def run_task(world, segmenter: Segmenter, arm: Arm, spec: TaskSpec,
 
 def _push_over(push: Callable[[Push], "PushResult | None"], decision: Decision,
                instances: list, graph: OcclusionGraph, obs, bin_geo: BinGeometry,
-               spec: TaskSpec, pushed: dict[int, int]) -> dict | None:
+               spec: TaskSpec, pushed: dict[int, set[str]]) -> dict | None:
     """Push over the first object that may topple: the decision's candidates in its order,
-    then the other objects nothing seen lies on, by score; each at most MAX_PUSHES_PER_OBJECT
-    times an episode. The push's record, or None when no stroke could be planned."""
+    then the other objects nothing seen lies on, by score. Each object gets at most one push
+    and one drag an episode: a push first, and a drag where a wall leaves a push no room, or
+    the push left the object standing. The record of what was made, or None when no stroke
+    could be planned."""
     ranked = list(dict.fromkeys(decision.ranked()))
     rest = sorted((i for i in range(len(instances)) if i not in ranked and not graph.occluders(i)),
                   key=lambda i: (-instances[i].score, i))
     for i in ranked + rest:
         inst = instances[i]
-        if pushed.get(inst.label, 0) >= MAX_PUSHES_PER_OBJECT:
-            continue
-        for stroke in plan_topple(inst.visible, obs.depth, obs.K, obs.cam_pose, bin_geo,
-                                  spec.push):
+        done = pushed.setdefault(inst.label, set())
+        strokes = [s for plan in (plan_topple, plan_drag)
+                   for s in plan(inst.visible, obs.depth, obs.K, obs.cam_pose, bin_geo, spec.push)
+                   if s.kind not in done]
+        for stroke in strokes:
             result = push(stroke)
             if result is None:
                 continue
-            pushed[inst.label] = pushed.get(inst.label, 0) + 1
-            return {"object": inst.name, "label": inst.label,
+            done.add(stroke.kind)
+            return {"object": inst.name, "label": inst.label, "kind": stroke.kind,
                     "instance_id": match_instance(inst.visible, obs.truth),
                     "start": _vec(stroke.start), "direction": _vec(stroke.direction),
                     "height_m": round(stroke.height_m, 4), "stopped_by": result.stopped_by,

@@ -39,6 +39,10 @@ FREE_BELOW_M = 0.01  # ...by this much, where the cup goes down
 SCENE_STRIDE_PX = 2  # the scene's point cloud is read on every other pixel
 TOP_OVERLAP_M = 0.005  # a stroke shifted sideways still meets the top this far inside the cup...
 MIN_TOP_MET = 10  # ...at this many of the top's seen points at least
+PRESS_M = 0.004  # a drag's stroke runs this far under the top's seen height: the cup presses on it
+DRAG_M = 0.05  # a drag's length: past the point where a standing object tips over
+WALL_BAND_M = 0.003  # points this near the walls (or beyond) are the walls'
+OFFSET_STEP_M = 0.0025  # the drag's start is sought away from the wall in steps of this
 
 
 @dataclass(frozen=True)
@@ -48,6 +52,8 @@ class PushParams:
     min_height_m: float = MIN_HEIGHT_M
     below_top_m: float = BELOW_TOP_M
     beyond_m: float = BEYOND_M
+    press_m: float = PRESS_M
+    drag_m: float = DRAG_M
 
 
 @dataclass(frozen=True)
@@ -57,6 +63,11 @@ class Push:
     direction: np.ndarray  # (3,) horizontal unit vector of the stroke
     top: np.ndarray  # (3,) middle of the object's seen top
     height_m: float  # of the top above the bin's floor
+    press: bool = False  # a drag (`plan_drag`): the cup presses on the top and pulls it along
+
+    @property
+    def kind(self) -> str:
+        return "drag" if self.press else "push"
 
 
 def _directions(xy: np.ndarray, centre: np.ndarray, bin_geometry: BinGeometry) -> list[np.ndarray]:
@@ -78,25 +89,54 @@ def _directions(xy: np.ndarray, centre: np.ndarray, bin_geometry: BinGeometry) -
     return out
 
 
-def plan_topple(visible: np.ndarray, depth: np.ndarray, K: np.ndarray, cam_pose: np.ndarray,
-                bin_geometry: BinGeometry, params: PushParams = PushParams()) -> list[Push]:
-    """Pushes that may topple the object seen through `visible`, best first; empty when it is too
-    low to topple or no stroke has room."""
+@dataclass(frozen=True)
+class _Top:
+    """What a push is planned from: the object's seen points and its top."""
+
+    points: np.ndarray  # (N, 3) world points of the visible mask
+    top: np.ndarray  # (M, 3) those within TOP_BAND_M of the highest
+    centre: np.ndarray  # (2,) the top's middle
+    z_top: float
+    height_m: float  # of the top above the bin's floor
+
+
+def _seen_top(visible: np.ndarray, depth: np.ndarray, K: np.ndarray, cam_pose: np.ndarray,
+              bin_geometry: BinGeometry, params: PushParams) -> _Top | None:
+    """The object's top, or None when too little of it is seen or it is too low to topple."""
     rows, cols = np.nonzero(np.asarray(visible, bool))
     ok = np.isfinite(depth[rows, cols]) & (depth[rows, cols] > 0)
     if np.count_nonzero(ok) < 10:
-        return []
+        return None
     pts = backproject_pixels(depth, K, cam_pose, rows[ok], cols[ok])
     z_top = float(pts[:, 2].max())
     height = z_top - bin_geometry.floor_z
     if height < params.min_height_m:
-        return []
+        return None
     top_pts = pts[pts[:, 2] >= z_top - TOP_BAND_M]
-    centre = top_pts[:, :2].mean(axis=0)
-    z_stroke = max(z_top - params.below_top_m, bin_geometry.floor_z + MIN_STROKE_Z_M)
+    return _Top(pts, top_pts, top_pts[:, :2].mean(axis=0), z_top, height)
+
+
+def _scene_points(depth: np.ndarray, K: np.ndarray, cam_pose: np.ndarray,
+                  exclude: np.ndarray | None = None) -> np.ndarray:
+    """The scene's point cloud on every SCENE_STRIDE_PX-th pixel, less the `exclude` mask."""
     grid = np.indices(depth.shape)[:, ::SCENE_STRIDE_PX, ::SCENE_STRIDE_PX].reshape(2, -1)
+    if exclude is not None:
+        grid = grid[:, ~np.asarray(exclude, bool)[grid[0], grid[1]]]
     scene = backproject_pixels(depth, K, cam_pose, grid[0], grid[1])
-    scene = scene[np.isfinite(scene).all(axis=1)]
+    return scene[np.isfinite(scene).all(axis=1)]
+
+
+def plan_topple(visible: np.ndarray, depth: np.ndarray, K: np.ndarray, cam_pose: np.ndarray,
+                bin_geometry: BinGeometry, params: PushParams = PushParams()) -> list[Push]:
+    """Pushes that may topple the object seen through `visible`, best first; empty when it is too
+    low to topple or no stroke has room."""
+    seen = _seen_top(visible, depth, K, cam_pose, bin_geometry, params)
+    if seen is None:
+        return []
+    pts, top_pts, centre, z_top, height = (seen.points, seen.top, seen.centre, seen.z_top,
+                                           seen.height_m)
+    z_stroke = max(z_top - params.below_top_m, bin_geometry.floor_z + MIN_STROKE_Z_M)
+    scene = _scene_points(depth, K, cam_pose)
     reach = params.cup_radius_m + FREE_MARGIN_M
     wall = params.cup_radius_m + params.wall_margin_m
     # A top against a wall leaves no room for the cup on its line: the line may be shifted
@@ -127,3 +167,52 @@ def plan_topple(visible: np.ndarray, depth: np.ndarray, K: np.ndarray, cam_pose:
                                top=np.array([*centre, z_top]), height_m=height))
             break  # one stroke a direction: the least shifted
     return pushes
+
+
+def plan_drag(visible: np.ndarray, depth: np.ndarray, K: np.ndarray, cam_pose: np.ndarray,
+              bin_geometry: BinGeometry, params: PushParams = PushParams()) -> list[Push]:
+    """Drags that may topple the object seen through `visible` away from what it stands
+    against, best first: where a wall leaves no room behind its top for a push, the cup
+    presses on the top instead, as near its middle as the walls let the cup come, and strokes
+    across the top's thin side, pulling it along by friction. Empty when the object is too low
+    to topple, or no stroke has room or a free way."""
+    seen = _seen_top(visible, depth, K, cam_pose, bin_geometry, params)
+    if seen is None:
+        return []
+    z = seen.z_top - params.press_m
+    if z < bin_geometry.floor_z + MIN_STROKE_Z_M:
+        return []
+    r, wall = params.cup_radius_m, params.cup_radius_m + params.wall_margin_m
+    others = _scene_points(depth, K, cam_pose, exclude=visible)
+    # the walls are the motion planner's to keep clear of (wall_margin_m); the free way is
+    # checked against what lies inside them
+    others = others[bin_geometry.clearance_xy(others[:, :2]) > WALL_BAND_M]
+    drags = []
+    for d in _directions(seen.top[:, :2], seen.centre, bin_geometry)[:2]:
+        ahead = float(np.max((seen.top[:, :2] - seen.centre) @ d))  # the top's extent along d
+        # the cup's rim must stay TOP_OVERLAP_M on the top
+        offsets = np.arange(0.0, ahead + r - TOP_OVERLAP_M, OFFSET_STEP_M)
+        start = next((seen.centre + o * d for o in offsets
+                      if bin_geometry.clearance_xy(seen.centre + o * d)[0] >= wall), None)
+        if start is None:
+            continue
+        end = start + params.drag_m * d
+        if bin_geometry.clearance_xy(end)[0] < wall:
+            continue
+        if _blocked(others, start, end, r + FREE_MARGIN_M, z - FREE_BELOW_M):
+            continue
+        drags.append(Push(start=np.array([*start, z]), end=np.array([*end, z]),
+                          direction=np.array([d[0], d[1], 0.0]),
+                          top=np.array([*seen.centre, seen.z_top]), height_m=seen.height_m,
+                          press=True))
+    return drags
+
+
+def _blocked(scene: np.ndarray, start: np.ndarray, end: np.ndarray, reach: float,
+             z_free: float) -> bool:
+    """Does any scene point within `reach` of the horizontal segment start-end rise above
+    `z_free`?"""
+    seg = end - start
+    t = np.clip((scene[:, :2] - start) @ seg / float(seg @ seg), 0.0, 1.0)
+    near = np.linalg.norm(scene[:, :2] - (start + t[:, None] * seg), axis=1) <= reach
+    return bool(near.any() and scene[near, 2].max() > z_free)

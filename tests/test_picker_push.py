@@ -7,7 +7,7 @@ import pytest
 from perception.oracle import OracleSegmenter
 from picker.arm import MotionArm, push_params, suction_params
 from picker.episode import PickResult, PushResult, TaskSpec, run_task
-from picker.push import PushParams, plan_topple
+from picker.push import PushParams, plan_drag, plan_topple
 from picker.suction_point import BinGeometry, find_suction_point
 from scenes.catalog import resolve
 from scenes.world import World
@@ -232,3 +232,79 @@ def test_glue_sticks_on_end_are_taken_with_the_inner_lip(cups, outcome):
     else:
         assert records[0]["outcome"] == outcome and records[0]["suction"]["cup"] == "small"
         assert ep["pushes"] == []
+
+
+@pytest.fixture()
+def soap_against_the_wall():
+    """The bar on edge along the +y wall, 1 mm from it, free to fall."""
+    w = World()
+    geo = BinGeometry.from_container(w.layout.source_bin)
+    w.add_object(resolve("irish_spring_soap"), (0.5, geo.hi_xy[1] - 0.0175 - 0.001,
+                                                geo.floor_z + 0.031), ON_EDGE)
+    w.settle()
+    yield w, geo
+    w.close()
+
+
+def test_a_top_against_a_wall_is_dragged_away_from_it(soap_against_the_wall):
+    w, geo = soap_against_the_wall
+    obs = w.observe()
+    drags = plan_drag(obs.truth[0].visible, obs.depth, obs.K, obs.cam_pose, geo, push_params())
+    assert drags and all(d.press and d.kind == "drag" for d in drags)
+    best = drags[0]
+    assert best.direction[1] < -0.99  # across the bar, away from the wall
+    params = push_params()
+    assert best.start[2] == pytest.approx(best.top[2] - params.press_m)  # pressing on the top
+    assert best.top[2] == pytest.approx(geo.floor_z + 0.06, abs=0.004)
+    # The cup as near the top's middle (1.85 cm from the wall) as the wall allows: its edge
+    # 5 mm (the margin) off the wall, 2.4 cm from it, so that its disc covers the 3.5 cm top
+    # across, from 5 mm off the wall to past the top's far edge.
+    wall = params.cup_radius_m + params.wall_margin_m
+    assert geo.clearance_xy(best.start[:2])[0] == pytest.approx(wall, abs=0.003)
+    far_edge = geo.hi_xy[1] - 0.001 - 0.035
+    assert best.start[1] - params.cup_radius_m < far_edge - 0.003
+    assert np.linalg.norm(best.end - best.start) == pytest.approx(params.drag_m)
+
+
+def test_a_flat_object_is_not_dragged():
+    w = World()
+    try:
+        w.add_object(resolve("irish_spring_soap"), (*SOAP_XY, w.layout.source_bin.floor_z + 0.02))
+        w.settle()
+        obs = w.observe()
+        geo = BinGeometry.from_container(w.layout.source_bin)
+        assert plan_drag(obs.truth[0].visible, obs.depth, obs.K, obs.cam_pose, geo) == []
+    finally:
+        w.close()
+
+
+def test_the_arm_drags_a_bar_off_the_wall_onto_its_broad_face(soap_against_the_wall):
+    w, geo = soap_against_the_wall
+    obs = w.observe()
+    drag = plan_drag(obs.truth[0].visible, obs.depth, obs.K, obs.cam_pose, geo, push_params())[0]
+    arm = MotionArm(w)
+    result = arm.push(drag)
+    w.settle()
+    assert result is not None and result.stopped_by == "travel" and result.moved == (0,)
+    # Toppled away from the wall onto a broad face: 3.5 cm tall, in the bin, sealable.
+    assert w.top_z(0) == pytest.approx(geo.floor_z + 0.035, abs=0.004)
+    assert w.container_of(0) == "source_bin"
+    _, _, sp = _soap_point(w)
+    assert sp is not None and sp.quality > 0.5
+
+
+class StandingArm(FlatteningArm):
+    """A stand-in arm whose pushes and drags leave the object as it stands."""
+
+    def push(self, stroke):
+        self.pushes.append(stroke)
+        return PushResult("travel", 0.05, (), 3.0)
+
+
+def test_an_object_left_standing_by_a_push_is_dragged_once_then_left(soap_on_edge):
+    arm = StandingArm(soap_on_edge)
+    spec = TaskSpec(max_attempts=5, suction=suction_params(), push=push_params())
+    ep = run_task(soap_on_edge, OracleSegmenter(), arm, spec, lambda r: None)
+    assert [p.kind for p in arm.pushes] == ["push", "drag"]
+    assert [p["kind"] for p in ep["pushes"]] == ["push", "drag"]
+    assert ep["status"] == "nothing_pickable" and ep["attempts"] == 0
