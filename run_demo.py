@@ -144,7 +144,7 @@ def demo(args) -> int:
     from picker.episode import run_episode
     target = config.target
     if args.out:
-        check_run_dir(config, args.out, resume=False)
+        check_run_dir(config, args.out, resume=False, resumable=False)
     with tempfile.TemporaryDirectory() as tmp:
         out = args.out or Path(tmp) / "run"
         print(f"{args.command} picking, seed {args.seed}, {config.n_objects} objects, "

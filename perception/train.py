@@ -26,7 +26,7 @@ from perception.data import OcclusionDataset, list_frames, read_class_names, spl
 from perception.decoding import RAW
 from perception.evaluate import evaluate_model, json_safe, write_json
 from perception.model import ModelConfig, OcclusionSegmentationModel
-from scenes.files import write_text_atomic
+from scenes.files import FolderLocked, folder_lock, write_text_atomic
 
 
 @dataclass(frozen=True)
@@ -289,8 +289,11 @@ def main(argv=None) -> int:
                           pretrained=str(args.pretrained) if args.pretrained else None,
                           init=str(args.init) if args.init else None,
                           seed=args.seed, bf16=args.bf16, model=model)
-        result = train(cfg, resume=args.resume)
-    except (CheckpointError, FileNotFoundError, FileExistsError, ValueError) as e:
+        args.out.mkdir(parents=True, exist_ok=True)
+        with folder_lock(args.out):  # one training run at a time in a run folder
+            result = train(cfg, resume=args.resume)
+    except (CheckpointError, FileNotFoundError, FileExistsError, NotADirectoryError,
+            PermissionError, ValueError, FolderLocked) as e:
         print(f"perception.train: error: {e}", file=sys.stderr)
         return 2
     except FloatingPointError as e:  # diverged: RUN/last.pt still holds the last good state

@@ -12,6 +12,7 @@ dropping any attempts they had streamed, so the same seed always gives the same 
 """
 from __future__ import annotations
 
+import contextlib
 import json
 import multiprocessing as mp
 import os
@@ -23,7 +24,7 @@ import traceback
 from collections import Counter
 from dataclasses import asdict, dataclass, fields
 from pathlib import Path
-from typing import Callable, Iterable
+from typing import Callable, Iterable, Iterator
 
 import numpy as np
 
@@ -31,7 +32,8 @@ from perception.shipped import ROBOT_COMPLETES, SHIPPED_CHECKPOINT
 from picker.outcomes import FAILURES, Outcome
 from picker.strategies import STRATEGIES
 from scenes.catalog import SUCTIONABLE_IDS, ObjectSpec, resolve
-from scenes.files import replaced_atomically, write_text_atomic
+from scenes.files import (FolderLocked, folder_lock, replaced_atomically,
+                          write_text_atomic)
 
 TASKS = ("random", "target")
 CUPS = ("large", "small")  # motion.suction.CUPS, named here without loading the simulator
@@ -293,9 +295,10 @@ class _RunFiles:
         self.episodes.close()
 
 
-def check_run_dir(config: TrialConfig, out: Path, resume: bool) -> None:
+def check_run_dir(config: TrialConfig, out: Path, resume: bool, resumable: bool = True) -> None:
     """Refuses a folder that holds another run, or a run to resume with other settings (reads
-    only; safe to call before anything starts)."""
+    only; safe to call before anything starts). `resumable`: whether the command can take
+    --resume (what the refusal suggests)."""
     if out.exists() and not out.is_dir():
         raise UsageError(f"--out {out} is a file, not a folder: choose a folder for the records")
     run_file = out / RUN_FILE
@@ -303,8 +306,9 @@ def check_run_dir(config: TrialConfig, out: Path, resume: bool) -> None:
     if not (run_file.exists() or has_data):
         return
     if not resume:
-        raise UsageError(f"{out} already holds a run: pass --resume to continue it, "
-                         "or choose another --out")
+        raise UsageError(f"{out} already holds a run: "
+                         + ("pass --resume to continue it, or " if resumable else "")
+                         + "choose another --out")
     if not run_file.exists():
         raise UsageError(f"{out} holds results but no {RUN_FILE}: cannot resume it")
     try:
@@ -321,13 +325,7 @@ def prepare_run(config: TrialConfig, out: Path, resume: bool) -> list[int]:
     """Checks the run folder, keeps the finished episodes of an earlier run (when resuming) and
     returns the indices still to run."""
     check_run_dir(config, out, resume)
-    try:
-        out.mkdir(parents=True, exist_ok=True)
-        if not os.access(out, os.W_OK):
-            raise PermissionError(13, "Permission denied")
-    except OSError as err:
-        raise UsageError(f"--out {out} cannot be written ({err.strerror}): choose a folder you "
-                         "can write to") from None
+    _make_dir(out)
     run_file = out / RUN_FILE
     episodes = {}
     for rec in read_jsonl(out / EPISODES_FILE):
@@ -365,6 +363,37 @@ def run_trials(config: TrialConfig, out: Path, episode_fn: EpisodeFn, workers: i
     if workers < 1:
         raise UsageError(f"--workers must be at least 1, got {workers}")
     out = Path(out)
+    with _run_lock(out):
+        return _run_locked(config, out, episode_fn, workers, resume, on_attempt, on_episode)
+
+
+@contextlib.contextmanager
+def _run_lock(out: Path) -> Iterator[None]:
+    """The run folder, made and locked for one run at a time (UsageError when another holds
+    it)."""
+    _make_dir(out)
+    try:
+        with folder_lock(out):
+            yield
+    except FolderLocked as err:
+        raise UsageError(str(err)) from None
+
+
+def _make_dir(out: Path) -> None:
+    if out.exists() and not out.is_dir():
+        raise UsageError(f"--out {out} is a file, not a folder: choose a folder for the records")
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+        if not os.access(out, os.W_OK):
+            raise PermissionError(13, "Permission denied")
+    except OSError as err:
+        raise UsageError(f"--out {out} cannot be written ({err.strerror}): choose a folder you "
+                         "can write to") from None
+
+
+def _run_locked(config: TrialConfig, out: Path, episode_fn: EpisodeFn, workers: int,
+                resume: bool, on_attempt: Callable[[dict], None] | None,
+                on_episode: Callable[[dict], None] | None) -> dict:
     todo = prepare_run(config, out, resume)
     files = _RunFiles(out)
 

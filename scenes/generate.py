@@ -5,7 +5,8 @@ cam_pose, pile id and seed) and DIR/annotations.json (COCO with amodal masks, CO
 annotation's `segmentation` is the whole mask, `visible_mask` and `invisible_mask` its parts, all
 RLE), over every pile in DIR, those of earlier runs too. A pile is written into a hidden folder
 and renamed into place when complete, so an interrupted run leaves no half pile, and a rerun
-skips the piles already there.
+skips the piles already there. DIR/dataset.json keeps the seed and the objects drawn from: a
+rerun with others is refused, as is a second run while one is writing the folder.
 """
 from __future__ import annotations
 
@@ -24,10 +25,12 @@ from pycocotools import mask as rle
 from tqdm import tqdm
 
 from scenes.catalog import CLASS_NAMES, DEFAULT_PILE_SIZE, SUCTIONABLE_IDS, resolve
-from scenes.files import write_bytes_atomic
+from scenes.files import FolderLocked, folder_lock, write_bytes_atomic
 from scenes.masks import mask_bbox
 
 MAX_OBJECTS = 40
+
+PROG = "python -m scenes.generate"
 
 
 def pile_dir(out: Path, pile_id: int) -> Path:
@@ -124,7 +127,7 @@ def _usage_error(parser: argparse.ArgumentParser, message: str) -> None:
 
 
 def parse_args(argv=None) -> argparse.Namespace:
-    parser = argparse.ArgumentParser(prog="python -m scenes.generate", description=__doc__.split("\n")[0])
+    parser = argparse.ArgumentParser(prog=PROG, description=__doc__.split("\n")[0])
     parser.add_argument("--out", required=True, type=Path, help="dataset folder")
     parser.add_argument("--piles", required=True, type=int, help="number of piles (>= 1)")
     parser.add_argument("--seed", type=int, default=0, help="seed of the whole dataset")
@@ -169,8 +172,44 @@ def parse_args(argv=None) -> argparse.Namespace:
     return args
 
 
+SETTINGS_FILE = "dataset.json"  # what the piles of a dataset folder were drawn with
+
+
+def settings_of(args: argparse.Namespace) -> dict:
+    """The settings every pile of one dataset shares (the pile ids may grow)."""
+    return {"seed": args.seed, "objects": args.objects, "object_ids": args.object_ids}
+
+
+def check_settings(out: Path, settings: dict) -> str | None:
+    """Why the dataset in `out` cannot take piles drawn with `settings` (None: it can); a
+    dataset without a settings file (none yet, or an older one) takes any."""
+    path = out / SETTINGS_FILE
+    if not path.exists():
+        return None
+    try:
+        before = json.loads(path.read_text())
+    except (OSError, ValueError) as err:
+        return f"{path} cannot be read ({err})"
+    diff = [f"{k} {before.get(k)!r}, not {v!r}" for k, v in settings.items() if before.get(k) != v]
+    if diff:
+        return (f"{out} holds piles drawn with other settings ({'; '.join(diff)}): use the same "
+                "ones to grow it, or choose another --out")
+    return None
+
+
 def main(argv=None) -> int:
-    print(json.dumps(run(parse_args(argv))))
+    args = parse_args(argv)
+    try:
+        with folder_lock(args.out):
+            problem = check_settings(args.out, settings_of(args))
+            if problem:
+                print(f"{PROG}: error: {problem}", file=sys.stderr)
+                return 2
+            write_bytes_atomic(args.out / SETTINGS_FILE, json.dumps(settings_of(args)).encode())
+            print(json.dumps(run(args)))
+    except FolderLocked as err:
+        print(f"{PROG}: error: {err}", file=sys.stderr)
+        return 2
     return 0
 
 

@@ -64,3 +64,50 @@ def test_written_files_are_readable_by_all_and_text_is_utf8(tmp_path):
 def test_a_missing_folder_is_an_error_not_a_silent_skip(tmp_path):
     with pytest.raises(FileNotFoundError):
         write_text_atomic(tmp_path / "absent" / "x.txt", "x")
+
+
+HOLD = ("import sys, time\n"
+        "from scenes.files import folder_lock\n"
+        "with folder_lock(sys.argv[1]):\n"
+        "    print('held', flush=True)\n"
+        "    time.sleep(60)\n")
+
+
+def _holder(folder):
+    import subprocess
+    import sys
+    proc = subprocess.Popen([sys.executable, "-c", HOLD, str(folder)], stdout=subprocess.PIPE,
+                            text=True)
+    assert proc.stdout.readline().strip() == "held"
+    return proc
+
+
+def test_a_locked_folder_is_refused_naming_its_holder_until_the_holder_is_killed(tmp_path):
+    from scenes.files import FolderLocked, folder_lock
+    proc = _holder(tmp_path)
+    try:
+        with pytest.raises(FolderLocked, match=rf"in use by process {proc.pid} on "):
+            with folder_lock(tmp_path):
+                pass
+    finally:
+        proc.kill()
+        proc.wait(timeout=10)
+    # The killed holder's lock went with it: taken over at once.
+    with folder_lock(tmp_path):
+        pass
+    with folder_lock(tmp_path):  # and released on leaving the block
+        pass
+
+
+def test_a_training_run_folder_in_use_is_refused(tmp_path, capsys):
+    from perception.train import main
+    out = tmp_path / "run"
+    out.mkdir()
+    proc = _holder(out)
+    try:
+        assert main(["--data", str(tmp_path / "no_data"), "--out", str(out)]) == 2
+        err = capsys.readouterr().err
+        assert err.count("\n") == 1 and f"in use by process {proc.pid}" in err
+    finally:
+        proc.kill()
+        proc.wait(timeout=10)

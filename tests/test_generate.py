@@ -122,3 +122,27 @@ def test_growing_a_dataset_merges_every_pile(dataset, tmp_path, capsys):
     assert len({im["id"] for im in coco["images"]}) == len(frames)
     summary = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
     assert summary["piles"] == [3] and summary["images"] == len(frames)
+
+
+def test_a_dataset_refuses_piles_drawn_otherwise_and_a_second_writer(dataset, tmp_path, capsys):
+    out = tmp_path / "ds"
+    assert _run(out) == 0
+    assert json.loads((out / "dataset.json").read_text()) == {"seed": 5, "objects": 4,
+                                                              "object_ids": None}
+    capsys.readouterr()
+    assert generate.main(["--out", str(out), "--piles", "2", "--seed", "6", "--objects", "4"]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "other settings (seed 5, not 6)" in err
+    assert not (out / "pile_000001").exists()
+    hold = ("import sys, time\nfrom scenes.files import folder_lock\n"
+            "with folder_lock(sys.argv[1]):\n    print('held', flush=True)\n    time.sleep(60)\n")
+    proc = subprocess.Popen([sys.executable, "-c", hold, str(out)], stdout=subprocess.PIPE,
+                            text=True)
+    try:
+        assert proc.stdout.readline().strip() == "held"
+        assert generate.main(["--out", str(out), "--piles", "2", "--seed", "5",
+                              "--objects", "4"]) == 2
+        assert f"in use by process {proc.pid}" in capsys.readouterr().err
+    finally:
+        proc.kill()
+        proc.wait(timeout=10)

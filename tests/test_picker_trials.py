@@ -324,3 +324,28 @@ def test_workers_end_when_the_run_is_killed(tmp_path):
     while any(alive(p) for p in pids) and time.time() < deadline:
         time.sleep(0.2)
     assert not any(alive(p) for p in pids), "workers outlived the killed run"
+
+
+def test_a_run_folder_in_use_is_refused_and_a_killed_run_s_folder_is_resumed(tmp_path):
+    import signal
+    import subprocess
+    import sys
+    import time
+    out = tmp_path / "run"
+    code = ("import sys; sys.path.insert(0, sys.argv[1]); from pathlib import Path; "
+            "from picker.trials import TrialConfig, run_trials; "
+            "from test_picker_trials import slow_episode; "
+            "run_trials(TrialConfig(task='random', episodes=6, seed=11, strategy='occlusion'), "
+            "Path(sys.argv[2]), slow_episode)")
+    proc = subprocess.Popen([sys.executable, "-c", code, os.path.dirname(__file__), str(out)])
+    try:
+        deadline = time.time() + 120
+        while not read_jsonl(out / "attempts.jsonl") and time.time() < deadline:
+            time.sleep(0.2)
+        with pytest.raises(UsageError, match=rf"{out} is in use by process {proc.pid} "):
+            run_trials(CFG, out, fake_episode, resume=True)
+    finally:
+        proc.send_signal(signal.SIGKILL)
+        proc.wait()
+    summary = run_trials(CFG, out, fake_episode, resume=True)  # the dead run's lock is taken over
+    assert summary["episodes"] == 6

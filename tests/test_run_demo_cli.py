@@ -55,6 +55,10 @@ def test_a_folder_holding_another_run_is_refused(tmp_path, capsys):
     (out / "attempts.jsonl").write_text("")
     assert run_demo.main(["stats", "--task", "random", "--episodes", "1", "--out", str(out)]) == 2
     assert "--resume" in capsys.readouterr().err
+    # the demo takes no --resume, and does not suggest it
+    assert run_demo.main(["random", "--perception", "oracle", "--out", str(out)]) == 2
+    err = capsys.readouterr().err
+    assert "already holds a run: choose another --out" in err and "--resume" not in err
     (out / "run.json").write_text('{"config": {"task": "random", "episodes": 1, "seed": 0, '
                                   '"n_objects": 8, "strategy": "naive", "perception": "oracle", '
                                   '"target": null}}')
