@@ -40,7 +40,8 @@ SCENE_STRIDE_PX = 2  # the scene's point cloud is read on every other pixel
 TOP_OVERLAP_M = 0.005  # a stroke shifted sideways still meets the top this far inside the cup...
 MIN_TOP_MET = 10  # ...at this many of the top's seen points at least
 PRESS_M = 0.004  # a drag's stroke runs this far under the top's seen height: the cup presses on it
-DRAG_M = 0.05  # a drag's length: past the point where a standing object tips over
+DRAG_M = 0.05  # a drag's length: past the point where a standing object tips over...
+MIN_DRAG_M = 0.025  # ...or, where a wall ahead is nearer, at least this (a 2 cm top tips)
 WALL_BAND_M = 0.003  # points this near the walls (or beyond) are the walls'
 OFFSET_STEP_M = 0.0025  # the drag's start is sought away from the wall in steps of this
 
@@ -174,8 +175,9 @@ def plan_drag(visible: np.ndarray, depth: np.ndarray, K: np.ndarray, cam_pose: n
     """Drags that may topple the object seen through `visible` away from what it stands
     against, best first: where a wall leaves no room behind its top for a push, the cup
     presses on the top instead, as near its middle as the walls let the cup come, and strokes
-    across the top's thin side, pulling it along by friction. Empty when the object is too low
-    to topple, or no stroke has room or a free way."""
+    across the top's thin side, pulling it along by friction: `drag_m` long, or as far as the
+    walls ahead allow, at least MIN_DRAG_M. Empty when the object is too low to topple, or no
+    stroke has room or a free way."""
     seen = _seen_top(visible, depth, K, cam_pose, bin_geometry, params)
     if seen is None:
         return []
@@ -196,8 +198,11 @@ def plan_drag(visible: np.ndarray, depth: np.ndarray, K: np.ndarray, cam_pose: n
                       if bin_geometry.clearance_xy(seen.centre + o * d)[0] >= wall), None)
         if start is None:
             continue
-        end = start + params.drag_m * d
-        if bin_geometry.clearance_xy(end)[0] < wall:
+        # as long as the walls let it be, down to MIN_DRAG_M
+        lengths = np.arange(params.drag_m, MIN_DRAG_M - 1e-9, -OFFSET_STEP_M)
+        end = next((start + n * d for n in lengths
+                    if bin_geometry.clearance_xy(start + n * d)[0] >= wall), None)
+        if end is None:
             continue
         if _blocked(others, start, end, r + FREE_MARGIN_M, z - FREE_BELOW_M):
             continue

@@ -1,5 +1,7 @@
 """Pushing over an object the cup cannot seal on: the stroke's geometry from the depth image,
 the arm's push in the simulator, and the task loop's use of it."""
+from dataclasses import replace
+
 import numpy as np
 import pybullet as pb
 import pytest
@@ -264,6 +266,25 @@ def test_a_top_against_a_wall_is_dragged_away_from_it(soap_against_the_wall):
     far_edge = geo.hi_xy[1] - 0.001 - 0.035
     assert best.start[1] - params.cup_radius_m < far_edge - 0.003
     assert np.linalg.norm(best.end - best.start) == pytest.approx(params.drag_m)
+
+
+def test_a_drag_is_shortened_to_the_room_a_wall_ahead_leaves(soap_against_the_wall):
+    # The planner knows the bin only by its geometry: a bin whose far wall is nearer gives the
+    # drag less room.
+    w, geo = soap_against_the_wall
+    obs = w.observe()
+    params = push_params()
+    wall = params.cup_radius_m + params.wall_margin_m
+    start = plan_drag(obs.truth[0].visible, obs.depth, obs.K, obs.cam_pose, geo, params)[0].start
+    for room, length in ((0.06, 0.06 - wall), (0.04, None)):  # from the start to the far wall
+        narrow = replace(geo, lo_xy=(geo.lo_xy[0], float(start[1]) - room))
+        drags = plan_drag(obs.truth[0].visible, obs.depth, obs.K, obs.cam_pose, narrow, params)
+        if length is None:  # 1.6 cm left: less than MIN_DRAG_M
+            assert drags == []
+        else:
+            assert np.linalg.norm(drags[0].end - drags[0].start) == pytest.approx(length,
+                                                                                abs=0.003)
+            assert narrow.clearance_xy(drags[0].end[:2])[0] >= wall - 1e-9
 
 
 def test_a_flat_object_is_not_dragged():
