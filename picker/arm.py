@@ -125,10 +125,15 @@ class MotionArm:
             return PickResult(sealed=None, held_after_lift=False, motion_s=0.0,
                               detail="execution aborted", error=f"{type(err).__name__}: {err}")
         motion_s = rec.motion_time_s
+        stage_s: dict[str, float] = {}
+        for stage in rec.stages:
+            stage_s[stage.name] = stage_s.get(stage.name, 0.0) + stage.duration_s
         if rec.released is None:
             # Nothing was carried away: the arm still hangs over the bin, in the camera's view.
             try:
-                motion_s += self.arm.go_home().duration_s
+                home = self.arm.go_home().duration_s
+                motion_s += home
+                stage_s["home"] = home
             except PlanningError as err:
                 # No way home from where the pick left the arm: a fault, as above; the arm is
                 # put back home for the loop to go on.
@@ -145,7 +150,8 @@ class MotionArm:
             detail += f"; carried at {plan.loaded_speed / usual:.2f} of the usual speed"
         return PickResult(sealed=inst(rec.sealed_body) if rec.sealed_body is not None else None,
                           held_after_lift=held is not None and held == rec.sealed_body,
-                          motion_s=motion_s, detail=detail, arm_struck=rec.stopped_by == "arm")
+                          motion_s=motion_s, detail=detail, arm_struck=rec.stopped_by == "arm",
+                          stage_s=stage_s)
 
     def push(self, stroke: Push) -> PushResult | None:
         """Plan and run a push, then go home; None when it cannot be planned."""

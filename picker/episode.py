@@ -70,6 +70,7 @@ class PickResult:
     # joint torques tell a real arm as much): the way down to this object is blocked higher up
     # than the suction point's obstacle check looks
     arm_struck: bool = False
+    stage_s: dict[str, float] = field(default_factory=dict)  # simulated time of each stage
 
 
 class Arm(Protocol):
@@ -482,6 +483,8 @@ def run_task(world, segmenter: Segmenter, arm: Arm, spec: TaskSpec,
             "motion_plan_ms": round(1e3 * choice.motion_plan_s, 3),
             "decide_ms": round(1e3 * (t2 - t1 - choice.motion_plan_s), 3),
             "motion_s": round(result.motion_s, 4) if result is not None else 0.0,
+            "stage_s": ({k: round(v, 4) for k, v in result.stage_s.items()}
+                        if result is not None else {}),
             "compute_s": round(t2 - t0, 5),
             "plan_cpu_ms": round(1e3 * (c2 - c1), 3),
             "compute_cpu_s": round(c2 - c0, 5),

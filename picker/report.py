@@ -189,6 +189,26 @@ def _unfinished(summaries: Mapping[str, dict]) -> list[str]:
     return lines
 
 
+def _time(summaries: Mapping[str, dict]) -> list[str]:
+    """Where a cycle's time goes: the mean per attempt of each stage of the arm's motion, its
+    pushes and the compute it waited for."""
+    names = [n for n, s in summaries.items() if s.get("mean_stage_s")]
+    if not names:
+        return []
+    stages = list(dict.fromkeys(k for n in names for k in summaries[n]["mean_stage_s"]))
+    lines = ["## Where the time goes", "",
+             "Mean seconds per attempt: the arm's stages (simulated), its pushes, and the "
+             "compute it waited for (CPU time).", "",
+             "| | " + " | ".join(names) + " |", "|---|" + "---|" * len(names)]
+    rows = [(k, [summaries[n]["mean_stage_s"].get(k) for n in names]) for k in stages]
+    rows += [("pushes", [summaries[n].get("mean_push_s") for n in names]),
+             ("compute", [summaries[n].get("mean_compute_cpu_s") for n in names])]
+    for label, values in rows:
+        lines.append(f"| {label} | " + " | ".join(_fmt(v, digits=3) for v in values) + " |")
+    lines.append("")
+    return lines
+
+
 def write_report(runs: Mapping[str, Path], out: Path, title: str | None = None) -> Path:
     """report.md in `out` over one or more run folders (name -> folder), side by side."""
     out = Path(out)
@@ -220,6 +240,7 @@ def write_report(runs: Mapping[str, Path], out: Path, title: str | None = None) 
         f"{k} {'≤' if k in ('mean_plan_ms', 'double_pick_rate', 'mean_picks_to_target') else '≥'} "
         f"{_fmt(v['bound'], digits=3)}" for k, v in first["floors"].items() if v["bound"] is not None), ""]
     lines += _unfinished(summaries)
+    lines += _time(summaries)
 
     outcome_figure(summaries, out / "outcomes.png")
     success_figure({n: loaded[n][1] for n in names}, out / "success_vs_occlusion.png")

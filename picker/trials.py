@@ -565,6 +565,12 @@ def summarize(config: TrialConfig, attempts: list[dict], episodes: list[dict]) -
         # trajectories and their collision checks, in the arm's planner)
         "mean_decide_ms": _mean(a.get("decide_ms") for a in attempts),
         "mean_motion_plan_ms": _mean(a.get("motion_plan_ms") for a in attempts),
+        # where a cycle's time goes, per attempt: the arm's stages (simulated), its pushes, and
+        # the compute it waited for (CPU time)
+        "mean_stage_s": _stage_means(attempts),
+        "mean_push_s": push_s / n_att if n_att else None,
+        "mean_compute_cpu_s": _mean(a.get("compute_cpu_s", a.get("compute_s"))
+                                    for a in attempts),
     }
     if config.task == "target":
         boxed = [e for e in episodes if e.get("target_boxed")]
@@ -577,6 +583,16 @@ def summarize(config: TrialConfig, attempts: list[dict], episodes: list[dict]) -
         })
     summary["floors"] = floors(summary)
     return summary
+
+
+def _stage_means(attempts: list[dict]) -> dict[str, float]:
+    """Each stage's simulated time summed over the attempts, per attempt (an attempt without
+    the stage counts as 0 s of it), in the order the stages first appear."""
+    totals: dict[str, float] = {}
+    for a in attempts:
+        for name, t in a.get("stage_s", {}).items():
+            totals[name] = totals.get(name, 0.0) + t
+    return {name: t / len(attempts) for name, t in totals.items()}
 
 
 def floors(s: dict) -> dict:

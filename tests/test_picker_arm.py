@@ -66,6 +66,9 @@ def test_the_record_says_when_the_transfer_was_slowed(box_on_end):
     assert result.sealed == 0 and result.held_after_lift
     assert "peeled" not in result.detail
     assert result.detail.endswith(f"; carried at {share:.2f} of the usual speed")
+    # the record's stages, in the order run, add up to the motion's time
+    assert list(result.stage_s) == ["approach", "descend", "seal", "lift", "transfer", "release"]
+    assert sum(result.stage_s.values()) == pytest.approx(result.motion_s)
 
 
 def test_the_suction_search_leaves_the_weight_the_moment_the_transfer_does_not_take():

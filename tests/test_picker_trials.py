@@ -268,6 +268,21 @@ def test_summary_counts_what_stayed_in_the_bin_and_the_pushes():
     assert s["picks_per_hour"] == pytest.approx(3600 * 2 / 23)
 
 
+def test_the_stage_times_add_up_to_the_motion_time():
+    cfg = TrialConfig(task="random", episodes=1, perception="oracle")
+    attempts = [{"episode": 0, "attempt": 0, "outcome": "success", "motion_s": 4.0,
+                 "compute_s": 0.5, "compute_cpu_s": 0.25,
+                 "stage_s": {"approach": 1.0, "descend": 1.5, "lift": 1.5}},
+                {"episode": 0, "attempt": 1, "outcome": "grasp_failed", "motion_s": 3.0,
+                 "compute_s": 0.5, "compute_cpu_s": 0.75,
+                 "stage_s": {"approach": 1.0, "descend": 1.0, "home": 1.0}}]
+    s = summarize(cfg, attempts, [{"episode": 0, "n_objects": 2, "pushes": [{"motion_s": 2.0}]}])
+    assert s["mean_stage_s"] == {"approach": 1.0, "descend": 1.25, "lift": 0.75, "home": 0.5}
+    assert sum(s["mean_stage_s"].values()) == pytest.approx(3.5)  # the mean motion time
+    assert list(s["mean_stage_s"]) == ["approach", "descend", "lift", "home"]
+    assert s["mean_push_s"] == pytest.approx(1.0) and s["mean_compute_cpu_s"] == 0.5
+
+
 def test_a_target_episode_is_unfinished_when_the_target_is_not_boxed():
     cfg = TrialConfig(task="target", episodes=2, target="green_book", perception="oracle")
     episodes = [{"episode": 0, "status": "completed", "target_boxed": True, "n_objects": 8,
