@@ -31,6 +31,9 @@ LARGE, SMALL = "large", "small"  # the cup's outer and inner lips
 CUPS = (LARGE, SMALL)
 
 
+SEAL_STANDOFF_M = 0.0005  # where a sealed body is held: this far off the cup's face
+
+
 @dataclass(frozen=True)
 class SuctionSettings:
     # Holding force of the vacuum (N): a pressure difference of about 26 kPa over the cup's 1.9 cm
@@ -260,9 +263,14 @@ class SuctionGripper:
         if found is None or found[0] == self._lost:
             return None
         body, point = found
+        _, axis = self.tip_frame()
         cup_p, cup_R = self._link_frame(self.arm.body_id, self.arm.cup_link)
         body_p, body_R = self._link_frame(body, -1)
-        self._cup_point = cup_R.T @ (point - cup_p)
+        # The seal holds the body SEAL_STANDOFF_M off the cup's face, along its axis, not where
+        # the first touch found it: that pose lies a step's travel into the cup, and the
+        # solver, pushing the two apart while the constraint holds them there, loaded the seal
+        # with several times the body's weight, and with moments that peeled it.
+        self._cup_point = cup_R.T @ (point + SEAL_STANDOFF_M * axis - cup_p)
         self._body_point = body_R.T @ (point - body_p)
         # keep the present relative orientation: parent frame rotation = cup_Rᵀ·body_R
         rel = quaternion_xyzw(cup_R.T @ body_R)

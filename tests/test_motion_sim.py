@@ -167,6 +167,31 @@ def test_a_body_heavier_than_the_vacuum_holds_falls_when_lifted(scene, mass, hel
         assert rec.released is None
 
 
+@pytest.mark.parametrize("mass", [0.12, 0.7])
+def test_a_body_hanging_from_the_cup_loads_the_seal_with_its_weight(scene, mass):
+    # Whatever the arm does, the seal carries what hangs from it: its weight, give or take the
+    # transfer's accelerations; not a fight between the constraint and the cup's collision.
+    client, arm, box, settle = scene
+    b = box([0.05, 0.04, 0.03], [0.5, 0.0, 0.04], mass=mass)
+    settle()
+    gripper, loads = arm.gripper, []
+    step = gripper.step
+
+    def logged_step():
+        if gripper.grasped is not None and gripper._hangs_free():
+            force = pb.getConstraintState(gripper._constraint, physicsClientId=client)[:3]
+            loads.append(float(np.linalg.norm(force)))
+        return step()
+
+    gripper.step = logged_step
+    try:
+        rec = arm.pick([0.5, 0.0, top(client, b)], PLACE)
+    finally:
+        del gripper.step
+    assert rec.released == b and len(loads) > 100
+    assert np.median(loads) == pytest.approx(mass * 9.81, rel=0.1)
+
+
 def test_release_lets_go(scene):
     client, arm, box, settle = scene
     b = box([0.04, 0.04, 0.03], [0.5, 0.0, 0.04])
