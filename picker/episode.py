@@ -41,7 +41,7 @@ MAX_FAILURES_IN_A_ROW = 5  # an episode that fails this often in a row is stuck
 # before this rule) the cup failed to seal at 7 of 14 such points, and at 8 of 1,492 others.
 LOW_SEAL_QUALITY = 0.35
 MAX_TRIES_PER_OBJECT = 2  # failed attempts on one object after which it is left alone
-MAX_PUSHES = 4  # pushes and drags in one episode, made when nothing seen can be sealed on
+MAX_PUSHES = 6  # pushes and drags in one episode, made when nothing seen can be sealed on
 ATTEMPTS_PER_OBJECT = 3  # an episode ends after this many attempts per object of its pile
 FRAMES_OF_FIRST_EPISODES = 3  # decision frames kept: first attempt of these episodes, failures
 TOTE_FULL_ABOVE_RIM_M = 0.03  # m; an object in a destination rising higher over its rim fills the tote
@@ -261,7 +261,7 @@ def run_task(world, segmenter: Segmenter, arm: Arm, spec: TaskSpec,
         return {**delivered, **containers(world)}
 
     pushes: list[dict] = []  # the pushes made, in order
-    pushed: dict[int, set[str]] = {}  # label -> the kinds of push made at it this episode
+    pushed: dict[int, list[tuple[str, bool]]] = {}  # label -> (kind, moved it) made at it
     push = getattr(arm, "push", None) if spec.max_pushes > 0 else None
     status = "max_attempts"
     looks = 0
@@ -547,33 +547,41 @@ def run_task(world, segmenter: Segmenter, arm: Arm, spec: TaskSpec,
 
 def _push_over(push: Callable[[Push], "PushResult | None"], decision: Decision,
                instances: list, graph: OcclusionGraph, obs, bin_geo: BinGeometry,
-               spec: TaskSpec, pushed: dict[int, set[str]]) -> dict | None:
+               spec: TaskSpec, pushed: dict[int, list[tuple[str, bool]]]) -> dict | None:
     """Push over the first object that may topple: the decision's candidates in its order,
-    then the other objects nothing seen lies on, by score. Each object gets at most one push
-    and one drag an episode: a push first, and a drag where a wall leaves a push no room, or
-    the push left the object standing. The record of what was made, or None when no stroke
-    could be planned."""
+    then the other objects nothing seen lies on, by score. An object gets pushes while they
+    can be planned and made (`_may_make`: one, and one more if that one moved it), then drags
+    the same way, for where a wall leaves a push no room or pushes left it standing. The
+    record of what was made, or None when no stroke could be planned."""
     ranked = list(dict.fromkeys(decision.ranked()))
     rest = sorted((i for i in range(len(instances)) if i not in ranked and not graph.occluders(i)),
                   key=lambda i: (-instances[i].score, i))
     for i in ranked + rest:
         inst = instances[i]
-        done = pushed.setdefault(inst.label, set())
+        made = pushed.setdefault(inst.label, [])
         strokes = [s for plan in (plan_topple, plan_drag)
                    for s in plan(inst.visible, obs.depth, obs.K, obs.cam_pose, bin_geo, spec.push)
-                   if s.kind not in done]
+                   if _may_make(s.kind, made)]
         for stroke in strokes:
             result = push(stroke)
             if result is None:
                 continue
-            done.add(stroke.kind)
+            instance_id = match_instance(inst.visible, obs.truth)
+            made.append((stroke.kind, instance_id in result.moved))
             return {"object": inst.name, "label": inst.label, "kind": stroke.kind,
-                    "instance_id": match_instance(inst.visible, obs.truth),
+                    "instance_id": instance_id,
                     "start": _vec(stroke.start), "direction": _vec(stroke.direction),
                     "height_m": round(stroke.height_m, 4), "stopped_by": result.stopped_by,
                     "pushed_m": round(result.pushed_m, 4), "moved": list(result.moved),
                     "motion_s": round(result.motion_s, 4)}
     return None
+
+
+def _may_make(kind: str, made: list[tuple[str, bool]]) -> bool:
+    """Whether a stroke of `kind` may be made at an object, given the (kind, moved it) of those
+    made at it this episode: the first of its kind, or a second after one that moved it."""
+    mine = [moved for k, moved in made if k == kind]
+    return not mine or (len(mine) == 1 and mine[0])
 
 
 def _swap_full_totes(world, delivered: dict[int, str]) -> int:

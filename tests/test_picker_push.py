@@ -322,10 +322,30 @@ class StandingArm(FlatteningArm):
         return PushResult("travel", 0.05, (), 3.0)
 
 
-def test_an_object_left_standing_by_a_push_is_dragged_once_then_left(soap_on_edge):
-    arm = StandingArm(soap_on_edge)
+class ShiftingArm(StandingArm):
+    """...and whose strokes move it, yet leave it standing."""
+
+    def push(self, stroke):
+        super().push(stroke)
+        return PushResult("travel", 0.05, (self.world.objects[0].instance_id,), 3.0)
+
+
+@pytest.mark.parametrize("arm_class, kinds", [
+    (StandingArm, ["push", "drag"]),  # neither moved it: each once
+    (ShiftingArm, ["push", "push", "drag", "drag"]),  # each moved it: each once more
+])
+def test_an_object_left_standing_is_pushed_and_dragged_then_left(soap_on_edge, arm_class, kinds):
+    arm = arm_class(soap_on_edge)
     spec = TaskSpec(max_attempts=5, suction=suction_params(), push=push_params())
     ep = run_task(soap_on_edge, OracleSegmenter(), arm, spec, lambda r: None)
-    assert [p.kind for p in arm.pushes] == ["push", "drag"]
-    assert [p["kind"] for p in ep["pushes"]] == ["push", "drag"]
+    assert [p.kind for p in arm.pushes] == kinds
+    assert [p["kind"] for p in ep["pushes"]] == kinds
     assert ep["status"] == "nothing_pickable" and ep["attempts"] == 0
+
+
+def test_a_stroke_is_made_again_only_after_one_of_its_kind_that_moved_the_object():
+    from picker.episode import _may_make
+    assert _may_make("drag", []) and _may_make("drag", [("push", False)])
+    assert not _may_make("drag", [("drag", False)])
+    assert _may_make("drag", [("push", False), ("drag", True)])
+    assert not _may_make("drag", [("drag", True), ("drag", True)])
