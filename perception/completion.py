@@ -3,7 +3,7 @@
 The network draws an object's visible region well (visible SQ near 88) and its occluded region
 badly (occluded SQ near 29): a thin strip along a contact scores 0 unless drawn nearly pixel for
 pixel, and the image shows no edge where an occluded region ends under another object
-(docs/RESULTS.md, the bounds). But each of the 40 objects is a known rigid shape (the catalog's
+(records/RESULTS.md, the bounds). But each of the 40 objects is a known rigid shape (the catalog's
 boxes and cylinders, `perception.shapes`), and the depth image shows where its visible surface
 lies. So the object's solids are fitted to the visible depth points (ICP, point to plane, from
 72 starting orientations, 18 for a plain box, narrowed in ROUNDS), the fit the image contradicts
@@ -25,7 +25,7 @@ points leave it free to slide along the face they lie on: a fit the camera sees 
 along the object's axes and fitted again (SLIDE_PASSES), and the image judges once more.
 
 The ICP, the rendering and the judging are plain loops compiled with numba: some 10 to 15 ms per
-instance on two cores, more for one slid (`LearnedSegmenter(complete=True)`; docs/RESULTS.md).
+instance on two cores, more for one slid (`LearnedSegmenter(complete=True)`; records/RESULTS.md).
 
 Beyond the paper, which draws both regions with the network alone. It uses the catalog's
 geometry (what a picking cell knows of its objects), never the simulator's state.

@@ -10,7 +10,7 @@ an occluded region smaller than 5% of its object is dropped. The metric counts s
 0 unless it is drawn nearly pixel for pixel (most are thin strips along a contact), and an
 empty region against an empty truth 0.5. The planner keeps these regions: a small predicted
 occluded region is the evidence that something touches the object, and random picking orders
-by it (docs/RESULTS.md: fully visible objects drawn 2 to 10% hidden failed more often)."""
+by it (records/RESULTS.md: fully visible objects drawn 2 to 10% hidden failed more often)."""
 from __future__ import annotations
 
 import math
@@ -183,5 +183,5 @@ RAW = Decoding(min_visible_ratio=None, mask_nms_thresh=None, min_occluded_fracti
 # default.
 SCORED = Decoding()
 # The robot's instances with their masks completed from the fitted object models; no occluded
-# region dropped, as the completed ones are drawn from the geometry (docs/RESULTS.md).
+# region dropped, as the completed ones are drawn from the geometry (records/RESULTS.md).
 COMPLETED = Decoding(min_occluded_fraction=0.0, complete=True)

@@ -49,12 +49,11 @@ def write_json(path: Path, obj) -> None:
     write_text_atomic(path, json.dumps(json_safe(obj), indent=1) + "\n")
 
 
-def predict_frame(model, img: np.ndarray, extra_proposals: np.ndarray | None = None) -> dict:
+def predict_frame(model, img: np.ndarray) -> dict:
     """The model's prediction of one frame (its image as the model reads it: RGB, or RGB-D), as
-    numpy arrays; `extra_proposals` (K x 4, the image's px) are scored beside the RPN's."""
+    numpy arrays."""
     with torch.no_grad():
-        out = model([img], extra_proposals=None if extra_proposals is None
-                    else [extra_proposals])[0]
+        out = model([img])[0]
     pred = {"labels": out["labels"].numpy().astype(np.int32),
             "scores": out["scores"].numpy().astype(np.float32),
             "boxes": out["boxes"].numpy().astype(np.float32),

@@ -17,14 +17,14 @@ ROBOT_NMS_THRESH = 0.3  # per class, on boxes
 # Masks averaged with those of the left-right mirror, for a second pass of the backbone and the
 # mask head: on stage 5's 30 validation piles, raw mPQ +0.97 ± 0.23. The 180-degree turn instead
 # did as well on stage 7's test set (+0.12 ± 0.11) and picked no better; all three mirrors gave
-# +0.32 ± 0.11 for two passes more, over the latency floor (docs/RESULTS.md, "Which mirrors").
+# +0.32 ± 0.11 for two passes more, over the latency floor (records/RESULTS.md, "Which mirrors").
 ROBOT_MASK_MIRRORS = ("h",)
 # RPN proposals per frame for the box head, where the checkpoints keep 64 (the paper: 1000): the
 # heavily hidden objects, whose visible parts are small, rank low among the proposals. On the 30
 # validation piles: mPQ +0.54 ± 0.38 as scored, +1.09 ± 0.48 with the masks completed (128: +0.49
 # and +0.93; 512 the same as 256, as fewer survive the RPN's NMS); on the test set +0.63 ± 0.24
 # and +0.85 ± 0.32. `segment` a fifth slower; the picks hardly change, as the gain lies in
-# detections under ROBOT_SCORE_THRESH (docs/RESULTS.md, "More proposals").
+# detections under ROBOT_SCORE_THRESH (records/RESULTS.md, "More proposals").
 ROBOT_PROPOSALS = 256
 
 

@@ -14,6 +14,6 @@ SHIPPED_METRICS = WEIGHTS_DIR / "test_metrics.json"  # its figures on the held-o
 # visible masks; 68.3 against the truth without contact ties), `segment` some 50 ms slower. Over 150 random
 # piles the planner's attempt success was the same within chance (97.3% against 97.5%) and its
 # double picks halved, but it left more objects in the bin (12.9% against 9.3%), the truer
-# masks showing hidden what the network's showed free (docs/RESULTS.md, picking "Over 150
+# masks showing hidden what the network's showed free (records/RESULTS.md, picking "Over 150
 # piles").
 ROBOT_COMPLETES = True

@@ -136,7 +136,7 @@ def train(cfg: TrainConfig, resume: bool = False, progress: bool = True) -> dict
         write_text_atomic(log, "".join(line + "\n" for line in kept))
     run_info = {"train_config": json_safe(asdict(cfg)), "train_piles": train_piles,
                 "val_piles": val_piles}
-    if cfg.init and not resume:  # the file may be replaced later (perception.ship): pin it
+    if cfg.init and not resume:  # the file may be replaced later (tools.ship): pin it
         run_info["init_sha256"] = sha256_of(Path(cfg.init))
         run_info["init_new_weights"] = new_weights
     config_path = out / "config.json"

@@ -1,7 +1,7 @@
 """Where a neighbour's surface rises above an object's edge: depth evidence that the neighbour may
 lie on the object, where the masks show no occluded region under it.
 
-A learned segmenter misses thin occluded strips along contacts (see docs/RESULTS.md), so an
+A learned segmenter misses thin occluded strips along contacts (see records/RESULTS.md), so an
 object can look free while another rests on its edge; lifting it then drags the other along (a
 double pick). The depth image shows such a contact as a step up across the border between the
 two visible regions. A taller neighbour standing beside the object shows the same step, so this

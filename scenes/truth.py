@@ -5,7 +5,7 @@ An object is occluded where its whole mask is hidden by a surface that lies more
 CONTACT_TIE_M in front of its own. Where two surfaces touch (a face resting on a face, an object
 pressed into the bin's floor or wall) the renderer's depth test is a tie that float rounding
 breaks, pixel by pixel: without the tolerance, the objects' touching edges are strewn with
-occluded dots that no image can show (docs/RESULTS.md, "Contact ties in the truth"). Those tie
+occluded dots that no image can show (records/RESULTS.md, "Contact ties in the truth"). Those tie
 pixels are neither visible nor occluded for the object that lost them."""
 from __future__ import annotations
 

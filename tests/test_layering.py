@@ -14,3 +14,22 @@ def test_module_does_not_import_pybullet(module):
     code = f"import sys, {module}; sys.exit(3 if 'pybullet' in sys.modules else 0)"
     proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
     assert proc.returncode == 0, f"{module} loads pybullet:\n{proc.stderr[-2000:]}"
+
+
+
+def test_the_packages_never_import_the_tools():
+    """tools/ holds the research and release tools (like detectron2's tools/ and projects/):
+    they may use the product; the product, packages and demo, never leans on them."""
+    import ast
+    from pathlib import Path
+    root = Path(__file__).resolve().parents[1]
+    files = [p for package in ("scenes", "perception", "motion", "picker")
+             for p in sorted((root / package).rglob("*.py"))] + [root / "run_demo.py"]
+    offenders = []
+    for path in files:
+        for node in ast.walk(ast.parse(path.read_text(), str(path))):
+            names = ([a.name for a in node.names] if isinstance(node, ast.Import)
+                     else [node.module or ""] if isinstance(node, ast.ImportFrom) else [])
+            offenders += [f"{path.relative_to(root)}: {n}" for n in names
+                          if n == "tools" or n.startswith("tools.")]
+    assert len(files) > 50 and offenders == []

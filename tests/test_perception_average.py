@@ -2,7 +2,7 @@
 import pytest
 import torch
 
-from perception.average import average_state_dicts, main as average_main
+from tools.average import average_state_dicts, main as average_main
 from perception.checkpoint import CheckpointError, load_model, read_checkpoint, save_checkpoint
 from perception.model import ModelConfig, OcclusionSegmentationModel
 
@@ -68,6 +68,6 @@ def test_bad_arguments_exit_2_with_one_line(tmp_path, capsys, case, message):
     except SystemExit as e:  # argparse's usage errors: its usage line, then the message
         code = e.code
     err = capsys.readouterr().err.strip().splitlines()
-    assert code == 2 and "perception.average: error: " in err[-1] and message in err[-1]
+    assert code == 2 and "tools.average: error: " in err[-1] and message in err[-1]
     assert sum("error" in line for line in err) == 1  # one line says what is wrong
     assert not out.exists()

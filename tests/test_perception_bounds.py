@@ -1,10 +1,10 @@
-"""The spoiled ground truths of perception.bounds, by hand, and the command on a toy dataset."""
+"""The spoiled ground truths of tools.bounds, by hand, and the command on a toy dataset."""
 import json
 
 import numpy as np
 import pytest
 
-from perception import bounds
+from tools import bounds
 from perception.metrics import panoptic_quality
 from perception.synthetic import write_toy_dataset
 
@@ -57,4 +57,4 @@ def test_bounds_command_on_a_toy_dataset(tmp_path, capsys):
     assert 0.5 <= ceiling <= 1.0
     assert all(r["mpq"] <= ceiling + 1e-9 for r in rows.values())
     assert bounds.main(["--data", str(tmp_path / "missing")]) == 2
-    assert "perception.bounds: error" in capsys.readouterr().err
+    assert "tools.bounds: error" in capsys.readouterr().err

@@ -1,10 +1,10 @@
-"""Two evaluations paired by pile (perception.metrics.paired_difference, perception.compare)."""
+"""Two evaluations paired by pile (perception.metrics.paired_difference, tools.compare)."""
 import json
 import math
 
 import pytest
 
-from perception import compare
+from tools import compare
 from perception.metrics import paired_difference
 
 

@@ -227,7 +227,7 @@ def test_completion_draws_the_hidden_parts_of_the_objects(frames):
                                 / np.count_nonzero(visible))
             hidden_ious.append(_iou(completed == OCCLUDED, occluded))
     assert len(hidden_ious) >= 8
-    # The pile's physics differs with the CPU's vector instructions (docs/RESULTS.md, Data), so
+    # The pile's physics differs with the CPU's vector instructions (records/RESULTS.md, Data), so
     # the test takes every such instance of the three frames rather than the first few. On an
     # AVX2-only machine the first six scored 0.52, 0.32, 0.99, 0.99, 1.00 and 0.56 (mean 0.73;
     # without the slides 0.56, the earlier ICP of open3d on the meshes 0.44); on an AVX-512 one

@@ -7,13 +7,13 @@ import numpy as np
 import pytest
 import torch
 
-from perception import experiments
+from tools import experiments
 from perception.checkpoint import load_model, read_checkpoint
 from perception.data import OcclusionDataset
 from perception.decoding import RAW, SCORED
 from perception.evaluate import evaluate_model, write_json
 from perception.segmenter import ROBOT_MASK_MIRRORS, ROBOT_PROPOSALS
-from perception.ship import ship
+from tools.ship import ship
 from perception.shipped import ROBOT_COMPLETES
 from perception.synthetic import TOY_MODEL_CONFIG, write_toy_dataset
 from perception.train import TrainConfig, train

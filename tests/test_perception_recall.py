@@ -1,11 +1,12 @@
-"""perception.recall: its pure parts by hand, and the extra proposals reaching the box head."""
+"""tools.recall: its pure parts by hand, and the extra proposals reaching the box head."""
 import numpy as np
 import pytest
 import torch
 
 from perception.model import ModelConfig, OcclusionSegmentationModel
-from perception.recall import found_by, hidden_fraction, posterior_table, true_classes_first
 from perception.synthetic import toy_frame
+from tools.recall import (extra_proposals, found_by, hidden_fraction, posterior_table,
+                          true_classes_first)
 
 SMALL = dict(n_fg_class=5, width=8, min_size=192, max_size=256, anchor_scales=(4.0, 8.0),
              rpn_batch=32, roi_batch=16, rpn_pre_nms_train=200, rpn_post_nms_train=50)
@@ -88,12 +89,12 @@ def test_extra_proposals_reach_the_box_head_in_the_transform_s_scale():
     extra = np.array([[40.0, 80.0, 120.0, 160.0], [0.0, 0.0, 192.0, 256.0]], np.float32)
     with torch.no_grad():
         model([img])
-        model([img], extra_proposals=[extra])
-    plain, more = seen
+        with extra_proposals(model, [extra]):
+            model([img])
+        model([img])  # and after the block, the model is as it was
+    plain, more, after = seen
     assert len(more[0]) == len(plain[0]) + 2
     assert torch.equal(more[0][:len(plain[0])], plain[0])
     assert np.allclose(more[0][len(plain[0]):].numpy(),
                        [[20.0, 40.0, 60.0, 80.0], [0.0, 0.0, 96.0, 128.0]])
-    model.train()
-    with pytest.raises(ValueError, match="evaluation only"):
-        model([img], [{}], extra_proposals=[extra])
+    assert torch.equal(after[0], plain[0])

@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from perception.types import Instance, mask_bbox
-from picker.graph_accuracy import GraphCounts, frame_counts, main, match, truth_instances
+from tools.graph_accuracy import GraphCounts, frame_counts, main, match, truth_instances
 
 H, W = 40, 60
 
@@ -98,4 +98,4 @@ def test_no_detection_gives_no_first_choice(pile):
 def test_a_folder_without_a_dataset_is_a_usage_error(tmp_path, capsys):
     assert main(["--data", str(tmp_path)]) == 2
     err = capsys.readouterr().err.strip()
-    assert err.startswith("picker.graph_accuracy: error:") and "\n" not in err
+    assert err.startswith("tools.graph_accuracy: error:") and "\n" not in err

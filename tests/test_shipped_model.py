@@ -20,7 +20,7 @@ from perception.decoding import COMPLETED, SCORED
 from perception.evaluate import evaluate_decodings
 from perception.segmenter import ROBOT_MASK_MIRRORS, ROBOT_PROPOSALS, LearnedSegmenter
 from perception.shipped import ROBOT_COMPLETES, SHIPPED_CHECKPOINT, SHIPPED_METRICS
-from perception.ship import MAX_SHIPPED_MB, sha256_of
+from tools.ship import MAX_SHIPPED_MB, sha256_of
 from scenes import generate
 
 FRESH_SEED = 7_000_001  # training piles come from seed 0, test piles from seed 1
@@ -104,3 +104,10 @@ def test_the_learned_segmenter_defaults_to_the_shipped_model(fresh_piles):
 class Observation:  # the learned segmenter reads the image, and the completion the camera
     def __init__(self, rgb, depth, K, cam_pose):
         self.rgb, self.depth, self.K, self.cam_pose = rgb, depth, K, cam_pose
+
+
+def test_the_package_ships_the_model_and_its_test_figures_only():
+    """Training logs and other lab records live in records/, outside the wheel."""
+    weights = SHIPPED_CHECKPOINT.parent
+    assert sorted(p.name for p in weights.iterdir() if not p.name.startswith(".")) == [
+        "README.md", SHIPPED_CHECKPOINT.name, SHIPPED_METRICS.name]

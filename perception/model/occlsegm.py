@@ -91,25 +91,15 @@ class OcclusionSegmentationModel(nn.Module):
         h.nms_thresh = h.nms_thresh if nms_thresh is None else nms_thresh
         h.max_detections = h.max_detections if max_detections is None else max_detections
 
-    def forward(self, images, targets: list[dict] | None = None,
-                extra_proposals: list[torch.Tensor] | None = None):
-        """`extra_proposals` (eval only): per image, boxes (K x 4, y1 x1 y2 x2, the image's px)
-        the box head scores beside the RPN's proposals; `perception.recall` gives it the true
-        boxes, to measure what better proposals could find."""
+    def forward(self, images, targets: list[dict] | None = None):
         if self.training and targets is None:
             raise ValueError("training mode needs targets")
-        if self.training and extra_proposals is not None:
-            raise ValueError("extra proposals are for evaluation only")
         images = [as_image_tensor(im, self.config.in_channels) for im in images]
         original_sizes = [tuple(im.shape[-2:]) for im in images]
         batch, sizes, scales, targets = self.transform(images, targets)
         levels = self.backbone.levels(batch)
         features = levels[self.backbone.stride]
         proposals, losses = self.rpn(features, sizes, targets)
-        if extra_proposals is not None:
-            proposals = [torch.cat([p, torch.as_tensor(e, dtype=p.dtype).reshape(-1, 4)
-                                    * p.new_tensor([sy, sx, sy, sx])])
-                         for p, e, (sy, sx) in zip(proposals, extra_proposals, scales)]
         detections, roi_losses = self.roi_heads(levels, proposals, sizes, targets)
         losses.update(roi_losses)
         if not self.training and self.mask_mirrors:

@@ -1,4 +1,4 @@
-"""python -m perception.ship --run RUN --test DIR [--checkpoint best.pt]
+"""python -m tools.ship --run RUN --test DIR [--checkpoint best.pt]
 
 Makes a training run's model the one the package ships: writes perception/weights/
 occlusion_segmentation.pt (the weights in half precision, model config, class names and training
@@ -25,9 +25,9 @@ from perception.cli import apply_threads
 from perception.data import OcclusionDataset, read_class_names
 from perception.decoding import COMPLETED, RAW, SCORED
 from perception.evaluate import evaluate_decodings, write_json
-from perception.experiments import ceiling
 from perception.segmenter import ROBOT_MASK_MIRRORS, ROBOT_PROPOSALS
 from perception.shipped import ROBOT_COMPLETES, SHIPPED_CHECKPOINT, SHIPPED_METRICS
+from tools.experiments import ceiling
 
 MAX_SHIPPED_MB = 50.0  # what a package may carry
 
@@ -103,7 +103,7 @@ def ship(run: Path, test: Path, checkpoint: str = "best.pt", dest: Path = SHIPPE
 
 
 def main(argv=None) -> int:
-    p = argparse.ArgumentParser(prog="python -m perception.ship",
+    p = argparse.ArgumentParser(prog="python -m tools.ship",
                                 description="Make a run's model the package's shipped model.")
     p.add_argument("--run", required=True, type=Path, help="training run directory")
     p.add_argument("--test", required=True, type=Path, help="held-out test dataset")
@@ -114,7 +114,7 @@ def main(argv=None) -> int:
     try:
         record = ship(args.run, args.test, args.checkpoint)
     except (CheckpointError, FileNotFoundError, ValueError) as e:
-        print(f"perception.ship: error: {e}", file=sys.stderr)
+        print(f"tools.ship: error: {e}", file=sys.stderr)
         return 2
     t, c = record["test"], record["ceiling"]
     print(f"shipped {record['source']} (iter {record['iter']}, {record['size_mb']} MB): "

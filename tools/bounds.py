@@ -1,4 +1,4 @@
-"""python -m perception.bounds --data DIR [--json]
+"""python -m tools.bounds --data DIR [--json]
 
 How hard a test set is for mPQ: the ground truth scored against itself (the ceiling), and against
 copies of itself spoiled in one way each, as a model would spoil it:
@@ -123,7 +123,7 @@ def bounds(data: Path) -> dict:
 
 
 def main(argv=None) -> int:
-    p = argparse.ArgumentParser(prog="python -m perception.bounds",
+    p = argparse.ArgumentParser(prog="python -m tools.bounds",
                                 description="mPQ of the ground truth, whole and spoiled.")
     p.add_argument("--data", required=True, type=Path, help="dataset directory")
     p.add_argument("--json", action="store_true", help="print the figures as one JSON object")
@@ -131,7 +131,7 @@ def main(argv=None) -> int:
     try:
         result = bounds(args.data)
     except (FileNotFoundError, ValueError) as e:
-        print(f"perception.bounds: error: {e}", file=sys.stderr)
+        print(f"tools.bounds: error: {e}", file=sys.stderr)
         return 2
     if args.json:
         print(json.dumps(json_safe(result)))

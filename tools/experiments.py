@@ -1,4 +1,4 @@
-"""python -m perception.experiments --train data/train --test data/test --out runs/experiments
+"""python -m tools.experiments --train data/train --test data/test --out runs/experiments
 [--iters 3000] [--bf16] [--only NAME ...] [--threads 1] [--report]
 
 The paper's perception comparisons (its Tables I-III) on our simulated data: instance-only versus
@@ -23,7 +23,6 @@ from pathlib import Path
 
 import numpy as np
 
-from perception import bounds
 from perception.checkpoint import load_model
 from perception.cli import apply_threads
 from perception.data import OcclusionDataset, read_class_names
@@ -31,6 +30,7 @@ from perception.decoding import RAW
 from perception.evaluate import evaluate_model, write_json
 from perception.metrics import paired_difference
 from perception.train import TrainConfig, train
+from tools import bounds
 
 
 @dataclass(frozen=True)
@@ -69,7 +69,7 @@ def train_config(e: Experiment, train_data: Path, out: Path, iters: int,
 
 
 def command_of(e: Experiment, args) -> str:
-    return (f"python -m perception.experiments --train {args.train} --test {args.test} "
+    return (f"python -m tools.experiments --train {args.train} --test {args.test} "
             f"--out {args.out} --iters {args.iters}{' --bf16' if args.bf16 else ''} "
             f"--only {e.name}")
 
@@ -179,7 +179,7 @@ def paired_differences(records: list[dict]) -> list[str]:
 
 
 def main(argv=None) -> int:
-    p = argparse.ArgumentParser(prog="python -m perception.experiments",
+    p = argparse.ArgumentParser(prog="python -m tools.experiments",
                                 description="The paper's perception comparisons, resumable.")
     p.add_argument("--train", required=True, type=Path, help="training dataset")
     p.add_argument("--test", required=True, type=Path, help="held-out test dataset")
@@ -201,11 +201,11 @@ def main(argv=None) -> int:
     apply_threads(p, args.threads)
     for d in (args.train, args.test):
         if not (d / "class_names.txt").exists():
-            print(f"perception.experiments: error: {d} is not a dataset (no class_names.txt); "
+            print(f"tools.experiments: error: {d} is not a dataset (no class_names.txt); "
                   f"make one with python -m scenes.generate", file=sys.stderr)
             return 2
     if read_class_names(args.train) != read_class_names(args.test):
-        print("perception.experiments: error: the training and test sets have different "
+        print("tools.experiments: error: the training and test sets have different "
               "class names", file=sys.stderr)
         return 2
     if args.report:

@@ -1,4 +1,4 @@
-"""python -m picker.graph_accuracy --data DIR [--checkpoint CKPT] [--every N] [--json]
+"""python -m tools.graph_accuracy --data DIR [--checkpoint CKPT] [--every N] [--json]
 
 How far the planner can trust a segmenter, without running the arm: on the frames of a dataset,
 the occlusion graph of the segmenter's instances against the graph of the ground truth.
@@ -157,7 +157,7 @@ def frame_counts(detections: Sequence[Instance], truth: Sequence[Instance],
 
 
 def main(argv=None) -> int:
-    p = argparse.ArgumentParser(prog="python -m picker.graph_accuracy",
+    p = argparse.ArgumentParser(prog="python -m tools.graph_accuracy",
                                 description="The segmenter's occlusion graph against the truth.")
     p.add_argument("--data", required=True, type=Path, help="dataset directory (scenes.generate)")
     p.add_argument("--checkpoint", type=Path, help="a trained model (default: the shipped one)")
@@ -185,7 +185,7 @@ def main(argv=None) -> int:
                                           frame.get("cam_pose")))
             total.add(frame_counts(seen, truth_instances(frame), frame_camera(frame)))
     except (CheckpointError, FileNotFoundError, ValueError) as e:
-        print(f"picker.graph_accuracy: error: {e}", file=sys.stderr)
+        print(f"tools.graph_accuracy: error: {e}", file=sys.stderr)
         return 2
     result = {"data": str(args.data), "every": args.every,
               "checkpoint": str(seg.checkpoint), "score_thresh": seg.model.roi_heads.score_thresh,

@@ -1,5 +1,5 @@
 """Two evaluations of one dataset, paired by pile:
-python -m perception.compare BASE.json OTHER.json [--metrics mpq,msq_occ] [--json]
+python -m tools.compare BASE.json OTHER.json [--metrics mpq,msq_occ] [--json]
 
 BASE and OTHER are records of `python -m perception.evaluate --json` on the same frames (two
 checkpoints, or two decodings of one). For each metric: both means over piles, and OTHER minus
@@ -9,7 +9,7 @@ differ, so the paired difference is what tells a change from chance; a differenc
 standard errors of zero is not one.
 
 Records of different frames cannot be paired: the same pile generated on two machines is not
-the same pile (docs/RESULTS.md, Data), so the piles and the frame counts must agree.
+the same pile (records/RESULTS.md, Data), so the piles and the frame counts must agree.
 Exit status 2 on a usage error or records that cannot be paired.
 """
 from __future__ import annotations
@@ -93,7 +93,7 @@ def _metrics(text: str) -> tuple[str, ...]:
 
 
 def main(argv=None) -> int:
-    p = argparse.ArgumentParser(prog="python -m perception.compare",
+    p = argparse.ArgumentParser(prog="python -m tools.compare",
                                 description="Two evaluations of one dataset, paired by pile.")
     p.add_argument("base", type=Path, help="perception.evaluate --json record to compare against")
     p.add_argument("other", type=Path, help="perception.evaluate --json record of the change")
@@ -105,10 +105,10 @@ def main(argv=None) -> int:
         base, other = read_record(args.base), read_record(args.other)
         result = compare(base, other, args.metrics)
     except RecordError as e:
-        print(f"perception.compare: error: {e}", file=sys.stderr)
+        print(f"tools.compare: error: {e}", file=sys.stderr)
         return 2
     if base.get("decoding") != other.get("decoding"):
-        print("perception.compare: note: the records decode the detections differently",
+        print("tools.compare: note: the records decode the detections differently",
               file=sys.stderr)
     result["base"], result["other"] = str(args.base), str(args.other)
     print(json.dumps(json_safe(result)) if args.json else

@@ -1,6 +1,6 @@
-"""Where the detector's recall is lost: python -m perception.recall --data DIR [--piles ...] [--json]
+"""Where the detector's recall is lost: python -m tools.recall --data DIR [--piles ...] [--json]
 
-The objects the model misses are mostly the heavily hidden ones (docs/RESULTS.md). This asks
+The objects the model misses are mostly the heavily hidden ones (records/RESULTS.md). This asks
 which part of the detector misses them, on a dataset's frames, with the robot's settings (masks
 mirrored, ROBOT_PROPOSALS proposals, masks completed from the fitted object models):
 
@@ -19,6 +19,7 @@ Each of the last two is paired by pile against the robot's figure ("as_is")."""
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import sys
 from collections import defaultdict
@@ -42,6 +43,33 @@ HIDDEN_BINS = (0.0, 0.1, 0.5, 0.7, 0.9, 1.0)  # edges of the hidden fraction; th
 MATCH_IOU = 0.5  # the metric's: a detection this near a true object counts as finding it
 DECODINGS = ("as_is", "true_boxes", "true_classes")
 
+
+
+@contextlib.contextmanager
+def extra_proposals(model, boxes: list[np.ndarray]):
+    """While in the block, the model's box head also scores `boxes` (per image, K x 4,
+    y1 x1 y2 x2 in the image's pixels) beside the RPN's proposals: given the true boxes, it
+    measures what better proposals could find. The model's own code knows nothing of it: its
+    transform's scales are caught on the way, and the RPN's output is extended."""
+    scales: list = []
+    transform, rpn = model.transform.forward, model.rpn.forward
+
+    def caught(*args, **kwargs):
+        out = transform(*args, **kwargs)
+        scales[:] = out[2]
+        return out
+
+    def extended(*args, **kwargs):
+        proposals, losses = rpn(*args, **kwargs)
+        return [torch.cat([p, torch.as_tensor(e, dtype=p.dtype).reshape(-1, 4)
+                           * p.new_tensor([sy, sx, sy, sx])])
+                for p, e, (sy, sx) in zip(proposals, boxes, scales)], losses
+
+    model.transform.forward, model.rpn.forward = caught, extended
+    try:
+        yield
+    finally:
+        del model.transform.forward, model.rpn.forward
 
 def hidden_fraction(masks: np.ndarray) -> np.ndarray:
     """occluded / (visible + occluded) pixels of each of N 0/1/2 masks (0 for an empty one)."""
@@ -135,7 +163,8 @@ def measure(model, dataset: OcclusionDataset, progress: bool = False) -> dict:
                 p_true.append(probs[np.arange(int(seen.sum())), labels[seen]])
                 top_right.append(probs.argmax(axis=1) == labels[seen])
             as_is = predict_frame(model, img)
-            boxed = predict_frame(model, img, extra_proposals=boxes)
+            with extra_proposals(model, [boxes]):
+                boxed = predict_frame(model, img)
             preds = {"as_is": as_is, "true_boxes": boxed,
                      "true_classes": true_classes_first(as_is, labels, masks)}
             gt = {"labels": labels, "masks": masks}
@@ -185,7 +214,7 @@ def _report(result: dict) -> str:
 
 
 def main(argv=None) -> int:
-    p = argparse.ArgumentParser(prog="python -m perception.recall",
+    p = argparse.ArgumentParser(prog="python -m tools.recall",
                                 description="Where the detector's recall is lost.")
     p.add_argument("--checkpoint", type=Path, default=SHIPPED_CHECKPOINT,
                    help="a trained model (default: the one shipped in the package)")
@@ -206,7 +235,7 @@ def main(argv=None) -> int:
             raise ValueError(f"{args.data}: the frames need depth, K and cam_pose (the masks "
                              "are completed as the robot's are)")
     except (CheckpointError, FileNotFoundError, ValueError) as e:
-        print(f"perception.recall: error: {e}", file=sys.stderr)
+        print(f"tools.recall: error: {e}", file=sys.stderr)
         return 2
     model.set_inference(proposals=ROBOT_PROPOSALS, mask_mirrors=ROBOT_MASK_MIRRORS)
     model.predict_semantic = False

@@ -1,4 +1,4 @@
-"""python -m perception.average --out FILE CHECKPOINT CHECKPOINT [...]
+"""python -m tools.average --out FILE CHECKPOINT CHECKPOINT [...]
 
 One checkpoint whose weights are the mean of those of several checkpoints of the same model: a
 "model soup" (Wortsman et al., ICML 2022), such as the last checkpoints of one run, or a model
@@ -61,7 +61,7 @@ def average_checkpoints(paths: list[Path], out: Path) -> dict:
 
 
 def main(argv=None) -> int:
-    p = argparse.ArgumentParser(prog="python -m perception.average",
+    p = argparse.ArgumentParser(prog="python -m tools.average",
                                 description="Average the weights of checkpoints of one model.")
     p.add_argument("checkpoints", nargs="+", type=Path, help="two or more checkpoints")
     p.add_argument("--out", required=True, type=Path, help="the averaged checkpoint to write")
@@ -73,7 +73,7 @@ def main(argv=None) -> int:
     try:
         record = average_checkpoints(args.checkpoints, args.out)
     except CheckpointError as e:
-        print(f"perception.average: error: {e}", file=sys.stderr)
+        print(f"tools.average: error: {e}", file=sys.stderr)
         return 2
     print(f"wrote {record['out']}: the mean of {len(record['averaged_from'])} checkpoints")
     return 0
