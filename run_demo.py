@@ -95,7 +95,7 @@ def _check_perception(config: TrialConfig) -> None:
     if config.perception == "learned":
         if not Path(config.checkpoint).is_file():
             raise UsageError(f"{config.checkpoint}: no such checkpoint file")
-        from picker.episode import make_segmenter
+        from picker.simulated import make_segmenter
         # a bad checkpoint: UsageError
         make_segmenter(config.perception, config.checkpoint, config.complete)
 
@@ -141,7 +141,7 @@ def demo(args) -> int:
                          checkpoint=args.checkpoint, last_resort=args.last_resort,
                          complete=args.complete, cups=_names(args.cups))
     _check_perception(config)
-    from picker.episode import run_episode
+    from picker.simulated import run_episode
     target = config.target
     if args.out:
         check_run_dir(config, args.out, resume=False, resumable=False)
@@ -194,7 +194,7 @@ def stats(args) -> int:
     for strategy, config in configs.items():
         check_run_dir(config, out / strategy if len(configs) > 1 else out, args.resume)
     _check_perception(next(iter(configs.values())))
-    from picker.episode import run_episode
+    from picker.simulated import run_episode
     from picker.report import write_report
     runs, summaries = {}, {}
     for strategy, config in configs.items():

@@ -25,7 +25,7 @@ import sys
 
 import numpy as np
 
-from picker.episode import run_episode
+from picker.simulated import run_episode
 from picker.strategies import UNDER_UNPICKABLE
 from picker.trials import FLOOR_PLAN_MS, TrialConfig, UsageError, episode_seed
 

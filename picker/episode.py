@@ -8,17 +8,15 @@ of the target task.
 """
 from __future__ import annotations
 
-import functools
 import time
 from dataclasses import dataclass, field, replace
 from typing import Any, Callable, Protocol
 
 import numpy as np
 
-from perception.oracle import OracleSegmenter
 from perception.types import Segmenter
-from picker.contacts import rises_above
 from picker.filters import filter_instances
+from picker.look import Look
 from picker.occlusion import OcclusionGraph
 from picker.outcomes import (SOURCE_BIN, AttemptFacts, Outcome, Verdict, above_rim, classify,
                              container_of, containers, match_instance, truth_obstacles)
@@ -26,15 +24,9 @@ from picker.push import Push, PushParams, plan_drag, plan_topple
 from picker.report import pack_frame
 from picker.strategies import (CARDBOARD_BOX, DESTINATION_BIN, Decision, decide, last_resort,
                                relations)
-from picker.suction_point import (BinGeometry, SuctionParams, SuctionPoint, approach_variants,
-                                  find_suction_point, first_touch_seals, project_point,
-                                  surface_mask)
-from picker.trials import TrialConfig, UsageError, pile_pool, target_spec
-from scenes.catalog import by_id
+from picker.suction_point import BinGeometry, SuctionParams, SuctionPoint
 
 MAX_PLANS = 6  # motion plans asked for in one decision before the attempt is unreachable
-ELSEWHERE_RADIUS_M = 0.04  # a second suction point on an object lies at least this far from a
-# first one the arm could not plan at, or from where the cup last failed to seal on it
 MAX_FAILURES_IN_A_ROW = 5  # an episode that fails this often in a row is stuck
 # Suction quality below which a point is tried only after the decision's other candidates: a
 # rough or partly filled surface under the cup. In learned random picking (8 runs of 30 piles,
@@ -42,8 +34,6 @@ MAX_FAILURES_IN_A_ROW = 5  # an episode that fails this often in a row is stuck
 LOW_SEAL_QUALITY = 0.35
 MAX_TRIES_PER_OBJECT = 2  # failed attempts on one object after which it is left alone
 MAX_PUSHES = 6  # pushes and drags in one episode, made when nothing seen can be sealed on
-ATTEMPTS_PER_OBJECT = 3  # an episode ends after this many attempts per object of its pile
-FRAMES_OF_FIRST_EPISODES = 3  # decision frames kept: first attempt of these episodes, failures
 TOTE_FULL_ABOVE_RIM_M = 0.03  # m; an object in a destination rising higher over its rim fills the tote
 
 
@@ -239,243 +229,258 @@ def run_task(world, segmenter: Segmenter, arm: Arm, spec: TaskSpec,
              emit: Callable[[dict], None]) -> dict:
     """Runs one episode on the world's current pile; streams one record per attempt to `emit` and
     returns the episode's record."""
-    bin_geo = BinGeometry.from_container(world.layout.source_bin)
-    target = spec.target_label
-    pile_ids = [o.instance_id for o in world.objects]
-    target_id = next((o.instance_id for o in world.objects if o.spec.id == target), None)
-    record: dict = {"n_objects": len(pile_ids), "objects": [o.spec.name for o in world.objects],
-                    "target_instance": target_id}
-    successes, failures_in_a_row, picks_to_target, n_attempts = 0, 0, None, 0
-    failed: dict[int, int] = {}  # label -> failed attempts on it in this episode
-    retried: set[int] = set()  # labels given one more try after being left alone
-    # label -> successes and pushes made when it was left alone for being out of the arm's
-    # way (the arm struck something on the way down, or could not plan it)
-    blocked_at: dict[int, int] = {}
-    # label -> where the cup last touched it without sealing (world, m): the lip met an edge or
-    # a gap there, and would again; a retry goes elsewhere on the object when it can
-    unsealed_at: dict[int, np.ndarray] = {}
-    delivered: dict[int, str] = {}  # objects taken away with a full tote -> their container
-    swaps = 0
+    return Episode(world, segmenter, arm, spec, emit).run()
 
-    def where() -> dict[int, str | None]:
-        return {**delivered, **containers(world)}
 
-    pushes: list[dict] = []  # the pushes made, in order
-    pushed: dict[int, list[tuple[str, bool]]] = {}  # label -> (kind, moved it) made at it
-    push = getattr(arm, "push", None) if spec.max_pushes > 0 else None
-    status = "max_attempts"
-    looks = 0
-    while n_attempts < spec.max_attempts:
-        attempt = n_attempts
-        obs = world.observe()
-        looks += 1
-        if looks == 1 and target is not None:
-            record["min_obstacles"] = len(truth_obstacles(obs.truth, target_id))
-            t = next((t for t in obs.truth if t.instance_id == target_id), None)
-            record["target_start_occluded_ratio"] = None if t is None else t.occluded_ratio
+@dataclass
+class _Plan:
+    """What an attempt acts on: the decision, the candidate chosen and planned, and the clock
+    readings of the look (wall, CPU: before and after the segmenter, after the planning)."""
+
+    decision: Decision
+    choice: _Choice
+    steep_cone: bool  # planned on the wider cone, as nothing else could be
+    clock: tuple[float, ...]  # t0, c0, t1, c1, t2, c2
+
+
+class Episode:
+    """One episode of the task loop on the world's current pile, until the bin is clear (random
+    picking), the target is in the box (target picking), or the loop stops. Each pass looks,
+    decides, and then acts (an attempt, streamed to `emit`) or pushes; what it keeps between
+    passes is the episode's state below. The simulator's truth is read only to judge an
+    attempt's outcome and for the records, never by the decision."""
+
+    def __init__(self, world, segmenter: Segmenter, arm: Arm, spec: TaskSpec,
+                 emit: Callable[[dict], None]):
+        self.world, self.segmenter, self.arm, self.spec, self.emit = (world, segmenter, arm,
+                                                                      spec, emit)
+        self.bin_geo = BinGeometry.from_container(world.layout.source_bin)
+        self.target = spec.target_label
+        self.pile_ids = [o.instance_id for o in world.objects]
+        self.target_id = next((o.instance_id for o in world.objects
+                               if o.spec.id == self.target), None)
+        self.record: dict = {"n_objects": len(self.pile_ids),
+                             "objects": [o.spec.name for o in world.objects],
+                             "target_instance": self.target_id}
+        self.successes = self.failures_in_a_row = self.n_attempts = self.looks = self.swaps = 0
+        self.picks_to_target: int | None = None
+        self.status = "max_attempts"
+        self.failed: dict[int, int] = {}  # label -> failed attempts on it in this episode
+        self.retried: set[int] = set()  # labels given one more try after being left alone
+        # label -> successes and pushes made when it was left alone for being out of the arm's
+        # way (the arm struck something on the way down, or could not plan it)
+        self.blocked_at: dict[int, int] = {}
+        # label -> where the cup last touched it without sealing (world, m): the lip met an
+        # edge or a gap there, and would again; a retry goes elsewhere on the object when it can
+        self.unsealed_at: dict[int, np.ndarray] = {}
+        self.delivered: dict[int, str] = {}  # objects taken away with a full tote -> container
+        self.pushes: list[dict] = []  # the pushes made, in order
+        self.pushed: dict[int, list[tuple[str, bool]]] = {}  # label -> (kind, moved it) made
+        self.push = getattr(arm, "push", None) if spec.max_pushes > 0 else None
+
+    # -- the loop ------------------------------------------------------------------------------
+    def run(self) -> dict:
+        while self.n_attempts < self.spec.max_attempts:
+            look = self.look()
+            if look is None:
+                break
+            planned = self.plan(look)
+            if planned.choice.considered == 0:
+                planned = self.nothing_to_seal(look, planned)
+                if planned is None:
+                    continue  # pushed, or one more try for what was left alone: look again
+                if planned.choice.considered == 0:
+                    self.status = "nothing_pickable"
+                    break
+            if self.act(look, planned):
+                break
+        return self.finish()
+
+    def where(self) -> dict[int, str | None]:
+        """The container of every object of the pile (the truth, for outcomes and records)."""
+        return {**self.delivered, **containers(self.world)}
+
+    # -- look ----------------------------------------------------------------------------------
+    def look(self) -> Look | None:
+        """A frame, segmented and filtered; None (and the status said) when nothing is left."""
+        obs = self.world.observe()
+        self.looks += 1
+        if self.looks == 1 and self.target is not None:
+            self.record["min_obstacles"] = len(truth_obstacles(obs.truth, self.target_id))
+            t = next((t for t in obs.truth if t.instance_id == self.target_id), None)
+            self.record["target_start_occluded_ratio"] = None if t is None else t.occluded_ratio
         # Wall time, and the process's CPU time beside it: on a shared machine the wall clock
         # also counts the other programs' turns on the cores.
-        t0, c0 = time.perf_counter(), time.process_time()
-        detected = segmenter.segment(obs)
-        t1, c1 = time.perf_counter(), time.process_time()
-        keep = filter_instances(detected, obs.depth, obs.K, obs.cam_pose, bin_geo, keep_label=target)
+        self._clock = (time.perf_counter(), time.process_time())
+        detected = self.segmenter.segment(obs)
+        self._clock += (time.perf_counter(), time.process_time())
+        keep = filter_instances(detected, obs.depth, obs.K, obs.cam_pose, self.bin_geo,
+                                keep_label=self.target)
         instances = [detected[i] for i in keep]
         if not instances:
-            status = "bin_empty" if target is None else "target_not_found"
-            break
-        graph = relations(spec.strategy, instances, obs.depth, obs.K, obs.cam_pose)
+            self.status = "bin_empty" if self.target is None else "target_not_found"
+            return None
+        graph = relations(self.spec.strategy, instances, obs.depth, obs.K, obs.cam_pose)
+        return Look(obs, detected, instances, graph, self.spec, self.bin_geo, self.unsealed_at)
 
-        def mass_kg(i: int) -> float:
-            """The catalog's mass of instance i's class: how far off its centroid it may hang."""
-            return by_id(instances[i].label).mass_kg
+    # -- decide --------------------------------------------------------------------------------
+    def failures_of(self, look: Look) -> Callable[[int], int]:
+        return lambda i: self.failed.get(look.instances[i].label, 0)
 
-        def point_away(i: int, pixel: tuple[int, int], depth_m: float,
-                       params: SuctionParams = spec.suction) -> SuctionPoint | None:
-            """A suction point on instance i at least ELSEWHERE_RADIUS_M from `pixel`."""
-            radius_px = ELSEWHERE_RADIUS_M * obs.K[0, 0] / depth_m
-            return find_suction_point(obs.depth, obs.K, obs.cam_pose, instances[i].visible,
-                                      bin_geo, params, avoid=(pixel, radius_px),
-                                      mass_kg=mass_kg(i))
-
-        def lip_point(i: int, params: SuctionParams) -> SuctionPoint | None:
-            """Instance i's suction point for one lip, away from where the cup last failed to
-            seal on it when the object offers a place there that can seal."""
-            failed_place = unsealed_at.get(instances[i].label)
-            seen = (None if failed_place is None
-                    else project_point(failed_place, obs.K, obs.cam_pose))
-            sp = None if seen is None else point_away(i, *seen, params)
-            return (sp if sp is not None and sp.quality > 0.0 else
-                    find_suction_point(obs.depth, obs.K, obs.cam_pose, instances[i].visible,
-                                       bin_geo, params, mass_kg=mass_kg(i)))
-
-        def suction_points(params: SuctionParams) -> Callable[[int], SuctionPoint | None]:
-            """Instance index -> its suction point (searched once): for the cup's outer lip,
-            or, where that cannot seal (a face narrower than the cup), for its inner lip."""
-            cache: dict[int, SuctionPoint | None] = {}
-
-            def suction_of(i: int) -> SuctionPoint | None:
-                if i not in cache:
-                    sp = lip_point(i, params)
-                    inner = spec.inner_of(params)
-                    if (sp is None or sp.quality <= 0.0) and inner is not None:
-                        small = lip_point(i, inner)
-                        sp = small if small is not None and small.quality > 0.0 else sp
-                    cache[i] = sp
-                return cache[i]
-            return suction_of
-
-        suction_of = suction_points(spec.suction)
-
-        def quality(i: int) -> float:
-            sp = suction_of(i)
-            return -1.0 if sp is None else sp.quality
-
-        @functools.cache
-        def raised(i: int) -> bool:
-            return rises_above(i, instances, obs.depth, obs.K, obs.cam_pose)
-
-        decision = decide(spec.strategy, instances, graph, target, quality, raised)
-        if failed:
+    def plan(self, look: Look) -> _Plan:
+        """The strategy's decision on the look, what failed before put after the rest, and its
+        first candidate the arm can plan."""
+        decision = decide(self.spec.strategy, look.instances, look.graph, self.target,
+                          look.quality, look.raised)
+        if self.failed:
             # An object that failed before goes after the others of the same decision, so that
             # the loop tries something else instead of repeating itself; one that failed
             # MAX_TRIES_PER_OBJECT times is not tried again.
-            decision = _demote(decision, lambda i: failed.get(instances[i].label, 0))
+            decision = _demote(decision, self.failures_of(look))
+        self._random_task = self.target is None or decision.reason == "target_not_detected"
+        return self.planned(look, decision)
 
-        def elsewhere(i: int, sp: SuctionPoint,
-                      params: SuctionParams = spec.suction) -> SuctionPoint | None:
-            return point_away(i, sp.pixel, float(obs.depth[sp.pixel]),
-                              spec.lip_params(params, sp.cup))
+    def planned(self, look: Look, decision: Decision) -> _Plan:
+        """The decision's first candidate the arm can plan, on the usual cone of approaches or,
+        when nothing can be sealed on there, on the wider one."""
+        choice = choose(decision, look.suction_of, self.arm,
+                        variants=look.variants(self.spec.suction), elsewhere=look.elsewhere,
+                        label_of=look.label_of)
+        steep_cone = False
+        if choice.considered == 0 and look.steep_suction_of is not None:
+            # Nothing can be sealed on within the usual cone of approaches: the objects left
+            # lean steeply. The same decision, with the tool tilted further, is taken when the
+            # arm can plan it; if not, this stays a frame with nothing to pick.
+            steep = self.spec.steep_suction
+            tilted = choose(decision, look.steep_suction_of, self.arm,
+                            variants=look.variants(steep),
+                            elsewhere=lambda i, sp: look.elsewhere(i, sp, steep),
+                            label_of=look.label_of)
+            if tilted.plan is not None:
+                choice, steep_cone = tilted, True
+        return _Plan(choice.decision or decision, choice, steep_cone,
+                     self._clock + (time.perf_counter(), time.process_time()))
 
-        def label_of(i: int) -> int:
-            return instances[i].label
+    def nothing_to_seal(self, look: Look, planned: _Plan) -> _Plan | None:
+        """Nothing seen can be sealed on: no attempt is worth making. An object stood on edge
+        or leaning may be pushed over onto a face the cup can seal on (None: look again).
+        Random picking may then still lift an object from under what cannot be picked:
+        support picking always (the least loaded), occlusion picking when the task allows it
+        (`last_resort`). Before the bin is given up, what was left alone earlier gets one more
+        try (None). Otherwise, the plan with nothing considered: the episode ends."""
+        if self.push_over(look, planned.decision):
+            return None
+        last = (last_resort(self.spec.strategy, look.instances, look.graph,
+                            self.spec.last_resort) if self._random_task else None)
+        if last is not None:
+            planned = self.planned(look, _demote(last, self.failures_of(look)))
+        if planned.choice.considered == 0 and self.one_more_try(look):
+            return None
+        return planned
 
-        def variants(params: SuctionParams) -> Callable[[int, SuctionPoint], list[np.ndarray]]:
-            """The approaches to try at instance i's suction point: its own, then the less
-            tilted one when the cup, coming that way, would also seal where it first touches."""
-            def of(i: int, sp: SuctionPoint) -> list[np.ndarray]:
-                lip = spec.lip_params(params, sp.cup)
-                first, *others = approach_variants(sp, lip.seal_max_tilt_deg)
-                if not others:
-                    return [first]
-                member = surface_mask(instances[i].visible, obs.depth, lip)
-                return [first, *(a for a in others if first_touch_seals(
-                    obs.depth, obs.K, obs.cam_pose, member, sp.position, a, sp.pixel, lip))]
-            return of
+    def push_over(self, look: Look, decision: Decision) -> bool:
+        """Push or drag an object over (`_push_over`); whether a stroke was made."""
+        if self.push is None or len(self.pushes) >= self.spec.max_pushes:
+            return False
+        before = self.where()
+        made = _push_over(self.push, decision, look.instances, look.graph, look.obs,
+                          self.bin_geo, self.spec, self.pushed)
+        if made is None:
+            return False
+        self.world.settle()
+        after = self.where()  # the truth, for the record only: what the push put out of the bin
+        made["left_source"] = sorted(i for i in self.pile_ids if before.get(i) == SOURCE_BIN
+                                     and after.get(i) != SOURCE_BIN)
+        self.pushes.append(made)
+        return True
 
-        steep_suction_of = (suction_points(spec.steep_suction)
-                            if spec.steep_suction is not None else None)
+    def one_more_try(self, look: Look) -> bool:
+        """What was left alone earlier (the arm struck something on the way down, or could not
+        plan it) gets one more try when the bin has changed since, and what was in the way may
+        have gone; whether anything does."""
+        changes = self.successes + len(self.pushes)
+        again = [inst.label for inst in look.instances if inst.label not in self.retried
+                 and changes > self.blocked_at.get(inst.label, changes)]
+        for label in again:
+            self.failed[label] = MAX_TRIES_PER_OBJECT - 1
+        self.retried.update(again)
+        return bool(again)
 
-        def plan(decision: Decision) -> tuple[_Choice, bool]:
-            """The decision's first candidate the arm can plan, and whether on the wider cone."""
-            choice = choose(decision, suction_of, arm, variants=variants(spec.suction),
-                            elsewhere=elsewhere, label_of=label_of)
-            if choice.considered == 0 and steep_suction_of is not None:
-                # Nothing can be sealed on within the usual cone of approaches: the objects left
-                # lean steeply. The same decision, with the tool tilted further, is taken when
-                # the arm can plan it; if not, this stays a frame with nothing to pick.
-                steep = spec.steep_suction
-                tilted = choose(decision, steep_suction_of, arm,
-                                variants=variants(steep),
-                                elsewhere=lambda i, sp: elsewhere(i, sp, steep),
-                                label_of=label_of)
-                if tilted.plan is not None:
-                    return tilted, True
-            return choice, False
-
-        random_task = target is None or decision.reason == "target_not_detected"
-        choice, steep_cone = plan(decision)
-        decision = choice.decision or decision
-        t2, c2 = time.perf_counter(), time.process_time()
-        if choice.considered == 0:
-            # Nothing seen can be sealed on: no attempt is worth making. An object stood on edge
-            # or leaning may be pushed over onto a face the cup can seal on, and the loop looks
-            # again.
-            made, before = None, where()
-            if push is not None and len(pushes) < spec.max_pushes:
-                made = _push_over(push, decision, instances, graph, obs, bin_geo, spec, pushed)
-            if made is not None:
-                world.settle()
-                after = where()  # the truth, for the record only: what the push put out of the bin
-                made["left_source"] = sorted(i for i in pile_ids if before.get(i) == SOURCE_BIN
-                                             and after.get(i) != SOURCE_BIN)
-                pushes.append(made)
-                continue
-            # Nothing to push either. Random picking may still lift an object from under what
-            # cannot be picked: support picking always (the least loaded), occlusion picking
-            # when the task allows it (`last_resort`); otherwise the episode ends.
-            last = (last_resort(spec.strategy, instances, graph, spec.last_resort)
-                    if random_task else None)
-            if last is not None:
-                last = _demote(last, lambda i: failed.get(instances[i].label, 0))
-                choice, steep_cone = plan(last)
-                decision = choice.decision or last
-                t2, c2 = time.perf_counter(), time.process_time()
-            if choice.considered == 0:
-                # Before the bin is given up, what was left alone earlier (the arm struck
-                # something on the way down, or could not plan it) gets one more try: the bin has
-                # changed since, and what was in the way may have gone.
-                changes = successes + len(pushes)
-                again = [inst.label for inst in instances if inst.label not in retried
-                         and changes > blocked_at.get(inst.label, changes)]
-                if again:
-                    for label in again:
-                        failed[label] = MAX_TRIES_PER_OBJECT - 1
-                    retried.update(again)
-                    continue
-                status = "nothing_pickable"
-                break
-
-        before = where()
-        chosen = instances[choice.index] if choice.index is not None else None
-        intended = match_instance(chosen.visible, obs.truth) if chosen is not None else None
+    # -- act -----------------------------------------------------------------------------------
+    def act(self, look: Look, planned: _Plan) -> bool:
+        """One attempt: the plan executed (or recorded as unreachable), its outcome judged,
+        remembered and streamed; whether the episode stops after it."""
+        choice, decision = planned.choice, planned.decision
+        before = self.where()
+        chosen = look.instances[choice.index] if choice.index is not None else None
+        intended = match_instance(chosen.visible, look.obs.truth) if chosen is not None else None
         if choice.plan is None:
             result = None
             facts = AttemptFacts(destination=decision.destination, before=before, after=before,
-                                 intended=intended, planned=False, target=target_id)
+                                 intended=intended, planned=False, target=self.target_id)
         else:
-            result = arm.execute(choice.plan)
-            world.settle()
+            result = self.arm.execute(choice.plan)
+            self.world.settle()
             facts = AttemptFacts(destination=decision.destination, before=before,
-                                 after=where(), intended=intended,
+                                 after=self.where(), intended=intended,
                                  sealed=result.sealed, held_after_lift=result.held_after_lift,
-                                 target=target_id)
+                                 target=self.target_id)
         verdict = classify(facts)
         if result is not None and result.error:
             verdict = Verdict(Outcome.ERROR, result.error, verdict.left_source)
+        self.remember(chosen, choice, result, verdict)
+        self.emit(self.attempt_record(look, planned, chosen, intended, result, verdict))
+        self.n_attempts += 1
+        if self.spec.swap_full_totes:
+            self.swaps += _swap_full_totes(self.world, self.delivered)
+        return self.stops_after(look, choice, facts, verdict)
+
+    def remember(self, chosen, choice: _Choice, result: PickResult | None,
+                 verdict: Verdict) -> None:
+        """The counts, and what a failure teaches the next decisions about the object."""
         ok = verdict.outcome is Outcome.SUCCESS
-        successes += ok
-        failures_in_a_row = 0 if ok else failures_in_a_row + 1
-        if not ok and chosen is not None:
-            failed[chosen.label] = failed.get(chosen.label, 0) + 1
-            if result is not None and result.arm_struck:
-                # Tried again, the arm mostly strikes again (3 of 4 retries, elsewhere on the
-                # object too): leave it alone rather than hit the same thing twice.
-                failed[chosen.label] = MAX_TRIES_PER_OBJECT
-                blocked_at[chosen.label] = successes + len(pushes)
-            if result is not None and result.sealed is None and choice.suction is not None:
-                unsealed_at[chosen.label] = choice.suction.position
-        truth_of = {t.instance_id: t for t in obs.truth}
+        self.successes += ok
+        self.failures_in_a_row = 0 if ok else self.failures_in_a_row + 1
+        if ok or chosen is None:
+            return
+        self.failed[chosen.label] = self.failed.get(chosen.label, 0) + 1
+        if result is not None and result.arm_struck:
+            # Tried again, the arm mostly strikes again (3 of 4 retries, elsewhere on the
+            # object too): leave it alone rather than hit the same thing twice.
+            self.failed[chosen.label] = MAX_TRIES_PER_OBJECT
+            self.blocked_at[chosen.label] = self.successes + len(self.pushes)
+        if result is not None and result.sealed is None and choice.suction is not None:
+            self.unsealed_at[chosen.label] = choice.suction.position
+
+    def attempt_record(self, look: Look, planned: _Plan, chosen, intended: int | None,
+                       result: PickResult | None, verdict: Verdict) -> dict:
+        """The attempt's record, as streamed to attempts.jsonl."""
+        choice, decision, graph = planned.choice, planned.decision, look.graph
+        t0, c0, t1, c1, t2, c2 = planned.clock
+        attempt, world = self.n_attempts, self.world
+        ok = verdict.outcome is Outcome.SUCCESS
+        truth_of = {t.instance_id: t for t in look.obs.truth}
+        sp = choice.suction
         rec = {
             "attempt": attempt,
             "object": chosen.name if chosen is not None else None,
             "label": chosen.label if chosen is not None else None,
             "instance_id": intended,
-            "is_target": intended is not None and intended == target_id,
+            "is_target": intended is not None and intended == self.target_id,
             "occluded_ratio": (round(graph.occluded_ratio(choice.index), 4)
                                if choice.index is not None else None),
             "true_occluded_ratio": (round(truth_of[intended].occluded_ratio, 4)
                                     if intended in truth_of else None),
             "reason": decision.reason, "destination": decision.destination,
-            "n_instances": len(instances), "n_detected": len(detected),
+            "n_instances": len(look.instances), "n_detected": len(look.detected),
             "n_fully_visible": len(graph.fully_visible()),
             "broken_edges": len(graph.broken_edges),
             "candidates_tried": choice.tried,
-            "steep_cone": steep_cone,  # planned on the wider cone, as nothing else could be
-            "suction": None if choice.suction is None else {
-                "position": _vec(choice.suction.position), "normal": _vec(choice.suction.normal),
-                "approach": _vec(choice.suction.approach),
-                "quality": round(choice.suction.quality, 4), "pixel": list(choice.suction.pixel),
-                "cup": choice.suction.cup},
+            "steep_cone": planned.steep_cone,
+            "suction": None if sp is None else {
+                "position": _vec(sp.position), "normal": _vec(sp.normal),
+                "approach": _vec(sp.approach), "quality": round(sp.quality, 4),
+                "pixel": list(sp.pixel), "cup": sp.cup},
             "outcome": verdict.outcome.value, "detail": verdict.detail,
             "left_source": list(verdict.left_source),
             "perception_ms": round(1e3 * (t1 - t0), 3),
@@ -489,60 +494,68 @@ def run_task(world, segmenter: Segmenter, arm: Arm, spec: TaskSpec,
             "plan_cpu_ms": round(1e3 * (c2 - c1), 3),
             "compute_cpu_s": round(c2 - c0, 5),
             "motion_detail": (result.detail if result is not None
-                              else getattr(arm, "last_plan_error", "")),
+                              else getattr(self.arm, "last_plan_error", "")),
             "placed_at": (_vec(world.object_pose(intended)[:3, 3])
                           if intended is not None and result is not None else None),
             "above_rim": bool(ok and above_rim(world, intended)),
         }
-        if (spec.keep_frames and attempt == 0) or not ok:
-            rec["frame"] = pack_frame(obs.rgb, instances, graph, choice.index,
+        if (self.spec.keep_frames and attempt == 0) or not ok:
+            rec["frame"] = pack_frame(look.obs.rgb, look.instances, graph, choice.index,
                                       f"attempt {attempt}: {rec['object']} -> {rec['outcome']}")
-        emit(rec)
-        n_attempts += 1
-        if spec.swap_full_totes:
-            swaps += _swap_full_totes(world, delivered)
+        return rec
 
+    def stops_after(self, look: Look, choice: _Choice, facts: AttemptFacts,
+                    verdict: Verdict) -> bool:
+        """Whether the episode ends after this attempt (the status said)."""
         after = facts.after
-        if target_id is not None:
-            if after.get(target_id) == CARDBOARD_BOX:
-                picks_to_target = attempt + 1
-                status = "completed"
-                break
-            if after.get(target_id) != SOURCE_BIN:
-                status = "target_lost"
-                break
+        if self.target_id is not None:
+            if after.get(self.target_id) == CARDBOARD_BOX:
+                self.picks_to_target = self.n_attempts
+                self.status = "completed"
+                return True
+            if after.get(self.target_id) != SOURCE_BIN:
+                self.status = "target_lost"
+                return True
         if verdict.outcome is Outcome.UNREACHABLE:
             # Nothing moved: the next look sees the same. The objects the arm could not plan
             # are left alone, so that it plans the others, which the decision's MAX_PLANS may
             # not have reached; with none left to plan, give up.
             if not choice.unplannable:
-                status = "unreachable"
-                break
+                self.status = "unreachable"
+                return True
             for i in choice.unplannable:
-                failed[instances[i].label] = MAX_TRIES_PER_OBJECT
-                blocked_at[instances[i].label] = successes + len(pushes)
-        if failures_in_a_row >= spec.max_failures_in_a_row:
-            status = "stuck"
-            break
-    final = where()
-    if target is None:
-        completed = all(final.get(i) == DESTINATION_BIN for i in pile_ids)
-    else:
-        completed = final.get(target_id) == CARDBOARD_BOX
-    if status == "bin_empty":
-        status = "completed" if completed else "incomplete"
-    record.update(status=status, completed=completed, attempts=n_attempts, successes=successes,
-                  target_boxed=target is not None and completed,
-                  picks_to_target=picks_to_target,
-                  left_in_source=sum(1 for i in pile_ids if final.get(i) == SOURCE_BIN),
-                  # objects that ended in a destination (the box included)
-                  cleared=sum(1 for i in pile_ids
-                              if final.get(i) in (DESTINATION_BIN, CARDBOARD_BOX)),
-                  left_objects=[name for i, name in zip(pile_ids, record["objects"])
-                                if final.get(i) == SOURCE_BIN],
-                  plan_errors=getattr(arm, "plan_errors", 0), tote_swaps=swaps,
-                  pushes=pushes)
-    return record
+                self.failed[look.instances[i].label] = MAX_TRIES_PER_OBJECT
+                self.blocked_at[look.instances[i].label] = self.successes + len(self.pushes)
+        if self.failures_in_a_row >= self.spec.max_failures_in_a_row:
+            self.status = "stuck"
+            return True
+        return False
+
+    # -- stop ----------------------------------------------------------------------------------
+    def finish(self) -> dict:
+        """The episode's record: how it ended, and where the pile's objects are."""
+        final, pile_ids = self.where(), self.pile_ids
+        if self.target is None:
+            completed = all(final.get(i) == DESTINATION_BIN for i in pile_ids)
+        else:
+            completed = final.get(self.target_id) == CARDBOARD_BOX
+        status = self.status
+        if status == "bin_empty":
+            status = "completed" if completed else "incomplete"
+        record = self.record
+        record.update(status=status, completed=completed, attempts=self.n_attempts,
+                      successes=self.successes,
+                      target_boxed=self.target is not None and completed,
+                      picks_to_target=self.picks_to_target,
+                      left_in_source=sum(1 for i in pile_ids if final.get(i) == SOURCE_BIN),
+                      # objects that ended in a destination (the box included)
+                      cleared=sum(1 for i in pile_ids
+                                  if final.get(i) in (DESTINATION_BIN, CARDBOARD_BOX)),
+                      left_objects=[name for i, name in zip(pile_ids, record["objects"])
+                                    if final.get(i) == SOURCE_BIN],
+                      plan_errors=getattr(self.arm, "plan_errors", 0), tote_swaps=self.swaps,
+                      pushes=self.pushes)
+        return record
 
 
 def _push_over(push: Callable[[Push], "PushResult | None"], decision: Decision,
@@ -602,75 +615,3 @@ def _swap_full_totes(world, delivered: dict[int, str]) -> int:
                 world.remove(i)
             swapped += 1
     return swapped
-
-
-# -- one episode of a trial run ---------------------------------------------------------------
-
-@functools.lru_cache(maxsize=2)
-def make_segmenter(name: str, checkpoint: str | None = None, complete: bool = False) -> Segmenter:
-    """The segmenter of a perception name; one per process and checkpoint (a model loads once
-    for all the episodes a worker runs); `complete`: the learned masks completed from the
-    fitted object models. UsageError, in one line, when it cannot be made."""
-    if name == "oracle":
-        return OracleSegmenter()
-    if name == "learned":
-        try:
-            from perception.segmenter import LearnedSegmenter
-        except ImportError as err:
-            raise UsageError(f"--perception learned needs perception.segmenter.LearnedSegmenter, "
-                             f"which cannot be loaded ({err}); use --perception oracle") from None
-        from perception.checkpoint import CheckpointError
-        try:
-            return LearnedSegmenter(checkpoint, complete=complete)
-        except CheckpointError as err:
-            raise UsageError(str(err)) from None
-    raise UsageError(f"unknown perception {name!r}; valid: oracle, learned")
-
-
-PILE_DRAWS = 3  # piles drawn for a target task before the target is reported missing
-
-
-def run_episode(config: TrialConfig, index: int, seed: int, emit: Callable[[dict], None],
-                gui: bool = False, redraw_missing_target: bool = True,
-                max_attempts: int | None = None) -> dict:
-    """One episode of a trial run: a fresh world, a pile from `seed`, the task loop. A target
-    that fell out of the bin while the pile was dropped makes the pile be drawn again from the
-    same generator (so the seed still fixes the episode), up to PILE_DRAWS piles; without
-    `redraw_missing_target` (the demo, whose user chose the scene) it is reported at once.
-    `max_attempts` cuts the episode short (the plan-time benchmark needs only the first)."""
-    from scenes.world import World  # the simulator loads only where an episode runs
-
-    rng = np.random.default_rng(seed)
-    target = target_spec(config.target) if config.target else None
-    segmenter = make_segmenter(config.perception, config.checkpoint, config.complete)
-    with World(gui=gui) as world:
-        draws = PILE_DRAWS if target is not None and redraw_missing_target else 1
-        for draw in range(draws):
-            pile = world.spawn_pile(rng, config.n_objects,
-                                    object_ids=pile_pool(target, config.pool),
-                                    must_include=target.id if target else None)
-            if target is None or any(o.spec.id == target.id for o in pile):
-                break
-        record = {"objects": [o.spec.name for o in pile], "n_objects": len(pile),
-                  "target": target.name if target else None, "pile_draws": draw + 1}
-        if target is not None and all(o.spec.id != target.id for o in pile):
-            return {**record, "status": "target_not_in_scene", "completed": False,
-                    "target_boxed": False, "attempts": 0,
-                    "detail": f"{target.name} is not in the scene: it fell out of the source bin "
-                              f"while the pile was dropped; try another --seed"}
-        from motion.suction import SMALL  # the simulator loads only where an episode runs
-        from picker.arm import MotionArm, push_params, suction_params
-        arm = MotionArm(world)
-        spec = TaskSpec(strategy=config.strategy, target_label=target.id if target else None,
-                        max_attempts=(ATTEMPTS_PER_OBJECT * len(pile) + 2
-                                      if max_attempts is None else max_attempts),
-                        keep_frames=index < FRAMES_OF_FIRST_EPISODES,
-                        # digging out a target, a steep approach is worth its risk: the
-                        # alternative is to give the target up; clearing a bin, it is tried
-                        # only when nothing else can be sealed on
-                        suction=suction_params(steep=target is not None),
-                        steep_suction=None if target is not None else suction_params(steep=True),
-                        push=push_params(), last_resort=config.last_resort,
-                        inner_suction=(suction_params(steep=target is not None, cup=SMALL)
-                                       if SMALL in config.cups else None))
-        return {**record, **run_task(world, segmenter, arm, spec, emit)}

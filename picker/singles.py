@@ -32,7 +32,7 @@ def object_row(name: str, summary: dict) -> dict:
 
 def run(names: list[str], drops: int, seed: int, perception: str, workers: int, out: Path,
         resume: bool = False) -> dict:
-    from picker.episode import run_episode  # the simulator loads once the arguments are good
+    from picker.simulated import run_episode  # the simulator loads once the arguments are good
     rows = []
     for name in names:
         config = TrialConfig(task="random", episodes=drops, seed=seed, n_objects=1,

@@ -5,8 +5,9 @@ import sys
 import pytest
 
 PLANNER_MODULES = ["perception.types", "perception.oracle", "perception.segmenter",
-                   "picker.occlusion", "picker.strategies", "picker.suction_point",
-                   "picker.filters", "scenes.observation", "scenes.catalog", "scenes.masks"]
+                   "picker.occlusion", "picker.support", "picker.strategies",
+                   "picker.suction_point", "picker.filters", "picker.push", "picker.look",
+                   "picker.episode", "scenes.observation", "scenes.catalog", "scenes.masks"]
 
 
 @pytest.mark.parametrize("module", PLANNER_MODULES)
@@ -33,3 +34,17 @@ def test_the_packages_never_import_the_tools():
             offenders += [f"{path.relative_to(root)}: {n}" for n in names
                           if n == "tools" or n.startswith("tools.")]
     assert len(files) > 50 and offenders == []
+
+
+@pytest.mark.parametrize("package", ["scenes", "perception", "motion", "picker"])
+def test_each_package_states_its_public_api(package):
+    """`__all__` names what a user imports; for the packages that import nothing by themselves
+    (so that the planner's modules load without pybullet), it names their public modules."""
+    import importlib
+    from pathlib import Path
+    mod = importlib.import_module(package)
+    assert mod.__doc__ and mod.__all__
+    root = Path(mod.__file__).parent
+    for name in mod.__all__:
+        assert (hasattr(mod, name) or (root / f"{name}.py").exists()
+                or (root / name / "__init__.py").exists()), f"{package}.{name}"

@@ -1,0 +1,89 @@
+"""One episode of a trial run in the simulated cell: a fresh world, a seeded pile, the segmenter
+and the arm the run asks for, and the task loop (`picker.episode.Episode`) on them. This is the
+glue between the trial runner (`picker.trials`), the simulator and the planner; the loop itself
+knows neither the runner nor the simulator's arm.
+"""
+from __future__ import annotations
+
+import functools
+from typing import Callable
+
+import numpy as np
+
+from perception.oracle import OracleSegmenter
+from perception.types import Segmenter
+from picker.episode import TaskSpec, run_task
+from picker.trials import TrialConfig, UsageError, pile_pool, target_spec
+
+ATTEMPTS_PER_OBJECT = 3  # an episode ends after this many attempts per object of its pile
+FRAMES_OF_FIRST_EPISODES = 3  # decision frames kept: first attempt of these episodes, failures
+
+
+@functools.lru_cache(maxsize=2)
+def make_segmenter(name: str, checkpoint: str | None = None, complete: bool = False) -> Segmenter:
+    """The segmenter of a perception name; one per process and checkpoint (a model loads once
+    for all the episodes a worker runs); `complete`: the learned masks completed from the
+    fitted object models. UsageError, in one line, when it cannot be made."""
+    if name == "oracle":
+        return OracleSegmenter()
+    if name == "learned":
+        try:
+            from perception.segmenter import LearnedSegmenter
+        except ImportError as err:
+            raise UsageError(f"--perception learned needs perception.segmenter.LearnedSegmenter, "
+                             f"which cannot be loaded ({err}); use --perception oracle") from None
+        from perception.checkpoint import CheckpointError
+        try:
+            return LearnedSegmenter(checkpoint, complete=complete)
+        except CheckpointError as err:
+            raise UsageError(str(err)) from None
+    raise UsageError(f"unknown perception {name!r}; valid: oracle, learned")
+
+
+PILE_DRAWS = 3  # piles drawn for a target task before the target is reported missing
+
+
+def run_episode(config: TrialConfig, index: int, seed: int, emit: Callable[[dict], None],
+                gui: bool = False, redraw_missing_target: bool = True,
+                max_attempts: int | None = None) -> dict:
+    """One episode of a trial run: a fresh world, a pile from `seed`, the task loop. A target
+    that fell out of the bin while the pile was dropped makes the pile be drawn again from the
+    same generator (so the seed still fixes the episode), up to PILE_DRAWS piles; without
+    `redraw_missing_target` (the demo, whose user chose the scene) it is reported at once.
+    `max_attempts` cuts the episode short (the plan-time benchmark needs only the first)."""
+    from scenes.world import World  # the simulator loads only where an episode runs
+
+    rng = np.random.default_rng(seed)
+    target = target_spec(config.target) if config.target else None
+    segmenter = make_segmenter(config.perception, config.checkpoint, config.complete)
+    with World(gui=gui) as world:
+        draws = PILE_DRAWS if target is not None and redraw_missing_target else 1
+        for draw in range(draws):
+            pile = world.spawn_pile(rng, config.n_objects,
+                                    object_ids=pile_pool(target, config.pool),
+                                    must_include=target.id if target else None)
+            if target is None or any(o.spec.id == target.id for o in pile):
+                break
+        record = {"objects": [o.spec.name for o in pile], "n_objects": len(pile),
+                  "target": target.name if target else None, "pile_draws": draw + 1}
+        if target is not None and all(o.spec.id != target.id for o in pile):
+            return {**record, "status": "target_not_in_scene", "completed": False,
+                    "target_boxed": False, "attempts": 0,
+                    "detail": f"{target.name} is not in the scene: it fell out of the source bin "
+                              f"while the pile was dropped; try another --seed"}
+        from motion.suction import SMALL  # the simulator loads only where an episode runs
+        from picker.arm import MotionArm, push_params, suction_params
+        arm = MotionArm(world)
+        spec = TaskSpec(strategy=config.strategy, target_label=target.id if target else None,
+                        max_attempts=(ATTEMPTS_PER_OBJECT * len(pile) + 2
+                                      if max_attempts is None else max_attempts),
+                        keep_frames=index < FRAMES_OF_FIRST_EPISODES,
+                        # digging out a target, a steep approach is worth its risk: the
+                        # alternative is to give the target up; clearing a bin, it is tried
+                        # only when nothing else can be sealed on
+                        suction=suction_params(steep=target is not None),
+                        steep_suction=None if target is not None else suction_params(steep=True),
+                        push=push_params(), last_resort=config.last_resort,
+                        inner_suction=(suction_params(steep=target is not None, cup=SMALL)
+                                       if SMALL in config.cups else None))
+        return {**record, **run_task(world, segmenter, arm, spec, emit)}
