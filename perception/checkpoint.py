@@ -41,6 +41,17 @@ def save_checkpoint(path: Path, model: OcclusionSegmentationModel, class_names: 
         torch.save(blob, tmp)
 
 
+def _damage(path: Path) -> str:
+    """What is wrong with a file torch could not load, in a user's words."""
+    with open(path, "rb") as f:
+        head = f.read(4)
+    if not head:
+        return "the file is empty"
+    if head != b"PK\x03\x04":
+        return "not a torch checkpoint: it does not begin as one"
+    return "truncated or corrupt"
+
+
 def read_checkpoint(path: Path) -> dict:
     path = Path(path)
     if not path.is_file():
@@ -48,10 +59,9 @@ def read_checkpoint(path: Path) -> dict:
     try:
         blob = torch.load(path, map_location="cpu", weights_only=True)
     except Exception as e:  # noqa: BLE001 - a damaged file fails in many ways inside torch.load
-
-        first = str(e).strip().splitlines()[0] if str(e).strip() else type(e).__name__
-        raise CheckpointError(f"{path}: not a readable checkpoint (truncated or corrupt: "
-                              f"{first[:120]})") from e
+        # torch's own words (a byte value, an errno, a hint cut short) tell a user nothing
+        raise CheckpointError(f"{path}: not a readable checkpoint ({_damage(path)}): give a "
+                              "checkpoint written by perception.train") from e
     if not isinstance(blob, dict) or blob.get("format") != FORMAT:
         raise CheckpointError(f"{path}: not an occlusion segmentation checkpoint "
                               f"(written by perception.train, format {FORMAT!r})")

@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import argparse
 import sys
+import zipfile
 from pathlib import Path
 
 import cv2
@@ -55,9 +56,17 @@ def main(argv=None) -> int:
         parser.error(f"--out must name a .png file, not {args.out}")
     try:
         with np.load(args.frame) as data:
+            missing = [k for k in ("img", "labels", "masks") if k not in data.files]
+            if missing:
+                print(f"scenes.view: error: {args.frame} is not a frame: it has no "
+                      f"{', '.join(repr(k) for k in missing)} array (a frame holds img, labels "
+                      "and masks)", file=sys.stderr)
+                return 2
             img, labels, masks = data["img"], data["labels"], data["masks"]
-    except (OSError, ValueError, KeyError) as e:
-        print(f"scenes.view: error: cannot read frame {args.frame}: {e}", file=sys.stderr)
+    except (OSError, ValueError, EOFError, zipfile.BadZipFile):
+        # empty, truncated, or not an npz at all (numpy then takes it for a pickle)
+        print(f"scenes.view: error: {args.frame} is not a readable frame: give a frame .npz "
+              "of a dataset (scenes.generate writes them)", file=sys.stderr)
         return 2
     names = CLASS_NAMES
     names_file = args.frame.parent.parent / "class_names.txt"

@@ -277,9 +277,12 @@ def test_bad_checkpoints_give_one_line_errors_naming_the_file(tmp_path):
     (tmp_path / "truncated.pt").write_bytes(data[: len(data) // 2])
     torch.save({"state_dict": {}}, tmp_path / "foreign.pt")
     (tmp_path / "text.pt").write_text("hello")
-    for name, what in [("missing.pt", "no such checkpoint"), ("truncated.pt", "not a readable"),
+    (tmp_path / "empty.pt").write_bytes(b"")
+    for name, what in [("missing.pt", "no such checkpoint"),
+                       ("truncated.pt", "not a readable checkpoint (truncated or corrupt)"),
                        ("foreign.pt", "not an occlusion segmentation checkpoint"),
-                       ("text.pt", "not a readable")]:
+                       ("text.pt", "(not a torch checkpoint: it does not begin as one)"),
+                       ("empty.pt", "(the file is empty)")]:
         with pytest.raises(CheckpointError) as e:
             load_model(tmp_path / name)
         msg = str(e.value)
