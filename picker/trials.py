@@ -51,9 +51,11 @@ MAX_FRAMES = 40  # decision frames kept per run folder
 # release reports come from reporting seeds, which nobody looks at while tuning.
 TUNING_SEEDS = range(0, 100_000)
 REPORTING_SEEDS = range(100_000, 200_000)
-# The headline runs: --seed 100001 --episodes 200. Seed 100000 gave a first report whose
-# figures led to a change (the inner lip's radius): it is spent, no longer held out.
-REPORTING_SEED = 100_001
+# The headline runs: --seed 100002 --episodes 200. A reporting seed whose records were read
+# beyond its summary while rules were still being changed is spent, no longer held out:
+# 100000 (its report led to a larger inner lip) and 100001 (its failed attempts were listed
+# before the drags and the seal's standoff were built); see docs/PICKING.md.
+REPORTING_SEED = 100_002
 HEADLINE_PILES = 200
 
 
@@ -585,14 +587,19 @@ def summarize(config: TrialConfig, attempts: list[dict], episodes: list[dict]) -
     return summary
 
 
+# the stages of a pick in the order the arm runs them (`motion.executor`), then the way home
+STAGES = ("approach", "descend", "seal", "lift", "transfer", "lower", "release", "retreat", "home")
+
+
 def _stage_means(attempts: list[dict]) -> dict[str, float]:
     """Each stage's simulated time summed over the attempts, per attempt (an attempt without
-    the stage counts as 0 s of it), in the order the stages first appear."""
+    the stage counts as 0 s of it), in the order the arm runs them (STAGES; others after)."""
     totals: dict[str, float] = {}
     for a in attempts:
         for name, t in a.get("stage_s", {}).items():
             totals[name] = totals.get(name, 0.0) + t
-    return {name: t / len(attempts) for name, t in totals.items()}
+    order = sorted(totals, key=lambda k: STAGES.index(k) if k in STAGES else len(STAGES))
+    return {name: totals[name] / len(attempts) for name in order}
 
 
 def floors(s: dict) -> dict:

@@ -270,16 +270,16 @@ def test_summary_counts_what_stayed_in_the_bin_and_the_pushes():
 
 def test_the_stage_times_add_up_to_the_motion_time():
     cfg = TrialConfig(task="random", episodes=1, perception="oracle")
-    attempts = [{"episode": 0, "attempt": 0, "outcome": "success", "motion_s": 4.0,
-                 "compute_s": 0.5, "compute_cpu_s": 0.25,
-                 "stage_s": {"approach": 1.0, "descend": 1.5, "lift": 1.5}},
-                {"episode": 0, "attempt": 1, "outcome": "grasp_failed", "motion_s": 3.0,
+    attempts = [{"episode": 0, "attempt": 0, "outcome": "grasp_failed", "motion_s": 3.0,
                  "compute_s": 0.5, "compute_cpu_s": 0.75,
-                 "stage_s": {"approach": 1.0, "descend": 1.0, "home": 1.0}}]
+                 "stage_s": {"approach": 1.0, "descend": 1.0, "home": 1.0}},
+                {"episode": 0, "attempt": 1, "outcome": "success", "motion_s": 4.0,
+                 "compute_s": 0.5, "compute_cpu_s": 0.25,
+                 "stage_s": {"approach": 1.0, "descend": 1.5, "lift": 1.5}}]
     s = summarize(cfg, attempts, [{"episode": 0, "n_objects": 2, "pushes": [{"motion_s": 2.0}]}])
     assert s["mean_stage_s"] == {"approach": 1.0, "descend": 1.25, "lift": 0.75, "home": 0.5}
     assert sum(s["mean_stage_s"].values()) == pytest.approx(3.5)  # the mean motion time
-    assert list(s["mean_stage_s"]) == ["approach", "descend", "lift", "home"]
+    assert list(s["mean_stage_s"]) == ["approach", "descend", "lift", "home"]  # the arm's order
     assert s["mean_push_s"] == pytest.approx(1.0) and s["mean_compute_cpu_s"] == 0.5
 
 
