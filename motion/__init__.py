@@ -70,13 +70,22 @@ The pieces
     executor     Arm, PickPlan, PickRecord, PushPlan, PushRecord
     benchmark    python -m motion.benchmark [--json]
 """
-from motion.executor import (DOWN, Arm, ArmSettings, MotionRecord, Payload, PickPlan,
-                             PickRecord, PushPlan, PushRecord, StageRecord, place_above)
-from motion.robot import Robot
-from motion.suction import SuctionEvent, SuctionGripper, SuctionSettings
-from motion.trajectory import CartesianLimits, JointLimits, PlanningError
+import importlib
 
-__all__ = ["DOWN", "Arm", "ArmSettings", "CartesianLimits", "JointLimits", "MotionRecord",
-           "Payload", "PickPlan", "PickRecord", "PlanningError", "PushPlan", "PushRecord",
-           "Robot", "StageRecord", "SuctionEvent", "SuctionGripper", "SuctionSettings",
-           "place_above"]
+# Each public name and its module. They load on first use (PEP 562), so that the kinematics
+# (`motion.robot`, `motion.ik`, `motion.trajectory`) import without the simulator; the arm in
+# the world (`Arm`, `SuctionGripper`) brings pybullet with it.
+_HOME = {"DOWN": "executor", "Arm": "executor", "ArmSettings": "executor",
+         "MotionRecord": "executor", "Payload": "executor", "PickPlan": "executor",
+         "PickRecord": "executor", "PushPlan": "executor", "PushRecord": "executor",
+         "StageRecord": "executor", "place_above": "executor", "Robot": "robot",
+         "SuctionEvent": "suction", "SuctionGripper": "suction", "SuctionSettings": "suction",
+         "CartesianLimits": "trajectory", "JointLimits": "trajectory",
+         "PlanningError": "trajectory"}
+__all__ = sorted(_HOME)
+
+
+def __getattr__(name: str):
+    if name in _HOME:
+        return getattr(importlib.import_module(f"motion.{_HOME[name]}"), name)
+    raise AttributeError(f"module 'motion' has no attribute {name!r}")

@@ -12,7 +12,6 @@ from dataclasses import dataclass
 import coal
 import numpy as np
 import pinocchio as pin
-import pybullet as pb
 
 from motion.chain import SerialChain
 
@@ -54,14 +53,17 @@ class Obstacle:
 
 
 def _pose(position, quaternion_xyzw) -> np.ndarray:
+    x, y, z, w = quaternion_xyzw
     T = np.eye(4)
-    T[:3, :3] = np.asarray(pb.getMatrixFromQuaternion(quaternion_xyzw)).reshape(3, 3)
+    T[:3, :3] = pin.Quaternion(w, x, y, z).normalized().toRotationMatrix()
     T[:3, 3] = position
     return T
 
 
 def obstacles_from_pybullet(client: int, body_ids: list[int]) -> list[Obstacle]:
     """The collision shapes of the bases of `body_ids` (static bodies), in the world frame."""
+    import pybullet as pb  # only here: the checker itself runs without the simulator
+
     shapes: list[Obstacle] = []
     for body in body_ids:
         if pb.getNumJoints(body, physicsClientId=client) != 0:

@@ -8,7 +8,6 @@ from dataclasses import dataclass
 
 import numpy as np
 import pinocchio as pin
-import pybullet as pb
 
 from motion import description
 from motion.chain import SerialChain
@@ -296,6 +295,8 @@ class Robot:
     # Simulation ---------------------------------------------------------------------------------
     def load_into(self, client: int, q=None) -> RobotBody:
         """Load the arm into a pybullet client at its base pose, joints at q (home when None)."""
+        import pybullet as pb  # the kinematics above run without the simulator
+
         q = self.home if q is None else self._check_q(q)
         pos = self.base_pose[:3, 3].tolist()
         orn = quaternion_xyzw(self.base_pose[:3, :3])

@@ -303,3 +303,12 @@ def test_collision_model_agrees_with_pybullet_distances(robot):
         assert worst < 2e-3
     finally:
         pb.disconnect(client)
+
+
+def test_an_obstacle_pose_from_a_quaternion_by_hand():
+    """pybullet's (x, y, z, w) order: a quarter turn about z takes x to y."""
+    from motion.collision import _pose
+    h = math.sqrt(0.5)
+    T = _pose([1.0, 2.0, 3.0], (0.0, 0.0, h, h))
+    np.testing.assert_allclose(T[:3, :3] @ [1.0, 0.0, 0.0], [0.0, 1.0, 0.0], atol=1e-12)
+    np.testing.assert_allclose(T[:3, 3], [1.0, 2.0, 3.0])

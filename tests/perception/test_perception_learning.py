@@ -21,6 +21,7 @@ def four_frames(tmp_path_factory):
     return root
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("sem_lambda", [0.25, 0.0], ids=["joint", "instance-only"])
 def test_overfits_four_frames(four_frames, tmp_path, one_thread, sem_lambda):
     run = tmp_path / "run"
