@@ -9,11 +9,7 @@ from pathlib import Path
 WEIGHTS_DIR = Path(__file__).resolve().parent / "weights"
 SHIPPED_CHECKPOINT = WEIGHTS_DIR / "occlusion_segmentation.pt"
 SHIPPED_METRICS = WEIGHTS_DIR / "test_metrics.json"  # its figures on the held-out test set
-# The robot's masks completed from the objects' models fitted to the depth image
-# (perception.completion): test mPQ 49.6 -> 61.2 (65.2 since trusted fits clip the network's
-# visible masks; 68.3 against the truth without contact ties), `segment` some 50 ms slower. Over 150 random
-# piles the planner's attempt success was the same within chance (97.3% against 97.5%) and its
-# double picks halved, but it left more objects in the bin (12.9% against 9.3%), the truer
-# masks showing hidden what the network's showed free (records/RESULTS.md, picking "Over 150
-# piles").
+# The robot completes its masks from the objects' models fitted to the depth image
+# (perception.completion): truer occluded masks for a few tens of ms a frame (the figures:
+# docs/model_card.md; the picking trials that decided it: records/RESULTS.md, "Over 150 piles").
 ROBOT_COMPLETES = True
