@@ -63,6 +63,10 @@ def build_parser() -> argparse.ArgumentParser:
                             "outer lip), small (the inner lip, for faces narrower than the cup); "
                             "default large,small")
         p.add_argument("--out", type=Path, default=None, help="folder for the records")
+        p.add_argument("--faults", default="none", metavar="NAME=VALUE,...",
+                       help="faults of the cell the planner is not told of: depth_noise (m), "
+                            "depth_holes (share of pixels), extrinsics_mm, extrinsics_deg, "
+                            "mass_scale, friction_scale, vacuum_scale (default none)")
         p.add_argument("--last-resort", action="store_true",
                        help="random picking lifts an object from under those it cannot pick or "
                             "push over, rather than give the bin up: fewer objects left behind, "
@@ -139,7 +143,7 @@ def demo(args) -> int:
                          strategy=args.strategy, perception=args.perception,
                          target=args.object if args.command == "target" else None,
                          checkpoint=args.checkpoint, last_resort=args.last_resort,
-                         complete=args.complete, cups=_names(args.cups))
+                         complete=args.complete, cups=_names(args.cups), faults=args.faults)
     _check_perception(config)
     from picker.simulated import run_episode
     target = config.target
@@ -186,7 +190,7 @@ def stats(args) -> int:
                               n_objects=args.objects, strategy=s, perception=args.perception,
                               target=args.object, checkpoint=args.checkpoint,
                               last_resort=args.last_resort, complete=args.complete,
-                              cups=_names(args.cups))
+                              cups=_names(args.cups), faults=args.faults)
                for s in strategies}
     if args.workers < 1:
         raise UsageError(f"--workers must be at least 1, got {args.workers}")

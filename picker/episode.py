@@ -14,6 +14,7 @@ from typing import Any, Callable, Protocol
 
 import numpy as np
 
+from perception.depth import fill_holes
 from perception.types import Segmenter
 from picker.filters import filter_instances
 from picker.look import Look
@@ -304,6 +305,7 @@ class Episode:
     def look(self) -> Look | None:
         """A frame, segmented and filtered; None (and the status said) when nothing is left."""
         obs = self.world.observe()
+        obs.depth = fill_holes(obs.depth)  # the camera's holes: none in the simulator's own
         self.looks += 1
         if self.looks == 1 and self.target is not None:
             self.record["min_obstacles"] = len(truth_obstacles(obs.truth, self.target_id))
@@ -481,6 +483,9 @@ class Episode:
                 "position": _vec(sp.position), "normal": _vec(sp.normal),
                 "approach": _vec(sp.approach), "quality": round(sp.quality, 4),
                 "pixel": list(sp.pixel), "cup": sp.cup},
+            # the truth, for the record only: was the point on the aimed-at object's seen part?
+            "suction_on_object": (bool(truth_of[intended].visible[tuple(sp.pixel)])
+                                  if sp is not None and intended in truth_of else None),
             "outcome": verdict.outcome.value, "detail": verdict.detail,
             "left_source": list(verdict.left_source),
             "perception_ms": round(1e3 * (t1 - t0), 3),

@@ -159,6 +159,7 @@ TABLE_ROWS = (  # (label, summary key, as percentage, digits)
     ("objects left in the source bin", "left_rate", True, 1),
     ("pushes", "pushes", False, 0),
     ("attempts on the wider cone", "steep_cone_attempts", False, 0),
+    ("suction points on the object (truth)", "suction_on_object_rate", True, 1),
     ("target in the box", "target_success_rate", True, 1),
     ("mean picks to target", "mean_picks_to_target", False, 2),
     ("mean minimal obstacles (truth)", "mean_min_obstacles", False, 2),
@@ -221,7 +222,8 @@ def write_report(runs: Mapping[str, Path], out: Path, title: str | None = None) 
     cfg_line = (f"task `{task}`" + (f", target `{first['target']}`" if first.get("target") else "")
                 + f", perception `{first['perception']}`, {first['n_objects']} objects per pile, "
                 f"seed {first['seed']} ({first.get('seed_set', 'other')} seeds), cups "
-                f"{', '.join(first.get('cups', ['large']))}")
+                f"{', '.join(first.get('cups', ['large']))}"
+                + (f", faults {first['faults']}" if first.get("faults", "none") != "none" else ""))
     lines += [cfg_line, ""]
     names = list(summaries)
     lines.append("| | " + " | ".join(f"{n} (`{summaries[n]['strategy']}`)" for n in names) + " |")

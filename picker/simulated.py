@@ -6,6 +6,7 @@ knows neither the runner nor the simulator's arm.
 from __future__ import annotations
 
 import functools
+from dataclasses import replace
 from typing import Callable
 
 import numpy as np
@@ -14,9 +15,11 @@ from perception.oracle import OracleSegmenter
 from perception.types import Segmenter
 from picker.episode import TaskSpec, run_task
 from picker.trials import TrialConfig, UsageError, pile_pool, target_spec
+from scenes.faults import Faults, FaultyView
 
 ATTEMPTS_PER_OBJECT = 3  # an episode ends after this many attempts per object of its pile
 FRAMES_OF_FIRST_EPISODES = 3  # decision frames kept: first attempt of these episodes, failures
+FAULT_STREAM = 7  # the episode's faults draw from SeedSequence([episode seed, FAULT_STREAM])
 
 
 @functools.lru_cache(maxsize=2)
@@ -73,7 +76,10 @@ def run_episode(config: TrialConfig, index: int, seed: int, emit: Callable[[dict
                               f"while the pile was dropped; try another --seed"}
         from motion.suction import SMALL  # the simulator loads only where an episode runs
         from picker.arm import MotionArm, push_params, suction_params
-        arm = MotionArm(world)
+        faults = Faults.parse(config.faults)
+        if (faults.mass_scale, faults.friction_scale) != (1.0, 1.0):
+            world.scale_dynamics(faults.mass_scale, faults.friction_scale)
+        arm = MotionArm(world, suction=vacuum(faults))
         spec = TaskSpec(strategy=config.strategy, target_label=target.id if target else None,
                         max_attempts=(ATTEMPTS_PER_OBJECT * len(pile) + 2
                                       if max_attempts is None else max_attempts),
@@ -86,4 +92,18 @@ def run_episode(config: TrialConfig, index: int, seed: int, emit: Callable[[dict
                         push=push_params(), last_resort=config.last_resort,
                         inner_suction=(suction_params(steep=target is not None, cup=SMALL)
                                        if SMALL in config.cups else None))
-        return {**record, **run_task(world, segmenter, arm, spec, emit)}
+        view = (FaultyView(world, faults, np.random.default_rng([seed, FAULT_STREAM]))
+                if faults.camera else world)
+        return {**record, **run_task(view, segmenter, arm, spec, emit)}
+
+
+def vacuum(faults: Faults):
+    """The cup's settings in the world (`motion.suction.SuctionSettings`): its force and peel
+    moment scaled by the fault, the planner keeping the settings it knows; None: the arm's own."""
+    from motion.suction import SuctionSettings
+    if faults.vacuum_scale == 1.0:
+        return None  # the arm's own
+    s = SuctionSettings()
+    return replace(s, max_force_n=s.max_force_n * faults.vacuum_scale,
+                   max_moment_nm=(None if s.max_moment_nm is None
+                                  else s.max_moment_nm * faults.vacuum_scale))

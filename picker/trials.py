@@ -32,6 +32,7 @@ from perception.shipped import ROBOT_COMPLETES, SHIPPED_CHECKPOINT
 from picker.outcomes import FAILURES, Outcome
 from picker.strategies import STRATEGIES
 from scenes.catalog import SUCTIONABLE_IDS, ObjectSpec, resolve
+from scenes.faults import Faults
 from scenes.files import (FolderLocked, folder_lock, replaced_atomically,
                           write_text_atomic)
 
@@ -123,6 +124,9 @@ class TrialConfig:
     cups: tuple[str, ...] = CUPS
     # catalog names the piles are drawn from; None: the suctionable objects
     pool: tuple[str, ...] | None = None
+    # faults of the cell (`scenes.faults.Faults.parse`): what a real camera and real objects
+    # do that the simulator's defaults do not; "none" for none
+    faults: str = "none"
 
     def __post_init__(self):
         if self.task not in TASKS:
@@ -146,6 +150,10 @@ class TrialConfig:
             raise UsageError(f"--cups takes distinct names of {', '.join(CUPS)} joined by commas, "
                              f"{LARGE} among them; got {','.join(cups) or 'nothing'}")
         object.__setattr__(self, "cups", cups)  # a list read back from run.json compares equal
+        try:  # one spelling per set of faults
+            object.__setattr__(self, "faults", Faults.parse(self.faults).text())
+        except ValueError as err:
+            raise UsageError(f"--faults: {err}") from None
         if self.seed < 0:
             raise UsageError(f"--seed must be a non-negative integer, got {self.seed}")
         if self.episodes < 1:
@@ -349,6 +357,7 @@ def config_of(recorded: dict) -> TrialConfig:
     recorded = dict(recorded)
     recorded.setdefault("complete", False)  # before the completion of the masks: without it
     recorded.setdefault("cups", [LARGE])  # before the cup's inner lip: the outer one alone
+    recorded.setdefault("faults", "none")  # before the faults: none
     return TrialConfig(**recorded)
 
 
@@ -522,6 +531,7 @@ def summarize(config: TrialConfig, attempts: list[dict], episodes: list[dict]) -
     steep = [a for a in attempts if a.get("steep_cone")]
     summary = {
         "task": config.task, "perception": config.perception, "strategy": config.strategy,
+        "faults": config.faults,
         "seed": config.seed, "seed_set": seed_set(config.seed), "cups": list(config.cups),
         "n_objects": config.n_objects, "target": config.target,
         "episodes": len(episodes), "episodes_planned": config.episodes,
@@ -545,6 +555,10 @@ def summarize(config: TrialConfig, attempts: list[dict], episodes: list[dict]) -
         # something; attempts planned on the wider cone of approaches, and their successes
         "pushes": len(pushes), "pushes_moved": sum(1 for p in pushes if p.get("moved")),
         "pushed_out_of_bin": sum(len(p.get("left_source", [])) for p in pushes),
+        # the suction points that lay on the aimed-at object's true visible mask
+        "suction_on_object_rate": _rate(
+            sum(1 for a in attempts if a.get("suction_on_object")),
+            sum(1 for a in attempts if a.get("suction_on_object") is not None)),
         "steep_cone_attempts": len(steep), "steep_cone_successes": sum(
             1 for a in steep if a["outcome"] == Outcome.SUCCESS.value),
         "errors": sum(1 for e in episodes if e.get("status") == "error"),

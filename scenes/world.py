@@ -137,6 +137,15 @@ class World:
             self._amodal.add(obj.instance_id, obj.spec)
         return list(self.objects)
 
+    def scale_dynamics(self, mass_scale: float = 1.0, friction_scale: float = 1.0) -> None:
+        """Makes the pile's objects heavier or lighter, and more or less slippery, than the
+        catalog says (`scenes.faults`)."""
+        for obj in self.objects:
+            mass, friction = pb.getDynamicsInfo(obj.body_id, -1, physicsClientId=self.client)[:2]
+            pb.changeDynamics(obj.body_id, -1, mass=mass * mass_scale,
+                              lateralFriction=friction * friction_scale,
+                              physicsClientId=self.client)
+
     def _drop(self, body: int, rng: np.random.Generator) -> None:
         """Puts `body` in a random pose just above the pile, over the source bin."""
         bin_ = self.layout.source_bin
