@@ -19,6 +19,7 @@ from __future__ import annotations
 import argparse
 import functools
 import json
+import os
 import sys
 import tempfile
 from pathlib import Path
@@ -145,6 +146,10 @@ def demo(args) -> int:
                          checkpoint=args.checkpoint, last_resort=args.last_resort,
                          complete=args.complete, cups=_names(args.cups), faults=args.faults)
     _check_perception(config)
+    if args.gui and sys.platform.startswith("linux") and not os.environ.get("DISPLAY"):
+        # pybullet would print "cannot connect to X server" and then hang
+        raise UsageError("--gui needs a display, and DISPLAY is not set: run without --gui "
+                         "(headless), or under a virtual display (xvfb-run)")
     from picker.simulated import run_episode
     target = config.target
     if args.out:

@@ -3,7 +3,10 @@ breakdown, success versus how occluded the picked object was, and decision frame
 visible masks red, occluded masks green and the occlusion graph's edges)."""
 from __future__ import annotations
 
+import base64
+import html
 import json
+import re
 from pathlib import Path
 from typing import Mapping
 
@@ -282,4 +285,32 @@ def write_report(runs: Mapping[str, Path], out: Path, title: str | None = None) 
                       "", f"![{png}]({png})", ""]
     path = out / "report.md"
     write_text_atomic(path, "\n".join(lines))
+    write_text_atomic(out / "report.html", html_page(lines, out, title or f"{task} picking"))
     return path
+
+
+HTML_STYLE = """body{font-family:sans-serif;max-width:72em;margin:2em auto;padding:0 1em;color:#222}
+table{border-collapse:collapse;margin:1em 0}th,td{border:1px solid #bbb;padding:.25em .6em;
+text-align:right}th:first-child,td:first-child{text-align:left}img{max-width:100%}
+code{background:#f3f3f3;padding:0 .2em}"""
+
+
+def html_page(lines: list[str], folder: Path, title: str) -> str:
+    """report.md's text as one self-contained HTML page: its images (files in `folder`) are
+    embedded, so that the page can be mailed or opened anywhere."""
+    import markdown  # only where a report is written
+
+    body = markdown.markdown("\n".join(lines), extensions=["tables"])
+
+    def embed(match: re.Match) -> str:
+        src = match.group(1)
+        file = folder / src
+        if "://" in src or src.startswith("data:") or not file.is_file():
+            return match.group(0)
+        data = base64.b64encode(file.read_bytes()).decode("ascii")
+        return f'src="data:image/png;base64,{data}"'
+
+    body = re.sub(r'src="([^"]+)"', embed, body)
+    return (f"<!DOCTYPE html>\n<html lang=\"en\"><head><meta charset=\"utf-8\">"
+            f"<title>{html.escape(title)}</title><style>{HTML_STYLE}</style></head>\n"
+            f"<body>\n{body}\n</body></html>\n")

@@ -130,3 +130,16 @@ def test_an_out_that_is_a_file_or_cannot_be_written_is_refused(tmp_path, capsys)
     err = capsys.readouterr().err.strip()
     assert err.startswith(f"run_demo.py: error: --out {under_a_file} cannot be written (")
     assert len(err.splitlines()) == 1
+
+
+def test_gui_without_a_display_is_refused_at_once(monkeypatch, capsys):
+    import sys
+    import time
+    if not sys.platform.startswith("linux"):
+        pytest.skip("the display check is X11's")
+    monkeypatch.delenv("DISPLAY", raising=False)
+    t0 = time.monotonic()
+    assert run_demo.main(["random", "--perception", "oracle", "--gui"]) == 2
+    assert time.monotonic() - t0 < 2.0
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "--gui needs a display" in err

@@ -39,6 +39,40 @@ def test_report_side_by_side(tmp_path):
             [l.split("(")[1].rstrip(")") for l in text.splitlines() if l.startswith("![frame")]:
         assert (tmp_path / png).read_bytes()[:8] == PNG_MAGIC
     assert "Decision frames" in text
+    _check_html(tmp_path / "report.html", n_images=text.count("!["))
+
+
+def _check_html(path, n_images):
+    """report.html: well-formed, its tables there, every image embedded (the page stands
+    alone), and every link to a file that exists."""
+    from html.parser import HTMLParser
+
+    class Page(HTMLParser):
+        def __init__(self):
+            super().__init__()
+            self.open, self.images, self.links, self.tables = [], [], [], 0
+
+        def handle_starttag(self, tag, attrs):
+            a = dict(attrs)
+            if tag not in ("img", "meta", "br", "hr"):
+                self.open.append(tag)
+            self.tables += tag == "table"
+            if tag == "img":
+                self.images.append(a["src"])
+            if tag == "a" and "href" in a:
+                self.links.append(a["href"])
+
+        def handle_endtag(self, tag):
+            if tag in ("img", "meta", "br", "hr"):  # void: `<img ... />` ends itself
+                return
+            assert self.open and self.open.pop() == tag, f"</{tag}> out of place"
+
+    page = Page()
+    page.feed(path.read_text())
+    assert page.open == [] and page.tables >= 2
+    assert len(page.images) == n_images
+    assert all(src.startswith("data:image/png;base64,") for src in page.images)
+    assert all((path.parent / href).exists() for href in page.links if "://" not in href)
 
 
 def test_success_bins_count_by_true_occlusion():
