@@ -60,6 +60,7 @@ def test_the_shipped_checkpoint_is_small_and_records_how_it_was_made():
                 < metrics["ceiling"]["mpq"])
 
 
+@pytest.mark.slow
 def test_the_shipped_model_segments_fresh_piles(fresh_piles):
     n = torch.get_num_threads()
     torch.set_num_threads(2)
@@ -77,6 +78,7 @@ def test_the_shipped_model_segments_fresh_piles(fresh_piles):
         result["mean"]["mpq"], completed["mean"]["mpq"])
 
 
+@pytest.mark.slow
 def test_the_learned_segmenter_defaults_to_the_shipped_model(fresh_piles):
     # At the robot's score threshold (0.5) this model finds about four objects per frame, nearly
     # always ones that are there (measured on these piles: stage 6, 37 of 37 frames and 159 of

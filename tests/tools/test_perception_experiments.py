@@ -48,7 +48,6 @@ def test_the_ceiling_counts_an_empty_occluded_mask_as_half(toy):
     assert got["mpq"] < 1.0
 
 
-@pytest.mark.slow
 def test_a_finished_experiment_is_skipped_and_reported(toy, tmp_path, one_thread, capsys):
     argv = ["--train", str(toy / "train"), "--test", str(toy / "test"), "--out",
             str(tmp_path / "exp"), "--iters", "2", "--only", "instance_s0", "--quiet"]
@@ -87,7 +86,6 @@ def test_unknown_experiments_and_missing_datasets_are_usage_errors(toy, tmp_path
     assert "is not a dataset" in capsys.readouterr().err
 
 
-@pytest.mark.slow
 def test_shipping_drops_the_optimizer_and_records_the_test_figures(toy, tmp_path, one_thread):
     run = tmp_path / "run"
     train(TrainConfig(data=str(toy / "train"), out=str(run), val_fraction=0.0, iters=2,
@@ -121,7 +119,6 @@ def test_shipping_drops_the_optimizer_and_records_the_test_figures(toy, tmp_path
     assert saved["test_robot_completed"] is None and saved["robot_completes"] is ROBOT_COMPLETES
 
 
-@pytest.mark.slow
 def test_a_run_can_start_from_another_runs_weights(toy, tmp_path, one_thread):
     first = tmp_path / "first"
     train(TrainConfig(data=str(toy / "train"), out=str(first), val_fraction=0.0, iters=2,
@@ -153,7 +150,6 @@ def test_paired_differences_by_hand():
     assert rows == ["| joint | 0 | +1.33 ± 1.76 | 67% of 3 |"]
 
 
-@pytest.mark.slow
 def test_a_model_shipped_from_the_shipped_model_keeps_its_history(toy, tmp_path, one_thread):
     dest, metrics = tmp_path / "w" / "model.pt", tmp_path / "w" / "metrics.json"
     train(TrainConfig(data=str(toy / "train"), out=str(tmp_path / "first"), val_fraction=0.0,
