@@ -58,14 +58,15 @@ def test_the_soap_on_edge_offers_no_seal_and_strokes_across_its_thin_side(soap_o
     assert (best.end[:2] - np.asarray(SOAP_XY)) @ best.direction[:2] > 0.02
 
 
-def test_a_flat_object_is_not_pushed():
+@pytest.mark.parametrize("plan", [plan_topple, plan_drag])
+def test_a_flat_object_is_neither_pushed_nor_dragged(plan):
     w = World()
     try:
         w.add_object(resolve("irish_spring_soap"), (*SOAP_XY, w.layout.source_bin.floor_z + 0.02))
         w.settle()
         obs = w.observe()
         geo = BinGeometry.from_container(w.layout.source_bin)
-        assert plan_topple(obs.truth[0].visible, obs.depth, obs.K, obs.cam_pose, geo) == []
+        assert plan(obs.truth[0].visible, obs.depth, obs.K, obs.cam_pose, geo) == []
     finally:
         w.close()
 
@@ -285,18 +286,6 @@ def test_a_drag_is_shortened_to_the_room_a_wall_ahead_leaves(soap_against_the_wa
             assert np.linalg.norm(drags[0].end - drags[0].start) == pytest.approx(length,
                                                                                 abs=0.003)
             assert narrow.clearance_xy(drags[0].end[:2])[0] >= wall - 1e-9
-
-
-def test_a_flat_object_is_not_dragged():
-    w = World()
-    try:
-        w.add_object(resolve("irish_spring_soap"), (*SOAP_XY, w.layout.source_bin.floor_z + 0.02))
-        w.settle()
-        obs = w.observe()
-        geo = BinGeometry.from_container(w.layout.source_bin)
-        assert plan_drag(obs.truth[0].visible, obs.depth, obs.K, obs.cam_pose, geo) == []
-    finally:
-        w.close()
 
 
 def test_the_arm_drags_a_bar_off_the_wall_onto_its_broad_face(soap_against_the_wall):
