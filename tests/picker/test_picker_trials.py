@@ -303,18 +303,24 @@ def slow_episode(config, index, seed, emit):
     return {"status": "completed", "completed": True}
 
 
-def test_workers_end_when_the_run_is_killed(tmp_path):
-    import signal
+def _background_run(out, episodes: int, seed: int, workers: int):
+    """A trial run of `slow_episode`s into `out`, in a process of its own."""
     import subprocess
     import sys
-    import time
-    out = tmp_path / "run"
     code = ("import sys; sys.path.insert(0, sys.argv[1]); from pathlib import Path; "
             "from picker.trials import TrialConfig, run_trials; "
             "from test_picker_trials import slow_episode; "
-            "run_trials(TrialConfig(task='random', episodes=40, seed=1, strategy='occlusion'), "
-            "Path(sys.argv[2]), slow_episode, workers=2)")
-    proc = subprocess.Popen([sys.executable, "-c", code, os.path.dirname(__file__), str(out)])
+            f"run_trials(TrialConfig(task='random', episodes={episodes}, seed={seed}, "
+            "strategy='occlusion'), "
+            f"Path(sys.argv[2]), slow_episode, workers={workers})")
+    return subprocess.Popen([sys.executable, "-c", code, os.path.dirname(__file__), str(out)])
+
+
+def test_workers_end_when_the_run_is_killed(tmp_path):
+    import signal
+    import time
+    out = tmp_path / "run"
+    proc = _background_run(out, episodes=40, seed=1, workers=2)
     try:
         deadline = time.time() + 120
         pids: set[int] = set()
@@ -343,16 +349,9 @@ def test_workers_end_when_the_run_is_killed(tmp_path):
 
 def test_a_run_folder_in_use_is_refused_and_a_killed_run_s_folder_is_resumed(tmp_path):
     import signal
-    import subprocess
-    import sys
     import time
     out = tmp_path / "run"
-    code = ("import sys; sys.path.insert(0, sys.argv[1]); from pathlib import Path; "
-            "from picker.trials import TrialConfig, run_trials; "
-            "from test_picker_trials import slow_episode; "
-            "run_trials(TrialConfig(task='random', episodes=6, seed=11, strategy='occlusion'), "
-            "Path(sys.argv[2]), slow_episode)")
-    proc = subprocess.Popen([sys.executable, "-c", code, os.path.dirname(__file__), str(out)])
+    proc = _background_run(out, episodes=6, seed=11, workers=1)
     try:
         deadline = time.time() + 120
         while not read_jsonl(out / "attempts.jsonl") and time.time() < deadline:
