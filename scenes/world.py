@@ -25,6 +25,9 @@ SETTLE_MAX_S = 4.0
 DROP_CLEARANCE_M = 0.03  # gap between a dropped object's lowest point and the pile's top
 DROP_SETTLE_S = 0.35  # time left to each object before the next one falls
 DROP_ATTEMPTS = 3  # an object that lands outside the bin this many times is left out
+# Deeper than this into a wall, an object is jammed: the solver holds it between two walls with
+# hundreds of newtons, a state that no rigid object reaches (resting contacts sink < 1 mm).
+JAM_DEPTH_M = 0.003
 
 
 @dataclass(frozen=True)
@@ -106,7 +109,8 @@ class World:
                    object_ids: list[int] | None = None,
                    must_include: int | None = None) -> list[PileObject]:
         """Drops a seeded pile into the source bin and lets it settle. An object that lands
-        outside the bin is dropped again, up to DROP_ATTEMPTS times, then left out."""
+        outside the bin, or jammed into its walls, is dropped again, up to DROP_ATTEMPTS times;
+        one still outside then is left out."""
         rng = seed if isinstance(seed, np.random.Generator) else np.random.default_rng(seed)
         if n_objects is None:
             n_objects = int(rng.integers(DEFAULT_PILE_SIZE[0], DEFAULT_PILE_SIZE[1] + 1))
@@ -120,10 +124,11 @@ class World:
             self.objects.append(PileObject(len(self.objects), body, spec))
         self.settle()
         for _ in range(DROP_ATTEMPTS):
-            outside = [o for o in self.objects if self.container_of(o.instance_id) != "source_bin"]
-            if not outside:
+            again = [o for o in self.objects if self.container_of(o.instance_id) != "source_bin"
+                     or self.jammed(o.instance_id)]
+            if not again:
                 break
-            for obj in outside:
+            for obj in again:
                 self._drop(obj.body_id, rng)
                 self.step(int(DROP_SETTLE_S / TIME_STEP_S))
             self.settle()
@@ -206,6 +211,14 @@ class World:
         """Height of the object's highest point (m): the top of its bounding box in the world."""
         lo_hi = pb.getAABB(self.object(instance_id).body_id, physicsClientId=self.client)
         return float(lo_hi[1][2])
+
+    def jammed(self, instance_id: int) -> bool:
+        """Whether the object sinks deeper than JAM_DEPTH_M into a container's wall or floor."""
+        body = self.object(instance_id).body_id
+        return any(c[8] < -JAM_DEPTH_M
+                   for container in self.cell.container_ids.values()
+                   for c in pb.getContactPoints(bodyA=body, bodyB=container,
+                                                physicsClientId=self.client))
 
     def container_of(self, instance_id: int) -> str | None:
         """The container whose inner volume holds the object's centre, or None (on the table,

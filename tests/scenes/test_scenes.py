@@ -159,3 +159,39 @@ def test_every_object_the_cup_cannot_take_says_why():
     from scenes.catalog import NOT_SUCTIONABLE_BECAUSE, OBJECTS
     assert set(NOT_SUCTIONABLE_BECAUSE) == {o.name for o in OBJECTS if not o.suctionable}
     assert all(reason.strip() for reason in NOT_SUCTIONABLE_BECAUSE.values())
+
+
+def _deepest_wall_contact(world, obj) -> float:
+    """The deepest penetration (m, positive) of the object into any container."""
+    return max([-c[8] for box in world.cell.container_ids.values()
+                for c in pb.getContactPoints(bodyA=obj.body_id, bodyB=box,
+                                             physicsClientId=world.client)] or [0.0])
+
+
+def test_a_book_held_across_the_bin_by_its_walls_is_jammed():
+    from scenes.catalog import OBJECTS
+    book = next(o for o in OBJECTS if o.name == "robots_everywhere")  # 25 x 21 cm
+    # turned 50 degrees, its corners span 32.65 cm across a bin 32 cm wide
+    across = pb.getQuaternionFromEuler((0, 0, np.arctan2(0.25, 0.21)))
+    with World() as world:
+        wedged = world.add_object(book, (0.5, 0.0, 0.06), across)
+        world.step(240)
+        assert world.at_rest()
+        assert world.object_pose(wedged.instance_id)[2, 3] > 0.05  # held 4 cm above the floor
+        assert _deepest_wall_contact(world, wedged) > 0.005
+        assert world.jammed(wedged.instance_id)
+    with World() as world:
+        flat = world.add_object(book, (0.5, 0.0, 0.05))
+        world.settle()
+        assert not world.jammed(flat.instance_id)
+
+
+def test_an_object_jammed_in_the_drop_is_dropped_again():
+    from scenes.catalog import SUCTIONABLE_IDS
+    # this pile's first settle leaves robots_everywhere pressed 6.6 mm into a wall (the pile of
+    # episode 12 of tuning seed 8000)
+    with World() as world:
+        pile = world.spawn_pile(np.random.default_rng(1353276230), 8,
+                                object_ids=list(SUCTIONABLE_IDS))
+        assert "robots_everywhere" in [o.spec.name for o in pile]
+        assert all(_deepest_wall_contact(world, o) < 0.003 for o in pile)
