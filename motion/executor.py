@@ -65,12 +65,15 @@ class ArmSettings:
     free_line: CartesianLimits = CartesianLimits(0.4, 2.0, 40.0)  # lines with nothing held
     loaded_line: CartesianLimits = CartesianLimits(0.35, 2.0, 40.0)  # lines while holding
     brake_line: CartesianLimits = CartesianLimits(0.4, 10.0, 500.0)  # braking on contact
-    guard_speed: float = 0.05  # m/s, the end of the descent
+    guard_speed: float = 0.08  # m/s, the end of the descent
     guard_distance: float = 0.02  # m before the suction point where the guard speed is reached
     max_overshoot: float = 0.03  # m past the suction point where the descent ends
     min_pre_distance: float = 0.05  # m, the shortest descent line before the suction point
     rim_clearance: float = 0.04  # m, the descent line starts at least this high above the rim
     carry_clearance: float = 0.22  # m below the tip kept above every rim during the transfer
+    # m kept between a carried object's lowest point and what it passes over, for a pick told
+    # how far its object hangs below the cup (the transfer then runs lower)
+    carry_margin: float = 0.03
     loaded_speed: float = 0.7  # the transfer's joint limits, relative to `speed`: a held object
     # feels the tool's accelerations
     # A held body hanging below the cup turns the tool's sideways acceleration a into a moment
@@ -198,6 +201,7 @@ class _PickWay:
     turn: bool  # tilted, without an entry line: q_above points the tool down, not tilted
     q_place_above: np.ndarray
     lower_line: Line | None
+    transfer_z: float  # the tip's height during the transfer
 
 
 @dataclass
@@ -239,6 +243,10 @@ class PickPlan:
     loaded_limits: JointLimits  # the joint limits of everything run while holding
     loaded_speed: float  # those limits relative to the Panda's (ArmSettings.speed included)
     cup: str = LARGE  # the lip whose valve opens (motion.suction.CUPS)
+    transfer_z: float = 0.0  # the tip's height during the transfer (m)
+    # lowest the tip may dip along the transfer (the carried object clear of the rims); None:
+    # not checked, the transfer at the full carry clearance
+    carry_floor_z: float | None = None
 
 
 class Arm:
@@ -301,11 +309,16 @@ class Arm:
 
     # Planning ----------------------------------------------------------------------------------
     def plan_pick(self, suction_point, place_position, approach=DOWN,
-                  payload: Payload | None = None, cup: str = LARGE) -> PickPlan | None:
+                  payload: Payload | None = None, cup: str = LARGE,
+                  hang_m: float | None = None, over_z: float | None = None
+                  ) -> PickPlan | None:
         """Plan a pick from the arm's present configuration; None when some part of it is
         unreachable or would hit the cell (the reason is in `last_plan_error`). With a
         `payload`, the transfer is slowed as far as its accelerations would peel the `cup`'s
-        lip (`ArmSettings.inertial_moment_share`)."""
+        lip (`ArmSettings.inertial_moment_share`). Told how far the held object can reach below
+        the cup (`hang_m`), the transfer runs only as high as `transfer_height` says, keeping
+        that much plus `carry_margin` over the rims and `over_z` (what stands higher, if
+        anything) all along its way; where it cannot, at the full carry clearance."""
         zone = self.gripper.settings.zone(cup)  # ValueError for an unknown cup
         p = _vector(suction_point, "suction_point")
         place = _vector(place_position, "place_position")
@@ -315,19 +328,37 @@ class Arm:
             raise ValueError("approach must be a non-zero direction")
         a = a / norm
         start = time.perf_counter()
-        try:
-            way = self._pick_way(p, place, a)
-            def timed(speed: float) -> PickPlan:
-                return replace(self._timed_pick(way, speed), cup=cup)
-
-            plan = timed(self.settings.speed * self.settings.loaded_speed)
-            if payload is not None:
-                plan = self._slowed_for(payload, plan, timed, zone.max_moment_nm)
-        except PlanningError as err:
-            self.last_plan_error = str(err)
+        heights = [self.transfer_height()]
+        if hang_m is not None:
+            low = self.transfer_height(hang_m, over_z)
+            if low < heights[0] - 1e-6:
+                heights.insert(0, low)
+        for z in heights:
+            floor = None if z == heights[-1] else z - self.settings.carry_margin / 2
+            try:
+                plan = self._plan_pick_at(p, place, a, payload, zone.max_moment_nm, z, floor)
+                break
+            except PlanningError as err:
+                self.last_plan_error = str(err)
+        else:
             return None
+        plan = replace(plan, cup=cup)
         plan.planning_time_s = time.perf_counter() - start
         self.last_plan_error = ""
+        return plan
+
+    def _plan_pick_at(self, p: np.ndarray, place: np.ndarray, a: np.ndarray,
+                      payload: Payload | None, peel: float | None, z_transfer: float,
+                      carry_floor_z: float | None) -> PickPlan:
+        """The pick with its transfer at `z_transfer`, never dipping below `carry_floor_z`."""
+        way = self._pick_way(p, place, a, z_transfer)
+
+        def timed(speed: float) -> PickPlan:
+            return self._timed_pick(way, speed, carry_floor_z)
+
+        plan = timed(self.settings.speed * self.settings.loaded_speed)
+        if payload is not None:
+            plan = self._slowed_for(payload, plan, timed, peel)
         return plan
 
     def _slowed_for(self, payload: Payload, plan: PickPlan, at: Callable[[float], PickPlan],
@@ -353,11 +384,11 @@ class Arm:
             plan = at(speed)
         return plan
 
-    def _pick_way(self, p: np.ndarray, place: np.ndarray, a: np.ndarray) -> _PickWay:
+    def _pick_way(self, p: np.ndarray, place: np.ndarray, a: np.ndarray,
+                  z_transfer: float) -> _PickWay:
         """The untimed part of a pick: its IK and its straight lines."""
         s, robot = self.settings, self.robot
         q_start = self.q
-        z_transfer = self._transfer_height()
         # pre-pick: back along the approach axis until above the rim (at least min_pre_distance)
         d_pre = s.min_pre_distance
         if a[2] < -1e-6:
@@ -396,11 +427,12 @@ class Arm:
         if p_place_above[2] - place[2] > 1e-3:
             lower_line = Line(robot, q_place_above, place)
         return _PickWay(p, a, place, q_start, d_pre, descent, guard_s, entry_line, q_above,
-                        turn, q_place_above, lower_line)
+                        turn, q_place_above, lower_line, z_transfer)
 
-    def _timed_pick(self, way: _PickWay, loaded_speed: float) -> PickPlan:
+    def _timed_pick(self, way: _PickWay, loaded_speed: float,
+                    carry_floor_z: float | None = None) -> PickPlan:
         """The pick along `way`, with the joint limits of everything run while holding at
-        `loaded_speed` of the Panda's."""
+        `loaded_speed` of the Panda's, its transfer kept above `carry_floor_z`."""
         s, robot = self.settings, self.robot
         loaded_limits = JointLimits.of(robot, loaded_speed)
         free = s.free_line.scaled(s.speed)
@@ -426,7 +458,8 @@ class Arm:
         if not way.turn:
             transfer, stopped_out, stopped_in = self._joint_segment(
                 "transfer", (first, s_above, heading * exit_speed), (lower_line, 0.0, lower_speed)
-                if lower_line is not None else (q_place_above, 0.0), loaded_limits)
+                if lower_line is not None else (q_place_above, 0.0), loaded_limits,
+                carry_floor_z)
             exit_speed = 0.0 if stopped_out else exit_speed
             lower_speed = 0.0 if stopped_in else lower_speed
         # the transfer for a lift too short to reach exit_speed: from rest
@@ -438,7 +471,7 @@ class Arm:
         else:
             end = (q_place_above, 0.0)
         from_rest, _, rest_in = self._joint_segment("transfer", (q_above, 0.0), end,
-                                                    loaded_limits)
+                                                    loaded_limits, carry_floor_z)
         if rest_in:
             lower_speed_after_rest = 0.0
         turn_up = None
@@ -473,14 +506,15 @@ class Arm:
         return PickPlan(p, a, place, q_start, to_above, entry_line, descent, d_pre, guard_s,
                         entry_speed, exit_speed, transfer, lower_line, lower_speed, entry, timed,
                         lower, from_rest, lower_from_rest, retreat, turn_up, 0.0,
-                        loaded_limits, loaded_speed)
+                        loaded_limits, loaded_speed, transfer_z=way.transfer_z,
+                        carry_floor_z=carry_floor_z)
 
-    def _joint_segment(self, name: str, start: tuple, end: tuple, limits: JointLimits
-                       ) -> tuple[JointSegment, bool, bool]:
+    def _joint_segment(self, name: str, start: tuple, end: tuple, limits: JointLimits,
+                       tip_above: float | None = None) -> tuple[JointSegment, bool, bool]:
         """A checked joint segment between two boundaries, each (q, 0.0) at rest or (line, s, ṡ):
-        the point s of a line, left or entered at speed ṡ. When a moving boundary makes ruckig
-        fail or the arm collide, it is brought to rest: returns (segment, start brought to rest,
-        end brought to rest)."""
+        the point s of a line, left or entered at speed ṡ; the tip kept above `tip_above`, if
+        given. When a moving boundary makes ruckig fail or the arm collide, it is brought to
+        rest: returns (segment, start brought to rest, end brought to rest)."""
         def state(b, rest):
             if len(b) == 2:
                 return np.asarray(b[0], dtype=float), None, None
@@ -497,7 +531,7 @@ class Arm:
             try:
                 seg = JointSegment.plan(name, q0, q1, limits, self.robot, v_from=v0, a_from=a0,
                                         v_to=v1, a_to=a1)
-                self._check_segment(seg)
+                self._check_segment(seg, tip_above)
             except PlanningError as err:
                 error = err
                 continue
@@ -509,7 +543,7 @@ class Arm:
         q_stop to the transfer height, running on into a transfer; Nones if there is none."""
         s = self.settings
         loaded = s.loaded_line.scaled(s.speed)
-        z_transfer = self._transfer_height()
+        z_transfer = plan.transfer_z
         p = self.robot.fk(q_stop)[:3, 3]
         if z_transfer - p[2] < 1e-3:
             return None, None, None
@@ -528,7 +562,8 @@ class Arm:
         low = plan.lower_line
         end = (low, 0.0, plan.lower_speed) if low is not None else (plan.transfer.end, 0.0)
         transfer, stopped, stopped_in = self._joint_segment("transfer", start, end,
-                                                            plan.loaded_limits)
+                                                            plan.loaded_limits,
+                                                            plan.carry_floor_z)
         lower = None
         if low is not None:
             lower = LineSegment.plan("lower", low, 0.0, low.length,
@@ -547,7 +582,7 @@ class Arm:
         the tilted descent instead drags it sideways, towards the wall the tilt leans away
         from."""
         robot = self.robot
-        z_transfer = self._transfer_height()
+        z_transfer = plan.transfer_z
         p = robot.fk(q_stop)[:3, 3]
         z_pre = plan.descent_line.p0[2]
         for share in TURN_HEIGHTS:
@@ -569,20 +604,33 @@ class Arm:
             return segs, turn, transfer, lower
         return None, None, None, None
 
-    def _transfer_height(self) -> float:
-        """The tip's height during the transfer: `carry_clearance` above the highest rim."""
-        return max(box.rim_z for box in self.layout.containers) + self.settings.carry_clearance
+    def transfer_height(self, hang_m: float | None = None, over_z: float | None = None
+                        ) -> float:
+        """The tip's height during a transfer: `carry_clearance` above the highest rim; for an
+        object reaching `hang_m` below the cup, that much plus `carry_margin` above the highest
+        rim or `over_z`, whichever is higher, when that is lower."""
+        rim = max(box.rim_z for box in self.layout.containers)
+        full = rim + self.settings.carry_clearance
+        if hang_m is None:
+            return full
+        return min(full, max(rim, over_z or rim) + max(hang_m, 0.0) + self.settings.carry_margin)
 
     def _rim_below(self, p: np.ndarray) -> float:
         """Rim height of the container whose opening holds p's (x, y); the table's top if none."""
         rims = [box.rim_z for box in self.layout.containers if box.contains_xy(p[:2])]
         return max(rims) if rims else 0.0
 
-    def _check_segment(self, seg: JointSegment) -> None:
+    def _check_segment(self, seg: JointSegment, tip_above: float | None = None) -> None:
         ts = [*np.arange(0.0, seg.duration, self.settings.collision_check_dt), seg.duration]
-        hit = self.robot.first_collision(seg.positions(ts))
+        qs = seg.positions(ts)
+        hit = self.robot.first_collision(qs)
         if hit is not None:
             raise PlanningError(f"{seg.name}: the arm would hit the cell at t = {ts[hit]:.2f} s")
+        if tip_above is not None:
+            low = min(float(self.robot.fk(q)[2, 3]) for q in qs)
+            if low < tip_above:
+                raise PlanningError(f"{seg.name}: the tip would dip to {low:.3f} m, below "
+                                    f"{tip_above:.3f} m")
 
     def plan_push(self, start, end, press: bool = False) -> PushPlan | None:
         """Plan a push from the arm's present configuration: the cup, pointing down, goes down

@@ -74,7 +74,7 @@ class MotionArm:
     cannot be sealed on."""
 
     def __init__(self, world, settings: ArmSettings | None = None,
-                 suction: SuctionSettings | None = None, place_z: float | None = None):
+                 suction: SuctionSettings | None = None):
         self.world = world
         self._instance_of = {o.body_id: o.instance_id for o in world.objects}
         self._suctionable = {o.body_id: o.spec.suctionable for o in world.objects}
@@ -82,29 +82,32 @@ class MotionArm:
                             can_seal=lambda body: self._suctionable.get(body, False),
                             settings=settings, suction=suction,
                             static_ids=world.cell.static_ids, step=lambda: world.step(1))
-        # The cup lets go at the height motion carries objects at (the highest rim plus its carry
-        # clearance): no lowering and no retreat, 1.4 s of a 5.5 s cycle saved. With full totes
-        # exchanged, objects dropped from there land inside as well as lowered ones do.
-        self.place_z = place_z if place_z is not None else (
-            max(box.rim_z for box in world.layout.containers) + self.arm.settings.carry_clearance)
         self.last_plan_error = ""
         self.plan_errors = 0  # times the arm's planner raised instead of answering
 
-    def place_position(self, destination: str) -> np.ndarray:
+    def place_position(self, destination: str, z: float) -> np.ndarray:
         """Where the cup lets go: over the middle of the container's opening, where a large
-        object hanging off-centre from the cup is least likely to land on a wall."""
+        object hanging off-centre from the cup is least likely to land on a wall, at the
+        transfer's height `z` (no lowering and no retreat: with full totes exchanged, objects
+        dropped from there land inside as well as lowered ones do)."""
         box = next(b for b in self.world.layout.containers if b.name == destination)
-        return np.array([box.center_xy[0], box.center_xy[1], self.place_z])
+        return np.array([box.center_xy[0], box.center_xy[1], z])
 
-    def plan(self, suction, destination: str, label: int | None = None
-             ) -> tuple[PickPlan, str] | None:
+    def plan(self, suction, destination: str, label: int | None = None,
+             pile_top_z: float | None = None) -> tuple[PickPlan, str] | None:
         """The pick at `suction` into `destination`; with the detected object's `label`, its
-        transfer slowed as far as the object's mass and height would peel the cup."""
-        payload = (None if label is None else
-                   expected_payload(label, suction, self.world.layout.source_bin.floor_z))
+        transfer slowed as far as the object's mass and height would peel the cup. The object
+        lies above the bin's floor and the seal holds it rigidly: it hangs at most as far below
+        the cup as the suction point is above the floor, and the transfer runs as low as that
+        lets it, above the rims and the pile's seen top (`pile_top_z`)."""
+        floor_z = self.world.layout.source_bin.floor_z
+        payload = None if label is None else expected_payload(label, suction, floor_z)
+        hang = float(suction.position[2]) - floor_z
+        z = self.arm.transfer_height(hang, pile_top_z)
         try:
-            plan = self.arm.plan_pick(suction.position, self.place_position(destination),
-                                      suction.approach, payload, cup=suction.cup)
+            plan = self.arm.plan_pick(suction.position, self.place_position(destination, z),
+                                      suction.approach, payload, cup=suction.cup,
+                                      hang_m=hang, over_z=pile_top_z)
         except (PlanningError, RuckigError) as err:
             # The planner is meant to answer None, not raise: count it, and treat the candidate
             # as unplannable so that the loop tries the next one.

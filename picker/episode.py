@@ -67,10 +67,11 @@ class PickResult:
 class Arm(Protocol):
     """What the loop needs of the arm: a plan (IK and trajectories, no simulation) for a suction
     point and a destination, None when there is none; and its execution in the world. The plan
-    is told the detected object's label, so that it can carry a heavy object gently."""
+    is told the detected object's label, so that it can carry a heavy object gently, and the
+    height of the pile's highest point seen, so that it can pass low over the pile."""
 
-    def plan(self, suction: SuctionPoint, destination: str, label: int | None = None
-             ) -> Any | None:
+    def plan(self, suction: SuctionPoint, destination: str, label: int | None = None,
+             pile_top_z: float | None = None) -> Any | None:
         ...
 
     def execute(self, plan: Any) -> PickResult:
@@ -132,7 +133,8 @@ def choose(decision: Decision, suction_of: Callable[[int], SuctionPoint | None],
            variants: Callable[[int, SuctionPoint], list[np.ndarray]] = (
                lambda i, sp: [sp.approach]),
            elsewhere: Callable[[int, SuctionPoint], SuctionPoint | None] | None = None,
-           label_of: Callable[[int], int | None] = lambda i: None) -> _Choice:
+           label_of: Callable[[int], int | None] = lambda i: None,
+           pile_top_z: float | None = None) -> _Choice:
     """The first candidate, in the decision's order, whose suction point can seal and that the
     arm can plan along one of its `variants(i, point)` of approach (at most `max_plans` plans).
     A candidate whose suction point the planner expects not to seal (quality 0: too oblique,
@@ -143,8 +145,8 @@ def choose(decision: Decision, suction_of: Callable[[int], SuctionPoint | None],
     decision's other candidates have been tried. `considered` of the result is 0 when no
     candidate was worth a plan: the loop then gives up rather than make an attempt it expects
     to fail. When nothing here can be planned, the decision's fallback is tried; `unplannable`
-    lists the candidates asked for a plan in vain. `label_of(i)` is told the arm with each
-    plan."""
+    lists the candidates asked for a plan in vain. `label_of(i)` and `pile_top_z` are told
+    the arm with each plan."""
     choice = _Choice()
 
     def plan_at(i: int, sp: SuctionPoint) -> bool:
@@ -154,7 +156,8 @@ def choose(decision: Decision, suction_of: Callable[[int], SuctionPoint | None],
             option = sp if approach is sp.approach else replace(sp, approach=approach)
             choice.tried += 1
             t0 = time.perf_counter()
-            plan = arm.plan(option, decision.destination, label=label_of(i))
+            plan = arm.plan(option, decision.destination, label=label_of(i),
+                            pile_top_z=pile_top_z)
             choice.motion_plan_s += time.perf_counter() - t0
             if plan is not None:
                 choice.index, choice.suction, choice.plan = i, option, plan
@@ -192,7 +195,8 @@ def choose(decision: Decision, suction_of: Callable[[int], SuctionPoint | None],
             return choice
     fallback = decision.next()
     if fallback is not None:
-        other = choose(fallback, suction_of, arm, max_plans, variants, elsewhere, label_of)
+        other = choose(fallback, suction_of, arm, max_plans, variants, elsewhere, label_of,
+                       pile_top_z)
         other.tried += choice.tried
         other.considered += choice.considered
         other.motion_plan_s += choice.motion_plan_s
@@ -347,7 +351,7 @@ class Episode:
         when nothing can be sealed on there, on the wider one."""
         choice = choose(decision, look.suction_of, self.arm,
                         variants=look.variants(self.spec.suction), elsewhere=look.elsewhere,
-                        label_of=look.label_of)
+                        label_of=look.label_of, pile_top_z=look.pile_top_z)
         steep_cone = False
         if choice.considered == 0 and look.steep_suction_of is not None:
             # Nothing can be sealed on within the usual cone of approaches: the objects left
@@ -357,7 +361,7 @@ class Episode:
             tilted = choose(decision, look.steep_suction_of, self.arm,
                             variants=look.variants(steep),
                             elsewhere=lambda i, sp: look.elsewhere(i, sp, steep),
-                            label_of=look.label_of)
+                            label_of=look.label_of, pile_top_z=look.pile_top_z)
             if tilted.plan is not None:
                 choice, steep_cone = tilted, True
         return _Plan(choice.decision or decision, choice, steep_cone,

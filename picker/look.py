@@ -16,9 +16,21 @@ from picker.suction_point import (BinGeometry, SuctionParams, SuctionPoint, appr
                                   find_suction_point, first_touch_seals, project_point,
                                   surface_mask)
 from scenes.catalog import by_id
+from scenes.observation import backproject_pixels
 
 ELSEWHERE_RADIUS_M = 0.04  # a second suction point on an object lies at least this far from a
 # first one the arm could not plan at, or from where the cup last failed to seal on it
+
+
+def pile_top_z(depth: np.ndarray, K: np.ndarray, cam_pose: np.ndarray, geo: BinGeometry,
+               step: int = 4) -> float:
+    """The height of the highest point seen over the bin's floor (m), from every `step`-th
+    pixel's depth; the walls' inner faces (within 5 mm of them) are left out."""
+    v, u = np.indices(depth.shape)[:, ::step, ::step].reshape(2, -1)
+    pts = backproject_pixels(depth, K, cam_pose, v, u)
+    pts = pts[np.isfinite(pts).all(axis=1)]
+    inside = geo.clearance_xy(pts[:, :2]) > 0.005
+    return float(max(pts[inside, 2].max(initial=geo.floor_z), geo.floor_z))
 
 
 class Look:
@@ -33,6 +45,15 @@ class Look:
         self.steep_suction_of = (self.suction_points(spec.steep_suction)
                                  if spec.steep_suction is not None else None)
         self._raised: dict[int, bool] = {}
+        self._pile_top_z: float | None = None
+
+    @property
+    def pile_top_z(self) -> float:
+        """What an arm moving over the pile must clear (`pile_top_z`)."""
+        if self._pile_top_z is None:
+            obs = self.obs
+            self._pile_top_z = pile_top_z(obs.depth, obs.K, obs.cam_pose, self.bin_geometry)
+        return self._pile_top_z
 
     def label_of(self, i: int) -> int:
         return self.instances[i].label

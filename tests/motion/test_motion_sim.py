@@ -474,3 +474,51 @@ def test_on_a_narrow_face_the_inner_lip_seals_and_holds_what_its_force_allows(
     assert rec.contact and rec.contact_body == b
     assert rec.sealed is seals
     assert (rec.held_after_lift == b) is held
+
+
+def test_the_transfer_height_keeps_a_hanging_object_clear_of_rims_and_pile(world):
+    _, _, arm, _ = world
+    rim = max(c.rim_z for c in LAYOUT.containers)  # the cardboard box's, 0.16 m
+    margin, full = arm.settings.carry_margin, rim + arm.settings.carry_clearance
+    assert arm.transfer_height() == pytest.approx(full)
+    assert arm.transfer_height(0.05) == pytest.approx(rim + 0.05 + margin)
+    assert arm.transfer_height(0.05, over_z=0.25) == pytest.approx(0.25 + 0.05 + margin)
+    assert arm.transfer_height(0.05, over_z=0.10) == pytest.approx(rim + 0.05 + margin)
+    assert arm.transfer_height(0.40) == pytest.approx(full)  # never above the full clearance
+
+
+def test_a_pick_told_how_far_its_object_hangs_carries_it_lower_and_sooner(scene):
+    client, arm, box, settle = scene
+    src = LAYOUT.source_bin
+    b = box([0.04, 0.03, 0.02], [0.5, 0.0, src.floor_z + 0.02])
+    settle()
+    p = [0.5, 0.0, top(client, b)]
+    hang = p[2] - src.floor_z  # 4 cm: the box lies on the floor
+    high = arm.plan_pick(p, PLACE)
+    assert high.transfer_z == pytest.approx(arm.transfer_height())
+    low_z = arm.transfer_height(hang)
+    low = arm.plan_pick(p, (*DEST.center_xy, low_z), hang_m=hang)
+    assert low.transfer_z == pytest.approx(low_z) and high.transfer_z > low_z + 0.1
+    assert low.descent_line.p0[2] == pytest.approx(low_z)  # the descent starts there too
+    arm.trace = []
+    try:
+        rec = arm.execute(low)
+        tips, _ = arm.robot.fk_many(np.array(arm.trace))
+    finally:
+        arm.trace = None
+    assert rec.held_after_lift == b and rec.released == b
+    settle(0.5)
+    assert DEST.contains_xy(position(client, b)[:2])
+    # from the moment the tip rose above the rims to the release, the box's bottom, `hang`
+    # below the tip, cleared every rim by at least half the margin
+    rim = max(c.rim_z for c in LAYOUT.containers)
+    stop = int(np.argmin(tips[:, 2]))
+    carried = tips[stop:, 2]
+    above = carried[int(np.argmax(carried >= low_z - 1e-3)):]
+    assert above.min() - hang >= rim + arm.settings.carry_margin / 2 - 1e-3
+    arm.reset()
+    again = box([0.04, 0.03, 0.02], [0.5, 0.0, src.floor_z + 0.02])  # the same pick, carried high
+    settle()
+    high_rec = arm.execute(arm.plan_pick(p, PLACE))
+    assert high_rec.released == again
+    assert rec.motion_time_s < high_rec.motion_time_s - 0.4

@@ -97,3 +97,44 @@ def test_no_way_home_after_a_pick_that_placed_nothing_is_an_error_and_the_arm_go
     assert result.sealed is None and result.detail == "no way home"
     assert result.error == "PlanningError: home: the arm would hit the cell at t = 0.30 s"
     assert np.allclose(arm.arm.q, arm.arm.robot.home, atol=1e-3)  # reset, for the loop to go on
+
+
+def test_the_transfer_runs_as_low_as_the_object_can_hang():
+    with World() as w:
+        rim = max(c.rim_z for c in w.layout.containers)
+        box = w.layout.source_bin
+        w.add_object(EPSOM, (0.55, -0.05, box.floor_z + 0.03))  # lying flat, 6 cm high
+        w.settle()
+        obs = w.observe()
+        flat = find_suction_point(obs.depth, obs.K, obs.cam_pose, obs.truth[0].visible,
+                                  BinGeometry.from_container(box), suction_params())
+        hang = flat.position[2] - box.floor_z
+        assert hang == pytest.approx(0.06, abs=0.003)
+        arm = MotionArm(w)
+        settings = arm.arm.settings
+        plan, _ = arm.plan(flat, "destination_bin")
+        assert plan.transfer_z == pytest.approx(rim + hang + settings.carry_margin)
+        assert plan.place_position[2] == pytest.approx(plan.transfer_z)  # let go there
+        # something seen standing higher than the rims lifts it further
+        higher, _ = arm.plan(flat, "destination_bin", pile_top_z=rim + 0.02)
+        assert higher.transfer_z == pytest.approx(rim + 0.02 + hang + settings.carry_margin)
+        result = arm.execute((plan, "destination_bin"))
+        assert result.sealed == 0 and result.held_after_lift
+        w.settle()
+        assert w.container_of(0) == "destination_bin"
+
+
+def test_the_pile_top_is_the_highest_point_seen_inside_the_bin():
+    from picker.look import pile_top_z
+    with World() as w:
+        box = w.layout.source_bin
+        geo = BinGeometry.from_container(box)
+        obs = w.observe()
+        assert pile_top_z(obs.depth, obs.K, obs.cam_pose, geo) == pytest.approx(box.floor_z,
+                                                                                abs=0.002)
+        w.add_object(EPSOM, (0.55, -0.05, box.floor_z + 0.09), ON_END)  # its top 18 cm up
+        w.add_object(EPSOM, (0.10, 0.30, 0.09), ON_END)  # on the table, outside the bin
+        w.settle()
+        obs = w.observe()
+        top = pile_top_z(obs.depth, obs.K, obs.cam_pose, geo)
+        assert top == pytest.approx(box.floor_z + 0.18, abs=0.003)

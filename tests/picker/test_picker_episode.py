@@ -22,7 +22,7 @@ class TeleportArm:
         self.world, self.reachable, self.picked, self.place_z = world, reachable, [], place_z
         self.told: list[int | None] = []  # the label each plan was told
 
-    def plan(self, suction, destination, label=None):
+    def plan(self, suction, destination, label=None, pile_top_z=None):
         self.told.append(label)
         return (suction, destination) if self.reachable else None
 
@@ -126,7 +126,7 @@ def test_after_an_unreachable_attempt_an_object_not_yet_planned_is_picked():
     plans = {"n": 0}
     plan = arm.plan
 
-    def refuse_at_first(suction, destination, label=None):
+    def refuse_at_first(suction, destination, label=None, pile_top_z=None):
         plans["n"] += 1
         return None if plans["n"] <= MAX_PLANS else plan(suction, destination, label)
     arm.plan = refuse_at_first
@@ -206,7 +206,7 @@ class ScriptedArm:
     def __init__(self, accept):
         self.accept, self.asked, self.labels = accept, [], []
 
-    def plan(self, suction, destination, label=None):
+    def plan(self, suction, destination, label=None, pile_top_z=None):
         self.asked.append((suction, destination))
         self.labels.append(label)
         return "plan" if self.accept(suction, destination) else None

@@ -99,7 +99,7 @@ class FlatteningArm:
         if not can_push:
             self.push = None
 
-    def plan(self, suction, destination, label=None):
+    def plan(self, suction, destination, label=None, pile_top_z=None):
         return suction, destination
 
     def execute(self, plan):
