@@ -723,12 +723,26 @@ class Arm:
 
     # Execution ---------------------------------------------------------------------------------
     def go_home(self) -> MotionRecord:
-        """Move to the home (observation) configuration, out of the camera's view of the bin."""
+        """Move to the home (observation) configuration, out of the camera's view of the bin.
+        Where the way there would hit the cell from low over a container (after a pick carried
+        low that placed nothing), the tool first rises straight up to the full transfer
+        height."""
         seg = self.plan_to(self.robot.home, "home")
+        total = StageRecord("home", 0.0, None, 0.0)
+        if seg is None:
+            tip = self.robot.fk(self.q)[:3, 3]
+            top = self.transfer_height()
+            if tip[2] < top - 1e-3:
+                free = self.settings.free_line.scaled(self.settings.speed)
+                up = Line(self.robot, self.q, np.array([tip[0], tip[1], top]))
+                rise = LineSegment.plan("home", up, 0.0, up.length,
+                                        up.s_limits(self.limits, free))
+                _merge(total, self._run(rise)[0])
+                seg = self.plan_to(self.robot.home, "home")
         if seg is None:
             raise PlanningError(f"no way home: {self.last_plan_error}")
-        stage, _ = self._run(seg)
-        return MotionRecord(stage.duration_s, stage.tracking_max_mm, stage.held)
+        _merge(total, self._run(seg)[0])
+        return MotionRecord(total.duration_s, total.tracking_max_mm, total.held)
 
     def pick(self, suction_point, place_position, approach=DOWN,
              payload: Payload | None = None) -> PickRecord | None:

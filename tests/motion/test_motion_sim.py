@@ -522,3 +522,19 @@ def test_a_pick_told_how_far_its_object_hangs_carries_it_lower_and_sooner(scene)
     high_rec = arm.execute(arm.plan_pick(p, PLACE))
     assert high_rec.released == again
     assert rec.motion_time_s < high_rec.motion_time_s - 0.4
+
+
+def test_home_from_low_over_the_bin_rises_first_where_the_way_there_would_hit_the_cell(world):
+    client, cell, arm, _ = world
+    # the tool pointing down 31 cm over the source bin, on an IK branch (elbow low) whose
+    # joint-space way home strikes the cell
+    q = np.array([-1.5547, 1.3072, 2.1666, -2.3322, -0.9576, 1.3567, 1.1466])
+    arm.reset(q)
+    tip = arm.robot.fk(q)[:3, 3]
+    assert np.allclose(tip, [0.399, 0.03, 0.311], atol=2e-3)
+    assert arm.plan_to(arm.robot.home, "home") is None
+    assert "hit the cell" in arm.last_plan_error
+    rec = arm.go_home()
+    assert np.abs(arm.q - arm.robot.home).max() < 1e-2
+    assert rec.duration_s > 0.3
+    arm.reset()

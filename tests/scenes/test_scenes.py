@@ -1,4 +1,6 @@
 """The simulated cell: piles, exact masks, and an analytic occlusion case."""
+from dataclasses import replace
+
 import cv2
 import numpy as np
 import pybullet as pb
@@ -8,6 +10,7 @@ from scenes.masks import mask_bbox
 from scenes.catalog import ObjectSpec, Part, by_id
 from scenes.dataset import pile_frames
 from scenes.truth import CONTACT_TIE_M, WholeView, split_masks
+from scenes.cell import CellLayout
 from scenes.world import World
 
 
@@ -114,7 +117,8 @@ def test_a_surface_touching_the_object_does_not_occlude_it_by_hand():
 def test_contact_ties_lie_only_along_the_objects_outlines():
     """In a settled pile, the pixels the tolerance takes out of the occluded masks are few, and
     ties along an edge where a surface meets the object: its own outline, or where what lies on
-    it begins (next to what the camera sees of it)."""
+    it begins (next to what the camera sees of it); elsewhere only at a contact patch, where
+    what lies on it touches it away from any outline (a few pixels around the point)."""
     n_ties = n_occluded = 0
     with World() as world:
         world.spawn_pile(seed=5, n_objects=12)
@@ -127,7 +131,8 @@ def test_contact_ties_lie_only_along_the_objects_outlines():
             assert not (occluded & ~with_ties).any()
             ties = with_ties & ~occluded
             edges = _near_border(whole.mask, visible)
-            assert not (ties & ~edges).any(), obj.spec.name
+            n, _, stats, _ = cv2.connectedComponentsWithStats((ties & ~edges).astype(np.uint8))
+            assert all(stats[1:, cv2.CC_STAT_AREA] <= 10), obj.spec.name
             n_ties, n_occluded = n_ties + ties.sum(), n_occluded + occluded.sum()
     assert n_occluded > 10000 and n_ties < 0.01 * n_occluded
 
@@ -168,30 +173,61 @@ def _deepest_wall_contact(world, obj) -> float:
                                              physicsClientId=world.client)] or [0.0])
 
 
-def test_a_book_held_across_the_bin_by_its_walls_is_jammed():
+def _vertical_walls() -> CellLayout:
+    layout = CellLayout()
+    return replace(layout, source_bin=replace(layout.source_bin, draft_deg=0.0))
+
+
+def test_a_book_turned_across_the_bin_jams_between_vertical_walls_not_drafted_ones():
     from scenes.catalog import OBJECTS
     book = next(o for o in OBJECTS if o.name == "robots_everywhere")  # 25 x 21 cm
-    # turned 50 degrees, its corners span 32.65 cm across a bin 32 cm wide
+    # turned 50 degrees, its corners span 32.65 cm across a bin 32 cm wide at the floor
     across = pb.getQuaternionFromEuler((0, 0, np.arctan2(0.25, 0.21)))
-    with World() as world:
-        wedged = world.add_object(book, (0.5, 0.0, 0.06), across)
-        world.step(240)
+    with World(layout=_vertical_walls()) as world:
+        wedged = world.add_object(book, (0.5, 0.0, 0.10), across)
+        world.step(480)
         assert world.at_rest()
-        assert world.object_pose(wedged.instance_id)[2, 3] > 0.05  # held 4 cm above the floor
+        assert world.object_pose(wedged.instance_id)[2, 3] > 0.09  # held 8 cm above the floor
         assert _deepest_wall_contact(world, wedged) > 0.005
+        assert _largest_contact_force(world, wedged) > 100.0  # the solver's, not its weight's
         assert world.jammed(wedged.instance_id)
-    with World() as world:
-        flat = world.add_object(book, (0.5, 0.0, 0.05))
-        world.settle()
-        assert not world.jammed(flat.instance_id)
+    with World() as world:  # the source bin's walls lean out 3°
+        assert world.layout.source_bin.draft_deg == 3.0
+        resting = world.add_object(book, (0.5, 0.0, 0.10), across)
+        world.step(480)
+        assert world.at_rest()
+        assert not world.jammed(resting.instance_id)
+        assert _largest_contact_force(world, resting) < 20.0  # the 0.3 kg book's weight: 2.9 N
+
+
+def _largest_contact_force(world, obj) -> float:
+    return max([c[9] for c in pb.getContactPoints(bodyA=obj.body_id,
+                                                  physicsClientId=world.client)] or [0.0])
 
 
 def test_an_object_jammed_in_the_drop_is_dropped_again():
     from scenes.catalog import SUCTIONABLE_IDS
-    # this pile's first settle leaves robots_everywhere pressed 6.6 mm into a wall (the pile of
-    # episode 12 of tuning seed 8000)
-    with World() as world:
+    # between vertical walls, this pile's first settle leaves robots_everywhere pressed 6.6 mm
+    # into one (the pile of episode 12 of tuning seed 8000)
+    with World(layout=_vertical_walls()) as world:
         pile = world.spawn_pile(np.random.default_rng(1353276230), 8,
                                 object_ids=list(SUCTIONABLE_IDS))
         assert "robots_everywhere" in [o.spec.name for o in pile]
         assert all(_deepest_wall_contact(world, o) < 0.003 for o in pile)
+
+
+def test_the_source_bins_walls_lean_out_from_its_floor():
+    with World() as world:
+        box = world.layout.source_bin
+        lo, hi = box.inner_bounds()
+        lean = np.tan(np.radians(box.draft_deg))
+        c = np.array([*box.center_xy, 0.0])
+        for z in (0.02, 0.08, 0.13):
+            for axis, edge in ((0, hi[0]), (1, hi[1]), (0, lo[0]), (1, lo[1])):
+                out = np.zeros(3)
+                out[axis] = np.sign(edge - c[axis])
+                start, end = c + [0, 0, z], c + [0, 0, z] + 0.5 * out
+                hit = pb.rayTest(start.tolist(), end.tolist(), physicsClientId=world.client)[0]
+                assert hit[0] == world.cell.container_ids["source_bin"]
+                # the inner face stands out from the floor's edge by z·tan(draft)
+                assert abs(hit[3][axis] - edge) == pytest.approx(z * lean, abs=2e-4)
