@@ -12,6 +12,9 @@
         the share whose joint path is fitted, and how many of those needed several pieces
     tracking_max_mm                          the tool tip against its planned path, over full
         pick-and-place motions (and the way home) in pybullet
+    pick_moving_over_bound_through, ..._rest_to_rest   those motions' moving time (less the
+        seal's and the release's dwell) over the lower bounds of motion.bounds through the
+        same configurations at the Panda's limits: passing them, and stopping at each
 
 Exit status 1 when a floor is missed. Timed loops run with the garbage collector off, as timeit
 does; the load average is recorded with the figures, since other processes slow them down.
@@ -183,6 +186,7 @@ def bench_tracking(n_picks: int, seed: int) -> dict:
     in the destination bin, then the way home."""
     import pybullet as pb
 
+    from motion.bounds import rest_to_rest_s, through_s
     from motion.executor import Arm
     from scenes.cell import Cell, CellLayout
 
@@ -198,6 +202,7 @@ def bench_tracking(n_picks: int, seed: int) -> dict:
         dest = layout.destination_bin
         lo, hi = box.inner_bounds(margin=0.07)
         worst, motion, plan_s, wall, placed, picks = 0.0, [], [], 0.0, 0, 0
+        moving = through = rest = 0.0
         for _ in range(n_picks):
             half = rng.uniform([0.02, 0.02, 0.01], [0.06, 0.05, 0.04])
             mass = float(rng.uniform(0.05, 1.4))
@@ -224,6 +229,11 @@ def bench_tracking(n_picks: int, seed: int) -> dict:
             wall += time.perf_counter() - t0
             worst = max(worst, record.tracking_max_mm, home.tracking_max_mm)
             motion.append(record.motion_time_s + home.duration_s)
+            waypoints = [plan.q_start, *record.waypoints, arm.q.copy()]
+            moving += home.duration_s + sum(st.duration_s for st in record.stages
+                                            if st.name not in ("seal", "release"))
+            through += through_s(waypoints, arm.robot)
+            rest += rest_to_rest_s(waypoints, arm.robot)
             p = pb.getBasePositionAndOrientation(body, physicsClientId=client)[0]
             placed += bool(dest.contains_xy(np.asarray(p[:2])))
             pb.removeBody(body, physicsClientId=client)
@@ -232,7 +242,9 @@ def bench_tracking(n_picks: int, seed: int) -> dict:
     return {"tracking_max_mm": worst, "picks_planned": picks, "picks_tried": n_picks,
             "picks_placed": placed, "pick_motion_mean_s": float(np.mean(motion)),
             "plan_mean_ms": float(np.mean(plan_s) * 1e3),
-            "pick_wall_mean_s": wall / max(picks, 1)}
+            "pick_wall_mean_s": wall / max(picks, 1),
+            "pick_moving_over_bound_through": moving / through if through else None,
+            "pick_moving_over_bound_rest_to_rest": moving / rest if rest else None}
 
 
 def check_floors(figures: dict) -> dict:

@@ -65,7 +65,7 @@ class ArmSettings:
     free_line: CartesianLimits = CartesianLimits(0.4, 2.0, 40.0)  # lines with nothing held
     loaded_line: CartesianLimits = CartesianLimits(0.35, 2.0, 40.0)  # lines while holding
     brake_line: CartesianLimits = CartesianLimits(0.4, 10.0, 500.0)  # braking on contact
-    guard_speed: float = 0.08  # m/s, the end of the descent
+    guard_speed: float = 0.065  # m/s, the end of the descent
     guard_distance: float = 0.02  # m before the suction point where the guard speed is reached
     max_overshoot: float = 0.03  # m past the suction point where the descent ends
     min_pre_distance: float = 0.05  # m, the shortest descent line before the suction point
@@ -115,6 +115,7 @@ class StageRecord:
     held: int | None  # body sealed to the cup at the end of the stage
     tracking_max_mm: float  # largest distance of the tip from the planned tip
     events: list[SuctionEvent] = field(default_factory=list)
+    q_end: np.ndarray | None = None  # the planned configuration where the stage ended
 
 
 @dataclass
@@ -141,6 +142,11 @@ class PickRecord:
     def held(self) -> dict[str, int | None]:
         """Stage name → body held at its end."""
         return {s.name: s.held for s in self.stages}
+
+    @property
+    def waypoints(self) -> list[np.ndarray]:
+        """The configurations the motion passed, in order: where each stage ended."""
+        return [s.q_end for s in self.stages if s.q_end is not None]
 
     @property
     def events(self) -> list[tuple[str, SuctionEvent]]:
@@ -915,6 +921,7 @@ class Arm:
         # the next segment starts where this one ends (or, after a stop, at the stop's state)
         self._offset = self.dt if hit is not None else t - seg.duration
         record.held = self.gripper.grasped
+        record.q_end = self.q_planned.copy()
         return record, hit
 
     def _arm_contact(self) -> int | None:
@@ -953,6 +960,7 @@ def _merge(total: StageRecord, part: StageRecord) -> None:
     total.tracking_max_mm = max(total.tracking_max_mm, part.tracking_max_mm)
     total.events.extend(part.events)
     total.held = part.held
+    total.q_end = part.q_end
 
 
 def _static_bodies(client: int) -> list[int]:

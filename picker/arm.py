@@ -13,6 +13,7 @@ from ruckig import RuckigError
 
 from motion import Arm as PandaArm
 from motion import ArmSettings, Payload, PickPlan, PlanningError, SuctionSettings
+from motion.bounds import rest_to_rest_s, through_s
 from motion.suction import LARGE
 from picker.episode import PickResult, PushResult
 from picker.push import Push, PushParams
@@ -131,12 +132,14 @@ class MotionArm:
         stage_s: dict[str, float] = {}
         for stage in rec.stages:
             stage_s[stage.name] = stage_s.get(stage.name, 0.0) + stage.duration_s
+        waypoints = [plan.q_start, *rec.waypoints]
         if rec.released is None:
             # Nothing was carried away: the arm still hangs over the bin, in the camera's view.
             try:
                 home = self.arm.go_home().duration_s
                 motion_s += home
                 stage_s["home"] = home
+                waypoints.append(self.arm.q.copy())
             except PlanningError as err:
                 # No way home from where the pick left the arm: a fault, as above; the arm is
                 # put back home for the loop to go on.
@@ -154,7 +157,14 @@ class MotionArm:
         return PickResult(sealed=inst(rec.sealed_body) if rec.sealed_body is not None else None,
                           held_after_lift=held is not None and held == rec.sealed_body,
                           motion_s=motion_s, detail=detail, arm_struck=rec.stopped_by == "arm",
-                          stage_s=stage_s)
+                          stage_s=stage_s, bound_s=self.bounds(waypoints))
+
+    def bounds(self, waypoints: list[np.ndarray]) -> dict[str, float]:
+        """Lower bounds on the motion through the pick's configurations at the Panda's limits
+        (`motion.bounds`): through them, and stopping at each."""
+        robot = self.arm.robot
+        return {"through": round(through_s(waypoints, robot), 4),
+                "rest_to_rest": round(rest_to_rest_s(waypoints, robot), 4)}
 
     def push(self, stroke: Push) -> PushResult | None:
         """Plan and run a push, then go home; None when it cannot be planned."""

@@ -62,6 +62,9 @@ class PickResult:
     # than the suction point's obstacle check looks
     arm_struck: bool = False
     stage_s: dict[str, float] = field(default_factory=dict)  # simulated time of each stage
+    # lower bounds on the motion's time through the same configurations at the arm's limits
+    # ("through" them, and "rest_to_rest" stopping at each), for the cycle's distance to them
+    bound_s: dict[str, float] = field(default_factory=dict)
 
 
 class Arm(Protocol):
@@ -499,6 +502,7 @@ class Episode:
             "motion_s": round(result.motion_s, 4) if result is not None else 0.0,
             "stage_s": ({k: round(v, 4) for k, v in result.stage_s.items()}
                         if result is not None else {}),
+            "bound_s": dict(result.bound_s) if result is not None else {},
             "compute_s": round(t2 - t0, 5),
             "plan_cpu_ms": round(1e3 * (c2 - c1), 3),
             "compute_cpu_s": round(c2 - c0, 5),

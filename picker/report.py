@@ -207,9 +207,16 @@ def _time(summaries: Mapping[str, dict]) -> list[str]:
     rows = [(k, [summaries[n]["mean_stage_s"].get(k) for n in names]) for k in stages]
     rows += [("pushes", [summaries[n].get("mean_push_s") for n in names]),
              ("compute", [summaries[n].get("mean_compute_cpu_s") for n in names])]
+    rows += [("moving (stages less the dwells)", [summaries[n].get("mean_moving_s")
+                                                  for n in names]),
+             ("lower bound through the same configurations",
+              [summaries[n].get("mean_bound_through_s") for n in names])]
     for label, values in rows:
         lines.append(f"| {label} | " + " | ".join(_fmt(v, digits=3) for v in values) + " |")
-    lines.append("")
+    ratios = [(summaries[n].get("moving_over_bound_through"),
+               summaries[n].get("moving_over_bound_rest_to_rest")) for n in names]
+    lines += ["| moving / bound through them, / bound stopping at each | " + " | ".join(
+        f"{_fmt(a, digits=2)}, {_fmt(b, digits=2)}" for a, b in ratios) + " |", ""]
     return lines
 
 

@@ -585,6 +585,7 @@ def summarize(config: TrialConfig, attempts: list[dict], episodes: list[dict]) -
         # where a cycle's time goes, per attempt: the arm's stages (simulated), its pushes, and
         # the compute it waited for (CPU time)
         "mean_stage_s": _stage_means(attempts),
+        **_bound_ratios(attempts),
         "mean_push_s": push_s / n_att if n_att else None,
         "mean_compute_cpu_s": _mean(a.get("compute_cpu_s", a.get("compute_s"))
                                     for a in attempts),
@@ -604,6 +605,24 @@ def summarize(config: TrialConfig, attempts: list[dict], episodes: list[dict]) -
 
 # the stages of a pick in the order the arm runs them (`motion.executor`), then the way home
 STAGES = ("approach", "descend", "seal", "lift", "transfer", "lower", "release", "retreat", "home")
+
+
+DWELL_STAGES = ("seal", "release")  # the arm holds still: process time, not motion
+
+
+def _bound_ratios(attempts: list[dict]) -> dict[str, float | None]:
+    """The arm's moving time (its stages less the dwells) over the attempts that moved, and
+    that time over the lower bounds through the same configurations at the arm's limits
+    (`motion.bounds`): through them, and stopping at each."""
+    moved = [a for a in attempts if a.get("bound_s")]
+    moving = sum(t for a in moved for name, t in a["stage_s"].items()
+                 if name not in DWELL_STAGES)
+    through = sum(a["bound_s"]["through"] for a in moved)
+    rest = sum(a["bound_s"]["rest_to_rest"] for a in moved)
+    return {"mean_moving_s": moving / len(moved) if moved else None,
+            "mean_bound_through_s": through / len(moved) if moved else None,
+            "moving_over_bound_through": moving / through if through > 0 else None,
+            "moving_over_bound_rest_to_rest": moving / rest if rest > 0 else None}
 
 
 def _stage_means(attempts: list[dict]) -> dict[str, float]:

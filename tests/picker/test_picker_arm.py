@@ -120,6 +120,10 @@ def test_the_transfer_runs_as_low_as_the_object_can_hang():
         assert higher.transfer_z == pytest.approx(rim + 0.02 + hang + settings.carry_margin)
         result = arm.execute((plan, "destination_bin"))
         assert result.sealed == 0 and result.held_after_lift
+        # the arm moves no faster than the Panda's limits allow through the same configurations
+        moving = sum(t for name, t in result.stage_s.items() if name not in ("seal", "release"))
+        assert 0.5 < result.bound_s["through"] < moving
+        assert result.bound_s["through"] <= result.bound_s["rest_to_rest"] + 1e-9
         w.settle()
         assert w.container_of(0) == "destination_bin"
 

@@ -283,6 +283,23 @@ def test_the_stage_times_add_up_to_the_motion_time():
     assert s["mean_push_s"] == pytest.approx(1.0) and s["mean_compute_cpu_s"] == 0.5
 
 
+def test_the_moving_time_is_set_beside_its_lower_bounds():
+    cfg = TrialConfig(task="random", episodes=1, perception="oracle")
+    attempts = [{"episode": 0, "attempt": 0, "outcome": "success", "motion_s": 4.35,
+                 "stage_s": {"approach": 1.0, "seal": 0.1, "lift": 3.0, "release": 0.25},
+                 "bound_s": {"through": 1.5, "rest_to_rest": 2.0}},
+                {"episode": 0, "attempt": 1, "outcome": "unreachable", "motion_s": 0.0,
+                 "stage_s": {}, "bound_s": {}},  # nothing moved: left out
+                {"episode": 0, "attempt": 2, "outcome": "grasp_failed", "motion_s": 2.1,
+                 "stage_s": {"approach": 1.0, "seal": 0.1, "home": 1.0},
+                 "bound_s": {"through": 0.5, "rest_to_rest": 1.0}}]
+    s = summarize(cfg, attempts, [{"episode": 0, "n_objects": 2}])
+    assert s["mean_moving_s"] == pytest.approx((4.0 + 2.0) / 2)  # the dwells left out
+    assert s["mean_bound_through_s"] == pytest.approx(1.0)
+    assert s["moving_over_bound_through"] == pytest.approx(6.0 / 2.0)
+    assert s["moving_over_bound_rest_to_rest"] == pytest.approx(6.0 / 3.0)
+
+
 def test_a_target_episode_is_unfinished_when_the_target_is_not_boxed():
     cfg = TrialConfig(task="target", episodes=2, target="green_book", perception="oracle")
     episodes = [{"episode": 0, "status": "completed", "target_boxed": True, "n_objects": 8,
