@@ -83,8 +83,8 @@ class ArmSettings:
     inertial_moment_share: float = 0.5
     min_loaded_speed: float = 0.25  # the slowest a payload makes the transfer, relative to `speed`
     # m/s², a bound of the tool's sideways acceleration in a transfer at the Panda's full limits
-    # (120 transfers from across the bin peaked at 11 to 21); it scales with the square of the
-    # speed. A payload it could not peel is not checked.
+    # (above the peaks of transfers from across the bin, docs/motion.md); it scales with the
+    # square of the speed. A payload it could not peel is not checked.
     full_speed_sideways_bound: float = 25.0
     seal_time: float = 0.10  # s of dwell after contact
     release_time: float = 0.25  # s of dwell after the vacuum is off

@@ -25,13 +25,12 @@ from picker.push import Push, PushParams, plan_drag, plan_topple
 from picker.report import pack_frame
 from picker.strategies import (CARDBOARD_BOX, DESTINATION_BIN, Decision, decide, last_resort,
                                relations)
-from picker.suction_point import BinGeometry, SuctionParams, SuctionPoint
+from picker.suction_point import BinGeometry, SuctionParams, SuctionPoint, project_point
 
 MAX_PLANS = 6  # motion plans asked for in one decision before the attempt is unreachable
 MAX_FAILURES_IN_A_ROW = 5  # an episode that fails this often in a row is stuck
 # Suction quality below which a point is tried only after the decision's other candidates: a
-# rough or partly filled surface under the cup. In learned random picking (8 runs of 30 piles,
-# before this rule) the cup failed to seal at 7 of 14 such points, and at 8 of 1,492 others.
+# rough or partly filled surface under the cup, where seals mostly fail (docs/picker.md).
 LOW_SEAL_QUALITY = 0.35
 MAX_TRIES_PER_OBJECT = 2  # failed attempts on one object after which it is left alone
 MAX_PUSHES = 6  # pushes and drags in one episode, made when nothing seen can be sealed on
@@ -227,6 +226,18 @@ def _demote(decision: Decision, failures: Callable[[int], int]) -> Decision:
     fallback = None if decision.fallback is None else (
         lambda: _demote(decision.next(), failures))
     return replace(decision, candidates=fresh, more=rest if deferred else None, fallback=fallback)
+
+
+APPROACH_DRAWN_M = 0.06  # how far back along the approach a decision frame draws the cup's way
+
+
+def _seen_approach(sp: SuctionPoint | None, obs) -> tuple | None:
+    """The suction point's pixel and that of a point back along its approach, for the frame."""
+    if sp is None:
+        return None
+    back = project_point(sp.position - APPROACH_DRAWN_M * np.asarray(sp.approach), obs.K,
+                         obs.cam_pose)
+    return None if back is None else (tuple(sp.pixel), back[0])
 
 
 def _vec(v) -> list[float] | None:
@@ -454,8 +465,8 @@ class Episode:
             return
         self.failed[chosen.label] = self.failed.get(chosen.label, 0) + 1
         if result is not None and result.arm_struck:
-            # Tried again, the arm mostly strikes again (3 of 4 retries, elsewhere on the
-            # object too): leave it alone rather than hit the same thing twice.
+            # Tried again, the arm mostly strikes again, elsewhere on the object too
+            # (docs/picker.md): leave it alone rather than hit the same thing twice.
             self.failed[chosen.label] = MAX_TRIES_PER_OBJECT
             self.blocked_at[chosen.label] = self.successes + len(self.pushes)
         if result is not None and result.sealed is None and choice.suction is not None:
@@ -514,7 +525,8 @@ class Episode:
         }
         if (self.spec.keep_frames and attempt == 0) or not ok:
             rec["frame"] = pack_frame(look.obs.rgb, look.instances, graph, choice.index,
-                                      f"attempt {attempt}: {rec['object']} -> {rec['outcome']}")
+                                      f"attempt {attempt}: {rec['object']} -> {rec['outcome']}",
+                                      _seen_approach(sp, look.obs))
         return rec
 
     def stops_after(self, look: Look, choice: _Choice, facts: AttemptFacts,

@@ -1,6 +1,7 @@
 """report.md of a run folder (or of several runs side by side), with its PNG figures: the outcome
 breakdown, success versus how occluded the picked object was, and decision frames (the image with
-visible masks red, occluded masks green and the occlusion graph's edges)."""
+each instance outlined and named, the occlusion graph's edges, the chosen suction point and the
+cup's approach)."""
 from __future__ import annotations
 
 import base64
@@ -17,9 +18,6 @@ from picker.trials import SUMMARY_FILE, load_run
 from scenes.files import replaced_atomically, write_text_atomic
 
 OCCLUSION_BINS = (0.0, 0.1, 0.3, 0.5, 0.7, 1.0001)  # occluded ratio bins of the success figure
-VISIBLE_RGB = (1.0, 0.0, 0.0)  # the paper's colours
-OCCLUDED_RGB = (0.0, 1.0, 0.0)
-MASK_ALPHA = 0.45
 
 
 def _plt():
@@ -38,45 +36,100 @@ def _save(fig, path: Path) -> None:
 
 # -- frames -------------------------------------------------------------------------------------
 
-def pack_frame(rgb: np.ndarray, instances, graph, chosen: int | None, title: str) -> dict:
-    """The arrays of a decision frame, small enough to pass between processes."""
+def pack_frame(rgb: np.ndarray, instances, graph, chosen: int | None, title: str,
+               suction: tuple[tuple[int, int], tuple[int, int]] | None = None) -> dict:
+    """The arrays of a decision frame, small enough to pass between processes. `suction`: the
+    chosen suction point's pixel (row, column) and the pixel of a point back along its approach,
+    where the cup comes from."""
     n = len(instances)
     h, w = rgb.shape[:2]
     vis = np.stack([i.visible for i in instances]) if n else np.zeros((0, h, w), bool)
     occ = np.stack([i.occluded for i in instances]) if n else np.zeros((0, h, w), bool)
     edges = np.array([[e.occluder, e.occluded] for e in graph.edges], int).reshape(-1, 2)
+    at = np.full(4, -1, np.int64) if suction is None else np.array([*suction[0], *suction[1]],
+                                                                    np.int64)
     return {"rgb": rgb, "visible": np.packbits(vis, axis=-1), "occluded": np.packbits(occ, axis=-1),
             "width": np.int64(w), "edges": edges, "chosen": np.int64(-1 if chosen is None else chosen),
-            "names": np.array([i.name for i in instances]), "title": np.array(title)}
+            "names": np.array([i.name for i in instances]), "title": np.array(title),
+            "suction": at}
 
 
-def draw_frame(frame: Mapping, path: Path) -> None:
+# Outline colours that stand out from the catalog's red, green and pink textures
+OUTLINE_RGB = ("#00e5ff", "#ffd400", "#ffffff", "#ff8c00", "#b388ff", "#76ff03")
+CHOSEN_RGB = "#00e5ff"
+
+
+def frame_figure(frame: Mapping):
+    """The decision frame drawn: each instance's seen part outlined and its hidden part dashed,
+    its number and name; the occlusion graph's edges (occluder → occluded); the chosen instance
+    outlined thick, its suction point marked and the cup's approach drawn to it."""
     plt = _plt()
-    rgb = np.asarray(frame["rgb"], float) / 255.0
     w = int(frame["width"])
     vis = np.unpackbits(frame["visible"], axis=-1, count=w).astype(bool)
     occ = np.unpackbits(frame["occluded"], axis=-1, count=w).astype(bool)
-    img = rgb.copy()
-    for masks, colour in ((vis, VISIBLE_RGB), (occ, OCCLUDED_RGB)):
-        if len(masks):
-            any_mask = masks.any(axis=0)
-            img[any_mask] = (1 - MASK_ALPHA) * img[any_mask] + MASK_ALPHA * np.asarray(colour)
+    chosen = int(frame["chosen"])
     fig, ax = plt.subplots(figsize=(7, 5.4))
-    ax.imshow(img)
-    centres = [np.argwhere(v | o).mean(axis=0) if (v | o).any() else np.array([0.0, 0.0])
+    ax.imshow(np.asarray(frame["rgb"]))
+    for k, (v, o) in enumerate(zip(vis, occ)):
+        colour = CHOSEN_RGB if k == chosen else OUTLINE_RGB[k % len(OUTLINE_RGB)]
+        width = 3.0 if k == chosen else 1.4
+        if v.any():
+            ax.contour(v.astype(float), levels=[0.5], colors=[colour], linewidths=width)
+        if o.any():
+            ax.contour(o.astype(float), levels=[0.5], colors=[colour], linewidths=1.0,
+                       linestyles="dashed")
+    centres = [np.argwhere(v).mean(axis=0) if v.any() else
+               (np.argwhere(o).mean(axis=0) if o.any() else np.zeros(2))
                for v, o in zip(vis, occ)]
     for a, b in np.asarray(frame["edges"]).reshape(-1, 2):
         (ya, xa), (yb, xb) = centres[a], centres[b]
         ax.annotate("", xy=(xb, yb), xytext=(xa, ya),
-                    arrowprops=dict(arrowstyle="->", color="yellow", lw=1.6))
-    chosen = int(frame["chosen"])
+                    arrowprops=dict(arrowstyle="->", color="white", lw=1.4, alpha=0.8))
     for k, (c, name) in enumerate(zip(centres, frame["names"])):
-        ax.text(c[1], c[0], str(k), color="white", fontsize=8, ha="center", va="center",
-                bbox=dict(boxstyle="circle,pad=0.2", fc="blue" if k == chosen else "black",
-                          alpha=0.7, lw=0))
+        ax.text(c[1], c[0], f"{k} {name}", color="white", fontsize=7, ha="center", va="center",
+                fontweight="bold" if k == chosen else "normal",
+                bbox=dict(boxstyle="round,pad=0.2", fc="#0057b8" if k == chosen else "black",
+                          alpha=0.75, lw=0))
+    at = np.asarray(frame.get("suction", np.full(4, -1)))
+    if at[0] >= 0:
+        (r, c), (rb, cb) = at[:2], at[2:]
+        ax.annotate("", xy=(c, r), xytext=(cb, rb),
+                    arrowprops=dict(arrowstyle="-|>", color=CHOSEN_RGB, lw=2.0))
+        ax.plot([c], [r], marker="x", markersize=10, mew=2.5, color="#ff1744",
+                label="suction point")
     ax.set_title(str(frame["title"]), fontsize=9)
     ax.axis("off")
+    return fig
+
+
+def draw_frame(frame: Mapping, path: Path) -> None:
+    fig = frame_figure(frame)
     _save(fig, path)
+
+
+FRAMES_LARGE = 4  # failed attempts of a run drawn one by one; the rest go on a contact sheet
+
+
+def contact_sheet(frames: list[tuple[Mapping, str]], path: Path, columns: int = 4) -> None:
+    """Several decision frames, small, in a grid, each with its caption."""
+    plt = _plt()
+    rows = -(-len(frames) // columns)
+    fig, axes = plt.subplots(rows, columns, figsize=(3.2 * columns, 2.7 * rows), squeeze=False)
+    for ax, (frame, caption) in zip(axes.flat, frames):
+        small = frame_figure(frame)  # drawn once at full size, then copied in as an image
+        small.canvas.draw()
+        ax.imshow(np.asarray(small.canvas.buffer_rgba()))
+        plt.close(small)
+        ax.set_title(caption.replace("**", "").replace("`", ""), fontsize=6)
+    for ax in axes.flat:
+        ax.axis("off")
+    _save(fig, path)
+
+
+def _frame_caption(run: str, a: dict) -> str:
+    return (f"**{run}**, episode {a['episode']}, attempt {a['attempt']}: `{a.get('object')}` "
+            f"(occluded {_fmt(a.get('occluded_ratio'), True)}) → {a['outcome']}"
+            + (f" ({a['detail']})" if a.get("detail") else ""))
 
 
 # -- figures over attempts ----------------------------------------------------------------------
@@ -272,24 +325,31 @@ def write_report(runs: Mapping[str, Path], out: Path, title: str | None = None) 
         for a in loaded[n][1]:
             if a.get("frame"):
                 frames.append((n, run_dir, a))
-    # The first decision of the first episode, and the first failures, of each run.
-    picked = []
+    # Each run's first decision, and every failure whose frame the run kept: the first few drawn
+    # large, the rest on a contact sheet.
+    picked, sheets = [], []
     for n in names:
         mine = [f for f in frames if f[0] == n]
-        picked += [f for f in mine if f[2]["outcome"] == "success"][:1]
-        picked += [f for f in mine if f[2]["outcome"] != "success"][:2]
+        failed = [f for f in mine if f[2]["outcome"] != "success"]
+        picked += [f for f in mine if f[2]["outcome"] == "success"][:1] + failed[:FRAMES_LARGE]
+        if failed[FRAMES_LARGE:]:
+            sheets.append((n, failed[FRAMES_LARGE:]))
     if picked:
         lines += ["## Decision frames", "",
-                  "Visible masks red, occluded masks green; an arrow goes from an object to one it "
-                  "lies on; the picked object's number is blue.", ""]
+                  "Each instance's seen part outlined and its hidden part dashed, with its number "
+                  "and name; an arrow goes from an object to one it hides; the chosen object is "
+                  "outlined thick, its suction point marked ✕ and the cup's approach drawn to "
+                  "it.", ""]
         for n, run_dir, a in picked:
             data = dict(np.load(run_dir / a["frame"]))
             png = f"frame_{n}_ep{a['episode']:04d}_att{a['attempt']:02d}.png"
             draw_frame(data, out / png)
-            lines += [f"**{n}**, episode {a['episode']}, attempt {a['attempt']}: "
-                      f"`{a.get('object')}` (occluded {_fmt(a.get('occluded_ratio'), True)}) "
-                      f"→ {a['outcome']}" + (f" ({a['detail']})" if a.get("detail") else ""),
-                      "", f"![{png}]({png})", ""]
+            lines += [_frame_caption(n, a), "", f"![{png}]({png})", ""]
+        for n, rest in sheets:
+            png = f"frames_{n}_more_failures.png"
+            contact_sheet([(dict(np.load(run_dir / a["frame"])), _frame_caption(n, a))
+                           for _, run_dir, a in rest], out / png)
+            lines += [f"**{n}**: {len(rest)} more failed attempts", "", f"![{png}]({png})", ""]
     path = out / "report.md"
     write_text_atomic(path, "\n".join(lines))
     write_text_atomic(out / "report.html", html_page(lines, out, title or f"{task} picking"))

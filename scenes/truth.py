@@ -20,10 +20,9 @@ from scenes.camera import Camera
 from scenes.catalog import ObjectSpec
 
 _PARKED = ((0.0, 0.0, -50.0), (0.0, 0.0, 0.0, 1.0))  # out of every camera's view
-# m: a surface seen less than this in front of an object's own touches it rather than hides it.
-# In 24 frames of 8 piles, 0.1% of the occluded pixels lay within 1 mm (a tenth of those within
-# 0.1 mm), and 13 of the 17 occluded regions under 30 px lay wholly within 0.5 mm; the thinnest
-# part of the catalog (the ice cube tray's walls) is 4 mm thick.
+# m: a surface seen less than this in front of an object's own touches it rather than hides it
+# (a contact, not an occlusion: docs/scenes.md); well under the thinnest part of the catalog,
+# the ice cube tray's 4 mm walls.
 CONTACT_TIE_M = 0.001
 
 

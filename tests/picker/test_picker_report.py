@@ -3,7 +3,8 @@ figures are real PNGs, and a decision frame round-trips through the run folder."
 import numpy as np
 
 from picker.occlusion import OcclusionGraph
-from picker.report import draw_frame, pack_frame, success_by_occlusion, write_report
+from picker.report import (contact_sheet, draw_frame, frame_figure, pack_frame,
+                           success_by_occlusion, write_report)
 from picker.trials import TrialConfig, run_trials
 from test_picker_occlusion import paint
 
@@ -94,3 +95,27 @@ def test_frame_masks_survive_packing(tmp_path):
     assert frame["edges"].tolist() == [[1, 0]]
     draw_frame(frame, tmp_path / "f.png")
     assert (tmp_path / "f.png").read_bytes()[:8] == PNG_MAGIC
+
+
+def test_a_decision_frame_names_the_objects_and_marks_the_suction_point(tmp_path):
+    import matplotlib.pyplot as plt
+    inst = paint((48, 64), [(5, 5, 40, 40), (20, 20, 45, 60)])
+    names = [i.name for i in inst]
+    frame = pack_frame(np.full((48, 64, 3), 90, np.uint8), inst, OcclusionGraph(inst), 1,
+                       "attempt 0", suction=((30, 40), (12, 44)))
+    fig = frame_figure(frame)
+    ax = fig.axes[0]
+    texts = [t.get_text() for t in ax.texts]
+    assert f"0 {names[0]}" in texts and f"1 {names[1]}" in texts
+    marks = [line for line in ax.lines if line.get_marker() == "x"]
+    assert len(marks) == 1 and marks[0].get_xydata().tolist() == [[40.0, 30.0]]  # (col, row)
+    approach = [a for a in ax.texts if getattr(a, "xy", None) == (40, 30)]
+    assert approach and approach[0].xyann == (44, 12)  # drawn from back along the approach
+    # the seen part of both instances outlined, the hidden part of the lower one dashed
+    dashed = [c for c in ax.collections if "dashed" in str(c.get_linestyle())
+              or any(ls[1] is not None for ls in c.get_linestyle())]
+    assert len(ax.collections) == 3 and len(dashed) == 1
+    plt.close(fig)
+    contact_sheet([(frame, "one"), (frame, "two"), (frame, "three")], tmp_path / "s.png",
+                  columns=2)
+    assert (tmp_path / "s.png").read_bytes()[:8] == PNG_MAGIC
