@@ -80,6 +80,8 @@ def build_parser() -> argparse.ArgumentParser:
             p.add_argument("--object", required=True, help="the target, e.g. green_book")
         common(p)
         p.add_argument("--gui", action="store_true", help="open the pybullet window")
+        p.add_argument("--video", type=Path, default=None, metavar="FILE.mp4",
+                       help="record the episode, headless, from beside the cell")
     p = sub.add_parser("stats", help="headless trials with statistics and a report")
     p.add_argument("--task", required=True, help="random | target")
     p.add_argument("--object", default=None, help="the target of the target task")
@@ -87,6 +89,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--workers", type=int, default=1, help="parallel processes (default 1)")
     p.add_argument("--resume", action="store_true", help="continue an interrupted run in --out")
     p.add_argument("--json", action="store_true", help="print the summary as JSON")
+    p.add_argument("--video-episodes", type=int, default=0, metavar="N",
+                   help="record the first N episodes of each strategy into --out's videos/")
     common(p, many_strategies=True)
     return parser
 
@@ -152,6 +156,8 @@ def demo(args) -> int:
                          "(headless), or under a virtual display (xvfb-run)")
     from picker.simulated import run_episode
     target = config.target
+    if args.video is not None:
+        _check_video_path(args.video)
     if args.out:
         check_run_dir(config, args.out, resume=False, resumable=False)
     with tempfile.TemporaryDirectory() as tmp:
@@ -162,7 +168,8 @@ def demo(args) -> int:
               + (f", target {target}" if target else ""), flush=True)
         episodes = []
         summary = run_trials(config, out, functools.partial(run_episode, gui=args.gui,
-                                                       redraw_missing_target=False),
+                                                       redraw_missing_target=False,
+                                                       video=args.video),
                              on_attempt=_print_attempt, on_episode=episodes.append)
         ep = episodes[0]
         if ep["status"] == "target_not_in_scene":
@@ -177,7 +184,16 @@ def demo(args) -> int:
         _print_summary(summary)
         if args.out:
             print(f"records in {out}")
+        if args.video is not None and ep.get("video"):
+            print(f"video in {args.video}")
     return 0
+
+
+def _check_video_path(path: Path) -> None:
+    if path.suffix.lower() != ".mp4":
+        raise UsageError(f"--video {path}: give a file name ending in .mp4")
+    if not path.parent.is_dir():
+        raise UsageError(f"--video {path}: the folder {path.parent} does not exist")
 
 
 def stats(args) -> int:
@@ -199,6 +215,8 @@ def stats(args) -> int:
                for s in strategies}
     if args.workers < 1:
         raise UsageError(f"--workers must be at least 1, got {args.workers}")
+    if args.video_episodes < 0:
+        raise UsageError(f"--video-episodes must be 0 or more, got {args.video_episodes}")
     out = args.out or Path("runs") / f"stats-{task}"
     for strategy, config in configs.items():
         check_run_dir(config, out / strategy if len(configs) > 1 else out, args.resume)
@@ -216,7 +234,12 @@ def stats(args) -> int:
                 print(f"[{strategy}] episode {ep['episode']} {ep['status']} "
                       f"({done[0]} this run)", flush=True)
 
-        summaries[strategy] = run_trials(config, run_dir, run_episode, workers=args.workers,
+        episode_fn = run_episode
+        if args.video_episodes:
+            (run_dir / "videos").mkdir(parents=True, exist_ok=True)
+            episode_fn = functools.partial(run_episode, video_dir=run_dir / "videos",
+                                           video_episodes=args.video_episodes)
+        summaries[strategy] = run_trials(config, run_dir, episode_fn, workers=args.workers,
                                          resume=args.resume, on_episode=progress)
         runs[strategy] = run_dir
         write_report({strategy: run_dir}, run_dir)

@@ -244,11 +244,23 @@ def _vec(v) -> list[float] | None:
     return None if v is None else [round(float(x), 5) for x in v]
 
 
+class Observer(Protocol):
+    """Told of each attempt as it is made (a video's captions, say): `planned` before the arm
+    moves, `attempted` with its record after."""
+
+    def planned(self, attempt: int, look: "Look", chosen, suction: SuctionPoint | None,
+                reason: str) -> None:
+        ...
+
+    def attempted(self, record: dict) -> None:
+        ...
+
+
 def run_task(world, segmenter: Segmenter, arm: Arm, spec: TaskSpec,
-             emit: Callable[[dict], None]) -> dict:
+             emit: Callable[[dict], None], observer: Observer | None = None) -> dict:
     """Runs one episode on the world's current pile; streams one record per attempt to `emit` and
     returns the episode's record."""
-    return Episode(world, segmenter, arm, spec, emit).run()
+    return Episode(world, segmenter, arm, spec, emit, observer).run()
 
 
 @dataclass
@@ -270,9 +282,10 @@ class Episode:
     attempt's outcome and for the records, never by the decision."""
 
     def __init__(self, world, segmenter: Segmenter, arm: Arm, spec: TaskSpec,
-                 emit: Callable[[dict], None]):
+                 emit: Callable[[dict], None], observer: Observer | None = None):
         self.world, self.segmenter, self.arm, self.spec, self.emit = (world, segmenter, arm,
                                                                       spec, emit)
+        self.observer = observer
         self.bin_geo = BinGeometry.from_container(world.layout.source_bin)
         self.target = spec.target_label
         self.pile_ids = [o.instance_id for o in world.objects]
@@ -434,6 +447,8 @@ class Episode:
         before = self.where()
         chosen = look.instances[choice.index] if choice.index is not None else None
         intended = match_instance(chosen.visible, look.obs.truth) if chosen is not None else None
+        if self.observer is not None:
+            self.observer.planned(self.n_attempts, look, chosen, choice.suction, decision.reason)
         if choice.plan is None:
             result = None
             facts = AttemptFacts(destination=decision.destination, before=before, after=before,
@@ -449,7 +464,10 @@ class Episode:
         if result is not None and result.error:
             verdict = Verdict(Outcome.ERROR, result.error, verdict.left_source)
         self.remember(chosen, choice, result, verdict)
-        self.emit(self.attempt_record(look, planned, chosen, intended, result, verdict))
+        record = self.attempt_record(look, planned, chosen, intended, result, verdict)
+        self.emit(record)
+        if self.observer is not None:
+            self.observer.attempted(record)
         self.n_attempts += 1
         if self.spec.swap_full_totes:
             self.swaps += _swap_full_totes(self.world, self.delivered)

@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import functools
 from dataclasses import replace
+from pathlib import Path
 from typing import Callable
 
 import numpy as np
@@ -48,12 +49,17 @@ PILE_DRAWS = 3  # piles drawn for a target task before the target is reported mi
 
 def run_episode(config: TrialConfig, index: int, seed: int, emit: Callable[[dict], None],
                 gui: bool = False, redraw_missing_target: bool = True,
-                max_attempts: int | None = None) -> dict:
+                max_attempts: int | None = None, video: Path | None = None,
+                video_dir: Path | None = None, video_episodes: int = 0) -> dict:
     """One episode of a trial run: a fresh world, a pile from `seed`, the task loop. A target
     that fell out of the bin while the pile was dropped makes the pile be drawn again from the
     same generator (so the seed still fixes the episode), up to PILE_DRAWS piles; without
     `redraw_missing_target` (the demo, whose user chose the scene) it is reported at once.
-    `max_attempts` cuts the episode short (the plan-time benchmark needs only the first)."""
+    `max_attempts` cuts the episode short (the plan-time benchmark needs only the first).
+    `video`: an .mp4 of the episode (`picker.video`); or, for the first `video_episodes`
+    episodes of a run, `video_dir`/epNNNN.mp4."""
+    if video is None and video_dir is not None and index < video_episodes:
+        video = Path(video_dir) / f"ep{index:04d}.mp4"
     from scenes.world import World  # the simulator loads only where an episode runs
 
     rng = np.random.default_rng(seed)
@@ -94,7 +100,15 @@ def run_episode(config: TrialConfig, index: int, seed: int, emit: Callable[[dict
                                        if SMALL in config.cups else None))
         view = (FaultyView(world, faults, np.random.default_rng([seed, FAULT_STREAM]))
                 if faults.camera else world)
-        return {**record, **run_task(view, segmenter, arm, spec, emit)}
+        if video is None:
+            return {**record, **run_task(view, segmenter, arm, spec, emit)}
+        from picker.video import EpisodeVideo
+        recording = EpisodeVideo(world, video)
+        try:
+            episode = run_task(view, segmenter, arm, spec, emit, recording)
+        finally:
+            recording.close()
+        return {**record, **episode, "video": str(video)}
 
 
 def vacuum(faults: Faults):

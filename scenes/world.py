@@ -6,6 +6,7 @@ loads the arm into `world.client`; outcome classification asks it where objects 
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Callable
 
 import numpy as np
 import pybullet as pb
@@ -75,12 +76,21 @@ class World:
         self._amodal = AmodalRenderer(self.camera, self._assets)
         self.objects: list[PileObject] = []
         self.sim_time_s = 0.0
+        # called with the simulated time after every step (a video recorder's, say)
+        self.step_hooks: list[Callable[[float], None]] = []
 
     # -- simulation -----------------------------------------------------------------------------
     def step(self, n: int = 1) -> None:
+        if not self.step_hooks:
+            for _ in range(n):
+                pb.stepSimulation(physicsClientId=self.client)
+            self.sim_time_s += n * TIME_STEP_S
+            return
         for _ in range(n):
             pb.stepSimulation(physicsClientId=self.client)
-        self.sim_time_s += n * TIME_STEP_S
+            self.sim_time_s += TIME_STEP_S
+            for hook in list(self.step_hooks):
+                hook(self.sim_time_s)
 
     def at_rest(self, bodies: list[int] | None = None) -> bool:
         for body in bodies if bodies is not None else [o.body_id for o in self.objects]:

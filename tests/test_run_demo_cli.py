@@ -42,6 +42,10 @@ import run_demo  # noqa: E402
     (["stats", "--task", "random", "--episodes", "2", "--workers", "0"], "--workers must be at least 1"),
     (["stats", "--task", "random", "--episodes", "2", "--strategy", "occlusion,occlusion"], "distinct"),
     (["stats", "--task", "random"], "--episodes"),
+    (["random", "--video", "episode.avi"], "--video episode.avi: give a file name ending in .mp4"),
+    (["random", "--video", "/nonexistent/e.mp4"], "the folder /nonexistent does not exist"),
+    (["stats", "--task", "random", "--episodes", "2", "--video-episodes", "-1"],
+     "--video-episodes must be 0 or more, got -1"),
     ([], "required"),
 ])
 def test_bad_input_exits_2_with_one_line(argv, expected, capsys, tmp_path):
