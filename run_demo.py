@@ -79,7 +79,11 @@ def build_parser() -> argparse.ArgumentParser:
         if name == "target":
             p.add_argument("--object", required=True, help="the target, e.g. green_book")
         common(p)
-        p.add_argument("--gui", action="store_true", help="open the pybullet window")
+        p.add_argument("--gui", action="store_true",
+                       help="open the pybullet window (needs a display), each decision drawn in "
+                            "it; it stays open after the episode until closed")
+        p.add_argument("--gui-hold", type=float, default=None, metavar="SECONDS",
+                       help="with --gui: close the window this long after the episode")
         p.add_argument("--video", type=Path, default=None, metavar="FILE.mp4",
                        help="record the episode, headless, from beside the cell")
     p = sub.add_parser("stats", help="headless trials with statistics and a report")
@@ -152,8 +156,12 @@ def demo(args) -> int:
     _check_perception(config)
     if args.gui and sys.platform.startswith("linux") and not os.environ.get("DISPLAY"):
         # pybullet would print "cannot connect to X server" and then hang
-        raise UsageError("--gui needs a display, and DISPLAY is not set: run without --gui "
-                         "(headless), or under a virtual display (xvfb-run)")
+        raise UsageError("--gui needs a display, and DISPLAY is not set: film the episode "
+                         "headless with --video FILE.mp4, or run under a virtual display "
+                         "(xvfb-run)")
+    if args.gui_hold is not None and (not args.gui or args.gui_hold < 0):
+        raise UsageError(f"--gui-hold takes seconds (0 or more) and goes with --gui; got "
+                         f"{args.gui_hold}" + ("" if args.gui else " without --gui"))
     from picker.simulated import run_episode
     target = config.target
     if args.video is not None:
@@ -169,7 +177,8 @@ def demo(args) -> int:
         episodes = []
         summary = run_trials(config, out, functools.partial(run_episode, gui=args.gui,
                                                        redraw_missing_target=False,
-                                                       video=args.video),
+                                                       video=args.video,
+                                                       gui_hold_s=args.gui_hold),
                              on_attempt=_print_attempt, on_episode=episodes.append)
         ep = episodes[0]
         if ep["status"] == "target_not_in_scene":

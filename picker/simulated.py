@@ -50,14 +50,17 @@ PILE_DRAWS = 3  # piles drawn for a target task before the target is reported mi
 def run_episode(config: TrialConfig, index: int, seed: int, emit: Callable[[dict], None],
                 gui: bool = False, redraw_missing_target: bool = True,
                 max_attempts: int | None = None, video: Path | None = None,
-                video_dir: Path | None = None, video_episodes: int = 0) -> dict:
+                video_dir: Path | None = None, video_episodes: int = 0,
+                gui_hold_s: float | None = None) -> dict:
     """One episode of a trial run: a fresh world, a pile from `seed`, the task loop. A target
     that fell out of the bin while the pile was dropped makes the pile be drawn again from the
     same generator (so the seed still fixes the episode), up to PILE_DRAWS piles; without
     `redraw_missing_target` (the demo, whose user chose the scene) it is reported at once.
     `max_attempts` cuts the episode short (the plan-time benchmark needs only the first).
     `video`: an .mp4 of the episode (`picker.video`); or, for the first `video_episodes`
-    episodes of a run, `video_dir`/epNNNN.mp4."""
+    episodes of a run, `video_dir`/epNNNN.mp4. With the `gui`, each decision is drawn in the
+    3D view, and the window stays open after the episode for `gui_hold_s` seconds (None: until
+    it is closed)."""
     if video is None and video_dir is not None and index < video_episodes:
         video = Path(video_dir) / f"ep{index:04d}.mp4"
     from scenes.world import World  # the simulator loads only where an episode runs
@@ -100,15 +103,49 @@ def run_episode(config: TrialConfig, index: int, seed: int, emit: Callable[[dict
                                        if SMALL in config.cups else None))
         view = (FaultyView(world, faults, np.random.default_rng([seed, FAULT_STREAM]))
                 if faults.camera else world)
-        if video is None:
-            return {**record, **run_task(view, segmenter, arm, spec, emit)}
-        from picker.video import EpisodeVideo
-        recording = EpisodeVideo(world, video)
+        recording = None
+        if video is not None:
+            from picker.video import EpisodeVideo
+            recording = EpisodeVideo(world, video)
+        observers = [o for o in (recording, ShowDecisions(world) if gui else None) if o]
         try:
-            episode = run_task(view, segmenter, arm, spec, emit, recording)
+            episode = run_task(view, segmenter, arm, spec, emit,
+                               Observers(observers) if observers else None)
         finally:
-            recording.close()
-        return {**record, **episode, "video": str(video)}
+            if recording is not None:
+                recording.close()
+        world.hold_gui(gui_hold_s)
+        return {**record, **episode, **({"video": str(video)} if video is not None else {})}
+
+
+class ShowDecisions:
+    """Draws each decision into the world's GUI: the suction point, the approach, the object."""
+
+    def __init__(self, world):
+        self.world = world
+
+    def planned(self, attempt: int, look, chosen, suction, reason: str) -> None:
+        if suction is not None:
+            name = chosen.name if chosen is not None else "?"
+            self.world.show_decision(suction.position, suction.approach, f"{attempt}: {name}")
+
+    def attempted(self, record: dict) -> None:
+        pass
+
+
+class Observers:
+    """Several observers of the task loop, told in turn."""
+
+    def __init__(self, observers: list):
+        self.observers = observers
+
+    def planned(self, *args) -> None:
+        for o in self.observers:
+            o.planned(*args)
+
+    def attempted(self, record: dict) -> None:
+        for o in self.observers:
+            o.attempted(record)
 
 
 def vacuum(faults: Faults):

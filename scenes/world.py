@@ -5,6 +5,7 @@ loads the arm into `world.client`; outcome classification asks it where objects 
 """
 from __future__ import annotations
 
+import time
 from dataclasses import dataclass
 from typing import Callable
 
@@ -26,6 +27,9 @@ SETTLE_MAX_S = 4.0
 DROP_CLEARANCE_M = 0.03  # gap between a dropped object's lowest point and the pile's top
 DROP_SETTLE_S = 0.35  # time left to each object before the next one falls
 DROP_ATTEMPTS = 3  # an object that lands outside the bin this many times is left out
+# The GUI's view: distance (m), yaw and pitch (degrees) about a point between the bins
+GUI_VIEW = (1.15, 50.0, -38.0, (0.28, 0.0, 0.12))
+APPROACH_SHOWN_M = 0.12  # how far back along the approach the GUI draws the cup's way
 # Deeper than this into a wall, an object is jammed: the solver holds it between two walls with
 # hundreds of newtons, a state that no rigid object reaches (resting contacts sink < 1 mm).
 JAM_DEPTH_M = 0.003
@@ -68,7 +72,14 @@ class World:
                  camera: Camera | None = None):
         self.layout = layout or CellLayout()
         self.camera = camera or Camera()
+        self.gui = gui
         self.client = pb.connect(pb.GUI if gui else pb.DIRECT)
+        self._marks: list[int] = []  # the GUI's debug items of the last decision
+        if gui:
+            distance, yaw, pitch, target = GUI_VIEW
+            pb.configureDebugVisualizer(pb.COV_ENABLE_GUI, 0, physicsClientId=self.client)
+            pb.resetDebugVisualizerCamera(distance, yaw, pitch, target,
+                                          physicsClientId=self.client)
         pb.setGravity(0, 0, -GRAVITY_M_S2, physicsClientId=self.client)
         pb.setTimeStep(TIME_STEP_S, physicsClientId=self.client)
         self.cell = Cell.build(self.client, self.layout)
@@ -264,6 +275,33 @@ class World:
             truth.append(ObjectTruth(obj.instance_id, obj.spec.id, obj.spec.name, visible, occluded))
         return Observation(rgb, self.camera.with_noise(depth, rng), self.camera.K,
                            self.camera.pose, truth)
+
+    # -- the GUI --------------------------------------------------------------------------------
+    def show_decision(self, position, approach, label: str) -> None:
+        """In the GUI (else nothing): the suction point with the cup's way in to it, and what
+        is picked there, in place of the last decision's."""
+        if not self.gui:
+            return
+        for item in self._marks:
+            pb.removeUserDebugItem(item, physicsClientId=self.client)
+        p = np.asarray(position, float)
+        back = p - APPROACH_SHOWN_M * np.asarray(approach, float)
+        self._marks = [
+            pb.addUserDebugLine(back.tolist(), p.tolist(), [0.0, 0.9, 1.0], 4.0,
+                                physicsClientId=self.client),
+            pb.addUserDebugText(label, (back + [0.0, 0.0, 0.02]).tolist(), [1.0, 1.0, 1.0],
+                                1.3, physicsClientId=self.client)]
+
+    def hold_gui(self, seconds: float | None = None) -> None:
+        """Keeps the GUI window open `seconds` (None: until it is closed, or Ctrl-C)."""
+        if not self.gui:
+            return
+        end = None if seconds is None else time.monotonic() + seconds
+        try:
+            while pb.isConnected(self.client) and (end is None or time.monotonic() < end):
+                time.sleep(0.05)
+        except KeyboardInterrupt:
+            pass
 
     def close(self) -> None:
         self._amodal.close()

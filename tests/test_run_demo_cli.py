@@ -1,5 +1,6 @@
 """run_demo.py's refusals of bad input: exit status 2, one line on stderr naming the problem and
 what is valid, and nothing written."""
+import shutil
 import subprocess
 import sys
 from pathlib import Path
@@ -43,6 +44,7 @@ import run_demo  # noqa: E402
     (["stats", "--task", "random", "--episodes", "2", "--strategy", "occlusion,occlusion"], "distinct"),
     (["stats", "--task", "random"], "--episodes"),
     (["random", "--video", "episode.avi"], "--video episode.avi: give a file name ending in .mp4"),
+    (["random", "--gui-hold", "3"], "--gui-hold takes seconds (0 or more) and goes with --gui"),
     (["random", "--video", "/nonexistent/e.mp4"], "the folder /nonexistent does not exist"),
     (["stats", "--task", "random", "--episodes", "2", "--video-episodes", "-1"],
      "--video-episodes must be 0 or more, got -1"),
@@ -147,3 +149,13 @@ def test_gui_without_a_display_is_refused_at_once(monkeypatch, capsys):
     assert time.monotonic() - t0 < 2.0
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and "--gui needs a display" in err
+
+
+@pytest.mark.skipif(shutil.which("xvfb-run") is None, reason="needs Xvfb (apt install xvfb)")
+def test_the_gui_runs_an_episode_under_a_virtual_display_and_closes_when_told(tmp_path):
+    proc = subprocess.run(
+        ["xvfb-run", "-a", "-s", "-screen 0 1024x768x24", sys.executable, "run_demo.py",
+         "random", "--seed", "0", "--objects", "1", "--perception", "oracle", "--gui",
+         "--gui-hold", "0.2"], cwd=ROOT, capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    assert "episode completed: 1 of 1 objects picked" in proc.stdout
