@@ -67,17 +67,21 @@ The pieces
     collision    the arm against the cell's static bodies (Pinocchio + coal)
     trajectory   ruckig joint segments, Cartesian lines timed by ruckig
     suction      SuctionGripper: activate(), release(), grasped, step()
-    executor     Arm, PickPlan, PickRecord, PushPlan, PushRecord
+    planner      Planner: plan_pick(q_start, ...), plan_push(q_start, ...), plan_to(q_from,
+                 q_goal); ArmSettings, Payload, PickPlan, PushPlan: planning with no simulator
+    bounds       lower bounds on a motion's time through given configurations
+    executor     Arm (the planner's plans run in pybullet), PickRecord, PushRecord
     benchmark    python -m motion.benchmark [--json]
 """
 import importlib
 
-# Each public name and its module. They load on first use (PEP 562), so that the kinematics
-# (`motion.robot`, `motion.ik`, `motion.trajectory`) import without the simulator; the arm in
-# the world (`Arm`, `SuctionGripper`) brings pybullet with it.
-_HOME = {"DOWN": "executor", "Arm": "executor", "ArmSettings": "executor",
-         "MotionRecord": "executor", "Payload": "executor", "PickPlan": "executor",
-         "PickRecord": "executor", "PushPlan": "executor", "PushRecord": "executor",
+# Each public name and its module. They load on first use (PEP 562), so that the kinematics and
+# the planning (`motion.robot`, `motion.ik`, `motion.trajectory`, `motion.planner`) import
+# without the simulator; the arm in the world (`Arm`, `SuctionGripper`) brings pybullet with it.
+_HOME = {"DOWN": "planner", "Arm": "executor", "ArmSettings": "planner",
+         "MotionRecord": "executor", "Payload": "planner", "PickPlan": "planner",
+         "Planner": "planner", "PickRecord": "executor", "PushPlan": "planner",
+         "PushRecord": "executor",
          "StageRecord": "executor", "place_above": "executor", "Robot": "robot",
          "SuctionEvent": "suction", "SuctionGripper": "suction", "SuctionSettings": "suction",
          "CartesianLimits": "trajectory", "JointLimits": "trajectory",

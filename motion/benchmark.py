@@ -145,7 +145,7 @@ def bench_ruckig(n: int, seed: int) -> dict:
 
 
 def bench_lines(n: int, seed: int) -> dict:
-    from motion.executor import _pose
+    from motion.planner import _pose
     from motion.robot import Robot
     from motion.trajectory import Line, PlanningError
     from scenes.cell import CellLayout

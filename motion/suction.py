@@ -27,8 +27,7 @@ import pybullet as pb
 from motion.robot import RobotBody, quaternion_xyzw
 
 
-LARGE, SMALL = "large", "small"  # the cup's outer and inner lips
-CUPS = (LARGE, SMALL)
+from motion.cups import CUPS, LARGE, SMALL  # noqa: F401  (the cup's outer and inner lips)
 
 
 SEAL_STANDOFF_M = 0.0005  # where a sealed body is held: this far off the cup's face

@@ -9,7 +9,8 @@ PLANNER_MODULES = ["perception.types", "perception.oracle", "perception.segmente
                    "picker.suction_point", "picker.filters", "picker.push", "picker.look",
                    "picker.episode", "scenes.observation", "scenes.catalog", "scenes.masks",
                    # the arm's kinematics, collision checks and trajectories: planning only
-                   "motion.robot", "motion.ik", "motion.collision", "motion.trajectory"]
+                   "motion.robot", "motion.ik", "motion.collision", "motion.trajectory",
+                   "motion.planner", "motion.bounds", "motion.cups"]
 
 
 @pytest.mark.parametrize("module", PLANNER_MODULES)
