@@ -2,7 +2,7 @@
 
 Public modules (imported on demand, not by the package):
 
-- `episode`: the task loop (`Episode`, `run_task`, `TaskSpec`, the loop's `Arm` protocol);
+- `episode`: the task loop (`Episode`, `run_task`, `TaskSpec`, the loop's `Manipulator` protocol);
 - `look`: one frame as the planner sees it, with its suction points (`Look`);
 - `occlusion`, `support`: the occlusion graph and the support graph (`OcclusionGraph`,
   `SupportGraph`);
@@ -10,7 +10,7 @@ Public modules (imported on demand, not by the package):
 - `suction_point`, `push`, `filters`, `contacts`: where the cup goes, pushes and drags, the
   original robot's filters;
 - `outcomes`: an attempt's outcome, from the simulator's truth;
-- `arm`: `MotionArm`, the motion package's arm behind the loop's `Arm` protocol;
+- `arm`: `PandaManipulator`, the motion package's arm behind the loop's `Manipulator` protocol;
 - `simulated`: one episode of a trial run in the simulated cell (`run_episode`);
 - `trials`, `report`, `singles`, `benchmark`: trial runs, their reports, the single-object and
   plan-time benchmarks.

@@ -11,7 +11,7 @@ from dataclasses import replace
 import numpy as np
 from ruckig import RuckigError
 
-from motion import Arm as PandaArm
+from motion import Arm
 from motion import ArmSettings, Payload, PickPlan, PlanningError, SuctionSettings
 from motion.bounds import rest_to_rest_s, through_s
 from motion.suction import LARGE
@@ -70,7 +70,7 @@ def expected_payload(label: int, suction: SuctionPoint, floor_z: float) -> Paylo
     return Payload(mass_kg=spec.mass_kg, com_depth_m=depth)
 
 
-class MotionArm:
+class PandaManipulator:
     """Picks with motion's executor in `world`; objects that are not suctionable in the catalog
     cannot be sealed on."""
 
@@ -79,7 +79,7 @@ class MotionArm:
         self.world = world
         self._instance_of = {o.body_id: o.instance_id for o in world.objects}
         self._suctionable = {o.body_id: o.spec.suctionable for o in world.objects}
-        self.arm = PandaArm(world.client, world.layout,
+        self.arm = Arm(world.client, world.layout,
                             can_seal=lambda body: self._suctionable.get(body, False),
                             settings=settings, suction=suction,
                             static_ids=world.cell.static_ids, step=lambda: world.step(1))

@@ -66,7 +66,7 @@ class PickResult:
     bound_s: dict[str, float] = field(default_factory=dict)
 
 
-class Arm(Protocol):
+class Manipulator(Protocol):
     """What the loop needs of the arm: a plan (IK and trajectories, no simulation) for a suction
     point and a destination, None when there is none; and its execution in the world. The plan
     is told the detected object's label, so that it can carry a heavy object gently, and the
@@ -130,7 +130,7 @@ class _Choice:
     unplannable: list[int] = field(default_factory=list)  # candidates the arm could not plan
 
 
-def choose(decision: Decision, suction_of: Callable[[int], SuctionPoint | None], arm: Arm,
+def choose(decision: Decision, suction_of: Callable[[int], SuctionPoint | None], arm: Manipulator,
            max_plans: int = MAX_PLANS,
            variants: Callable[[int, SuctionPoint], list[np.ndarray]] = (
                lambda i, sp: [sp.approach]),
@@ -256,7 +256,7 @@ class Observer(Protocol):
         ...
 
 
-def run_task(world, segmenter: Segmenter, arm: Arm, spec: TaskSpec,
+def run_task(world, segmenter: Segmenter, arm: Manipulator, spec: TaskSpec,
              emit: Callable[[dict], None], observer: Observer | None = None) -> dict:
     """Runs one episode on the world's current pile; streams one record per attempt to `emit` and
     returns the episode's record."""
@@ -281,7 +281,7 @@ class Episode:
     passes is the episode's state below. The simulator's truth is read only to judge an
     attempt's outcome and for the records, never by the decision."""
 
-    def __init__(self, world, segmenter: Segmenter, arm: Arm, spec: TaskSpec,
+    def __init__(self, world, segmenter: Segmenter, arm: Manipulator, spec: TaskSpec,
                  emit: Callable[[dict], None], observer: Observer | None = None):
         self.world, self.segmenter, self.arm, self.spec, self.emit = (world, segmenter, arm,
                                                                       spec, emit)

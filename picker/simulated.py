@@ -84,11 +84,11 @@ def run_episode(config: TrialConfig, index: int, seed: int, emit: Callable[[dict
                     "detail": f"{target.name} is not in the scene: it fell out of the source bin "
                               f"while the pile was dropped; try another --seed"}
         from motion.suction import SMALL  # the simulator loads only where an episode runs
-        from picker.arm import MotionArm, push_params, suction_params
+        from picker.arm import PandaManipulator, push_params, suction_params
         faults = Faults.parse(config.faults)
         if (faults.mass_scale, faults.friction_scale) != (1.0, 1.0):
             world.scale_dynamics(faults.mass_scale, faults.friction_scale)
-        arm = MotionArm(world, suction=vacuum(faults))
+        arm = PandaManipulator(world, suction=vacuum(faults))
         spec = TaskSpec(strategy=config.strategy, target_label=target.id if target else None,
                         max_attempts=(ATTEMPTS_PER_OBJECT * len(pile) + 2
                                       if max_attempts is None else max_attempts),

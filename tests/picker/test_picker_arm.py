@@ -2,7 +2,7 @@
 import numpy as np
 import pytest
 
-from picker.arm import MotionArm, expected_payload, reach_m, suction_params
+from picker.arm import PandaManipulator, expected_payload, reach_m, suction_params
 from picker.suction_point import BinGeometry, SuctionPoint, find_suction_point
 from scenes.catalog import resolve
 from scenes.world import World
@@ -45,7 +45,7 @@ def box_on_end():
         obs = w.observe()
         sp = find_suction_point(obs.depth, obs.K, obs.cam_pose, obs.truth[0].visible,
                                 BinGeometry.from_container(box), suction_params())
-        yield MotionArm(w), sp
+        yield PandaManipulator(w), sp
 
 
 def test_the_arm_is_told_the_payload_of_the_detected_object(box_on_end):
@@ -110,7 +110,7 @@ def test_the_transfer_runs_as_low_as_the_object_can_hang():
                                   BinGeometry.from_container(box), suction_params())
         hang = flat.position[2] - box.floor_z
         assert hang == pytest.approx(0.06, abs=0.003)
-        arm = MotionArm(w)
+        arm = PandaManipulator(w)
         settings = arm.arm.settings
         plan, _ = arm.plan(flat, "destination_bin")
         assert plan.transfer_z == pytest.approx(rim + hang + settings.carry_margin)

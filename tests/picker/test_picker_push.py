@@ -7,7 +7,7 @@ import pybullet as pb
 import pytest
 
 from perception.oracle import OracleSegmenter
-from picker.arm import MotionArm, push_params, suction_params
+from picker.arm import PandaManipulator, push_params, suction_params
 from picker.episode import PickResult, PushResult, TaskSpec, run_task
 from picker.push import PushParams, plan_drag, plan_topple
 from picker.suction_point import BinGeometry, find_suction_point
@@ -76,7 +76,7 @@ def test_the_arm_pushes_the_soap_over_onto_a_face_it_can_seal_on(soap_on_edge):
     obs, geo, _ = _soap_point(w)
     stroke = plan_topple(obs.truth[0].visible, obs.depth, obs.K, obs.cam_pose, geo,
                          push_params())[0]
-    arm = MotionArm(w)
+    arm = PandaManipulator(w)
     result = arm.push(stroke)
     w.settle()
     assert result is not None and result.stopped_by == "travel"
@@ -226,7 +226,7 @@ def test_glue_sticks_on_end_are_taken_with_the_inner_lip(cups, outcome):
         spec = TaskSpec(max_attempts=1, suction=suction_params(), push=push_params(),
                         inner_suction=suction_params(cup="small") if "small" in cups else None)
         records = []
-        ep = run_task(w, OracleSegmenter(), MotionArm(w), spec, records.append)
+        ep = run_task(w, OracleSegmenter(), PandaManipulator(w), spec, records.append)
     finally:
         w.close()
     if outcome is None:  # pushed over first, then picked lying on its broad face
@@ -292,7 +292,7 @@ def test_the_arm_drags_a_bar_off_the_wall_onto_its_broad_face(soap_against_the_w
     w, geo = soap_against_the_wall
     obs = w.observe()
     drag = plan_drag(obs.truth[0].visible, obs.depth, obs.K, obs.cam_pose, geo, push_params())[0]
-    arm = MotionArm(w)
+    arm = PandaManipulator(w)
     result = arm.push(drag)
     w.settle()
     assert result is not None and result.stopped_by == "travel" and result.moved == (0,)
