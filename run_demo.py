@@ -201,8 +201,9 @@ def demo(args) -> int:
 def _check_video_path(path: Path) -> None:
     if path.suffix.lower() != ".mp4":
         raise UsageError(f"--video {path}: give a file name ending in .mp4")
-    if not path.parent.is_dir():
-        raise UsageError(f"--video {path}: the folder {path.parent} does not exist")
+    if path.parent.exists() and not path.parent.is_dir():
+        raise UsageError(f"--video {path}: {path.parent} is not a folder")
+    path.parent.mkdir(parents=True, exist_ok=True)
 
 
 def stats(args) -> int:

@@ -45,7 +45,7 @@ import run_demo  # noqa: E402
     (["stats", "--task", "random"], "--episodes"),
     (["random", "--video", "episode.avi"], "--video episode.avi: give a file name ending in .mp4"),
     (["random", "--gui-hold", "3"], "--gui-hold takes seconds (0 or more) and goes with --gui"),
-    (["random", "--video", "/nonexistent/e.mp4"], "the folder /nonexistent does not exist"),
+    (["random", "--video", "run_demo.py/e.mp4"], "--video run_demo.py/e.mp4: run_demo.py is not a folder"),
     (["stats", "--task", "random", "--episodes", "2", "--video-episodes", "-1"],
      "--video-episodes must be 0 or more, got -1"),
     ([], "required"),
