@@ -488,7 +488,7 @@ class Planner:
         if hit is not None:
             raise PlanningError(f"{seg.name}: the arm would hit the cell at t = {ts[hit]:.2f} s")
         if tip_above is not None:
-            low = min(float(self.robot.fk(q)[2, 3]) for q in qs)
+            low = float(self.robot.fk_many(np.asarray(qs))[0][:, 2].min())
             if low < tip_above:
                 raise PlanningError(f"{seg.name}: the tip would dip to {low:.3f} m, below "
                                     f"{tip_above:.3f} m")

@@ -71,6 +71,17 @@ def top(client, body):
     return pb.getAABB(body, physicsClientId=client)[1][2]
 
 
+def _execute_traced(arm, plan):
+    """Runs a pick plan; (its record, the tip's position and rotation at every commanded q)."""
+    arm.trace = []
+    try:
+        rec = arm.execute(plan)
+        tips, rotations = arm.robot.fk_many(np.array(arm.trace))
+    finally:
+        arm.trace = None
+    return rec, tips, rotations
+
+
 DEST = LAYOUT.destination_bin
 PLACE = (*DEST.center_xy, DEST.rim_z + 0.10)
 
@@ -347,12 +358,7 @@ def test_near_the_far_wall_a_tilted_pick_turns_the_tool_in_joint_space(scene):
     assert np.allclose(up[:2, 3], plan.descent_line.p0[:2], atol=1e-4)  # above the pre-pick
     assert np.allclose(plan.transfer.state(0.0)[0], plan.turn_up.end)  # starts where it ends
     assert np.abs(plan.transfer.state(0.0)[1]).max() == 0.0  # from rest
-    arm.trace = []
-    try:
-        rec = arm.execute(plan)
-        tips, rotations = arm.robot.fk_many(np.array(arm.trace))
-    finally:
-        arm.trace = None
+    rec, tips, rotations = _execute_traced(arm, plan)
     assert rec.sealed_body == b and rec.held_after_lift == b and rec.released == b
     settle(0.5)
     assert DEST.contains_xy(position(client, b)[:2])
@@ -500,12 +506,7 @@ def test_a_pick_told_how_far_its_object_hangs_carries_it_lower_and_sooner(scene)
     low = arm.plan_pick(p, (*DEST.center_xy, low_z), hang_m=hang)
     assert low.transfer_z == pytest.approx(low_z) and high.transfer_z > low_z + 0.1
     assert low.descent_line.p0[2] == pytest.approx(low_z)  # the descent starts there too
-    arm.trace = []
-    try:
-        rec = arm.execute(low)
-        tips, _ = arm.robot.fk_many(np.array(arm.trace))
-    finally:
-        arm.trace = None
+    rec, tips, _ = _execute_traced(arm, low)
     assert rec.held_after_lift == b and rec.released == b
     settle(0.5)
     assert DEST.contains_xy(position(client, b)[:2])
