@@ -49,6 +49,10 @@ FLATNESS_SCALE_M = 0.002  # RMS deviation from a plane at which quality falls to
 TOUCH_DEPTH_M = 0.0005  # seen points this close to the cup's first touch, along its axis, touch too
 TOUCH_FACE_RADIUS_M = 0.006  # the face under a touching point: its seen points this close
 TOUCH_POINTS = 40  # touching points tried for a face, nearest the cup's axis first
+# A touched face further than this from square with the cup's axis, on a surface under the cup
+# further than CURVED_RMS_M (RMS) from a plane, is the side of a curved top
+TOUCH_ALIGNED_DEG = 3.0
+CURVED_RMS_M = 0.001
 FLAT_PATCH_RMS_M = 0.0005  # a patch under the cup this flat (RMS from its plane)...
 FLAT_PATCH_FILL = 0.95  # ...and filling this much of the cup's disc is a plane the cup touches
 
@@ -470,7 +474,8 @@ def first_touch_seals(depth: np.ndarray, K: np.ndarray, cam_pose: np.ndarray,
     face is within the seal's tilt of the axis holds the lip: a circle of the lip's radius about
     the axis, in that face's plane, must lie within the lip's compliance of the seen surface all
     round. On a ridge the face touches nothing but the ridge line, whose points lie on two faces
-    at once, both too steep or with half the circle off the surface."""
+    at once, both too steep or with half the circle off the surface. On a curved top the face
+    rests where the surface is square with the axis, which may lie off it."""
     axis = -np.asarray(approach, float)
     r, c = int(pixel[0]), int(pixel[1])
     reach = params.cup_radius_m + params.lip_gap_m
@@ -492,6 +497,12 @@ def first_touch_seals(depth: np.ndarray, K: np.ndarray, cam_pose: np.ndarray,
         normal, _ = _plane_fit(face, towards=axis)
         if normal @ axis < cos_max:
             continue  # too steep for the lip where it touches: the next touching point
+        if (normal @ axis < np.cos(np.radians(TOUCH_ALIGNED_DEG))
+                and _plane_fit(pts[under], axis)[1] > CURVED_RMS_M):
+            # A curved top (a bottle on its side) meets the rigid face where it is square with
+            # the axis, not at the touching point nearest it: the lip's circle lies in the
+            # face's own plane, at the height of the first touch.
+            k, normal = int(np.flatnonzero(under)[np.argmax(along[under])]), axis
         # the lip's circle about the axis, in this face's plane
         centre = position + axis * float((pts[k] - position) @ normal) / float(axis @ normal)
         probes = _circle(centre, normal, params.touch_lip_radius_m, params.lip_probes)

@@ -383,6 +383,22 @@ def test_on_a_curved_top_the_lip_must_reach_the_surface_within_its_compliance(ra
     assert touch(depth, mask, crest, [0, 0, -1]) is seals
 
 
+def test_met_straight_down_off_its_crest_a_bottle_holds_the_cup_on_its_crest():
+    # A cylinder of R = 40 mm, the cup's axis over a point 5 mm (7.2°) round from the crest.
+    # Along that point's normal the lip's circle lies 3.5 mm off the surface and seals. Straight
+    # down, the rigid face rests on the crest, and the lip's circle, level there and centred
+    # 5 mm off it, reaches 22.1 mm across: 6.7 mm above the surface, past its 5 mm.
+    axis_point = np.array([0.5, 0.0, 0.03])
+    radius = 0.040
+    depth, hits = cylinder_depth(axis_point, radius)
+    mask = np.isfinite(depth) & (np.abs(hits[..., 0] - 0.5) < 0.08)
+    a = 0.005 / radius
+    normal = np.array([0.0, np.sin(a), np.cos(a)])
+    off_crest = axis_point + radius * normal
+    assert touch(depth, mask, off_crest, -normal)
+    assert not touch(depth, mask, off_crest, [0, 0, -1])
+
+
 def test_a_heavy_object_is_held_near_its_centroid_or_not_at_all():
     # A 12 × 12 cm level top whose middle the cup must avoid (4 cm): the next place lies about
     # 4 cm from the centroid. The cup may take 0.285 N·m of the weight there: a 0.1 kg object
