@@ -21,7 +21,6 @@ does; the load average is recorded with the figures, since other processes slow 
 """
 from __future__ import annotations
 
-import argparse
 import gc
 import json
 import math
@@ -30,6 +29,8 @@ import sys
 import time
 
 import numpy as np
+
+from scenes.cli import Parser
 
 FLOORS = {  # figure: (comparison, bound)
     "ik_success_rate": (">=", 0.997),
@@ -256,7 +257,7 @@ def check_floors(figures: dict) -> dict:
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="python -m motion.benchmark", description=__doc__.split(
+    parser = Parser(prog="python -m motion.benchmark", description=__doc__.split(
         "\n")[0])
     parser.add_argument("--json", action="store_true", help="write one JSON object to stdout")
     parser.add_argument("--seed", type=int, default=0, help="seed of every random draw")

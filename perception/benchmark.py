@@ -32,6 +32,7 @@ from perception.shipped import ROBOT_COMPLETES
 from perception.synthetic import toy_frame
 from perception.types import ImageFrame
 from perception.train import _model_overrides
+from scenes.cli import Parser
 
 LATENCY_FLOOR_MS = 250.0
 FRAME_SIZE = (480, 640)  # px, the camera's
@@ -87,7 +88,7 @@ def bench_train(config: ModelConfig, frames: list[dict], iters: int) -> dict:
 
 
 def main(argv=None) -> int:
-    p = argparse.ArgumentParser(prog="python -m perception.benchmark",
+    p = Parser(prog="python -m perception.benchmark",
                                 description=__doc__.split("\n")[2])
     p.add_argument("--checkpoint", type=Path, help="a trained model (default: untrained default)")
     p.add_argument("--data", type=Path, help="dataset directory to take frames from")

@@ -27,6 +27,7 @@ from perception.decoding import COMPLETED, RAW, SCORED, Decoding
 from perception.model.occlsegm import MIRRORS
 from perception.segmenter import ROBOT_MASK_MIRRORS, ROBOT_PROPOSALS
 from perception.shipped import SHIPPED_CHECKPOINT
+from scenes.cli import Parser
 from scenes.files import replaced_atomically, write_text_atomic
 
 METRIC_KEYS = ("mpq", "msq", "mdq", "map", "msq_vis", "msq_occ", "miou_vis", "miou_occ")
@@ -164,7 +165,7 @@ def _mirrors(text: str) -> tuple[str, ...]:
 
 
 def main(argv=None) -> int:
-    p = argparse.ArgumentParser(prog="python -m perception.evaluate",
+    p = Parser(prog="python -m perception.evaluate",
                                 description=__doc__.split("\n")[2])
     p.add_argument("--checkpoint", type=Path, default=SHIPPED_CHECKPOINT,
                    help="a trained model (default: the one shipped in the package)")

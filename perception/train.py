@@ -6,7 +6,6 @@ warm-up and a step schedule, one image per iteration. Losses go to RUN/log.jsonl
 RUN/last.pt (periodic, for --resume) and RUN/best.pt (best validation mPQ on held-out piles)."""
 from __future__ import annotations
 
-import argparse
 import json
 import math
 import sys
@@ -26,6 +25,7 @@ from perception.data import OcclusionDataset, list_frames, read_class_names, spl
 from perception.decoding import RAW
 from perception.evaluate import evaluate_model, json_safe, write_json
 from perception.model import ModelConfig, OcclusionSegmentationModel
+from scenes.cli import Parser
 from scenes.files import FolderLocked, folder_lock, write_text_atomic
 
 
@@ -228,7 +228,7 @@ def native_bf16() -> bool:
 
 
 def main(argv=None) -> int:
-    p = argparse.ArgumentParser(prog="python -m perception.train",
+    p = Parser(prog="python -m perception.train",
                                 description="Train the occlusion segmentation model.")
     p.add_argument("--data", required=True, type=Path, help="dataset directory")
     p.add_argument("--out", required=True, type=Path, help="run directory")
@@ -289,6 +289,8 @@ def main(argv=None) -> int:
                           pretrained=str(args.pretrained) if args.pretrained else None,
                           init=str(args.init) if args.init else None,
                           seed=args.seed, bf16=args.bf16, model=model)
+        for data in filter(None, (args.data, args.val_data)):
+            read_class_names(data)  # a dataset there, before the run folder is made
         args.out.mkdir(parents=True, exist_ok=True)
         with folder_lock(args.out):  # one training run at a time in a run folder
             result = train(cfg, resume=args.resume)

@@ -18,7 +18,6 @@ Exit status 1 when the floor is missed, 2 on bad arguments.
 """
 from __future__ import annotations
 
-import argparse
 import json
 import os
 import sys
@@ -28,6 +27,7 @@ import numpy as np
 from picker.simulated import run_episode
 from picker.strategies import UNDER_UNPICKABLE
 from picker.trials import FLOOR_PLAN_MS, TrialConfig, UsageError, episode_seed
+from scenes.cli import Parser
 
 TIMES = ("plan_ms", "plan_cpu_ms", "decide_ms", "motion_plan_ms")
 
@@ -82,7 +82,7 @@ def summarise(per_pile: list[dict]) -> dict:
 
 
 def main(argv=None) -> int:
-    p = argparse.ArgumentParser(prog="python -m picker.benchmark",
+    p = Parser(prog="python -m picker.benchmark",
                                 description="The task loop's plan time, comparable across runs.")
     p.add_argument("--piles", type=int, default=20, help="piles (episodes 0..N-1; default 20)")
     p.add_argument("--repeats", type=int, default=3, help="plans of each pile (default 3)")

@@ -10,12 +10,12 @@ success at least 95% under each fault. Exit status 1 when a run misses it, 2 on 
 """
 from __future__ import annotations
 
-import argparse
 import json
 import sys
 from pathlib import Path
 
 from picker.trials import REPORTING_SEED, TrialConfig, UsageError, run_trials, seed_set
+from scenes.cli import Parser
 from scenes.faults import Faults
 
 DEFAULT_FAULTS = ("depth_noise=0.002", "depth_holes=0.03", "extrinsics_mm=5",
@@ -78,7 +78,7 @@ def table(result: dict) -> str:
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="python -m picker.faults",
+    parser = Parser(prog="python -m picker.faults",
                                      description=__doc__.split("\n\n")[1])
     parser.add_argument("--episodes", type=int, default=100)
     parser.add_argument("--seed", type=int, default=REPORTING_SEED)

@@ -10,7 +10,6 @@ its drops. Exit status 1 when an object misses it, 2 on bad arguments.
 """
 from __future__ import annotations
 
-import argparse
 import json
 import sys
 from pathlib import Path
@@ -18,6 +17,7 @@ from pathlib import Path
 from picker.trials import (REPORTING_SEED, TrialConfig, UsageError, run_trials, seed_set,
                            target_spec)
 from scenes.catalog import OBJECTS
+from scenes.cli import Parser
 
 FLOOR_PICKED = 0.98  # of each object's drops
 
@@ -58,7 +58,7 @@ def table(result: dict) -> str:
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="python -m picker.singles",
+    parser = Parser(prog="python -m picker.singles",
                                      description=__doc__.split("\n\n")[1])
     parser.add_argument("--drops", type=int, default=20)
     parser.add_argument("--seed", type=int, default=REPORTING_SEED)

@@ -5,16 +5,16 @@ freshly generated piles in a temporary folder. Floors: 3 frames/s with 2 workers
 ratio >= 0.2 with >= 20% of objects at least half hidden (first frame of each pile)."""
 from __future__ import annotations
 
-import argparse
 import json
 import tempfile
 from pathlib import Path
 
+from scenes.cli import Parser
 from scenes.generate import parse_args, run
 
 
 def main(argv=None) -> int:
-    parser = argparse.ArgumentParser(prog="python -m scenes.benchmark", description=__doc__.split("\n")[0])
+    parser = Parser(prog="python -m scenes.benchmark", description=__doc__.split("\n")[0])
     parser.add_argument("--piles", type=int, default=8)
     parser.add_argument("--workers", type=int, default=2)
     parser.add_argument("--seed", type=int, default=1000)

@@ -25,6 +25,7 @@ from pycocotools import mask as rle
 from tqdm import tqdm
 
 from scenes.catalog import CLASS_NAMES, DEFAULT_PILE_SIZE, SUCTIONABLE_IDS, resolve
+from scenes.cli import Parser
 from scenes.files import FolderLocked, folder_lock, write_bytes_atomic
 from scenes.masks import mask_bbox
 
@@ -127,7 +128,7 @@ def _usage_error(parser: argparse.ArgumentParser, message: str) -> None:
 
 
 def parse_args(argv=None) -> argparse.Namespace:
-    parser = argparse.ArgumentParser(prog=PROG, description=__doc__.split("\n")[0])
+    parser = Parser(prog=PROG, description=__doc__.split("\n")[0])
     parser.add_argument("--out", required=True, type=Path, help="dataset folder")
     parser.add_argument("--piles", required=True, type=int, help="number of piles (>= 1)")
     parser.add_argument("--seed", type=int, default=0, help="seed of the whole dataset")

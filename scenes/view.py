@@ -5,7 +5,6 @@ colours), each labelled with its class name. Also views prediction files written
 `perception.evaluate --save-predictions`, which share the layout."""
 from __future__ import annotations
 
-import argparse
 import sys
 import zipfile
 from pathlib import Path
@@ -14,6 +13,7 @@ import cv2
 import numpy as np
 
 from scenes.catalog import CLASS_NAMES
+from scenes.cli import Parser
 from scenes.files import replaced_atomically
 
 VISIBLE_BGR = (0, 0, 255)
@@ -48,7 +48,7 @@ def render_frame(img: np.ndarray, labels: np.ndarray, masks: np.ndarray,
 
 
 def main(argv=None) -> int:
-    parser = argparse.ArgumentParser(prog="python -m scenes.view", description=__doc__.split("\n")[0])
+    parser = Parser(prog="python -m scenes.view", description=__doc__.split("\n")[0])
     parser.add_argument("frame", type=Path, help="a frame .npz")
     parser.add_argument("--out", required=True, type=Path, help="PNG to write")
     args = parser.parse_args(argv)

@@ -10,7 +10,6 @@ loads like any checkpoint (`perception.evaluate --checkpoint FILE`).
 Exit status 2 on bad arguments or checkpoints that cannot be averaged."""
 from __future__ import annotations
 
-import argparse
 import sys
 from pathlib import Path
 
@@ -19,6 +18,7 @@ import torch
 from perception.checkpoint import (CheckpointError, load_model, read_checkpoint, save_checkpoint,
                                    sha256_of)
 from perception.model import ModelConfig
+from scenes.cli import Parser
 
 
 def average_state_dicts(state_dicts: list[dict], names: list[str]) -> dict:
@@ -61,7 +61,7 @@ def average_checkpoints(paths: list[Path], out: Path) -> dict:
 
 
 def main(argv=None) -> int:
-    p = argparse.ArgumentParser(prog="python -m tools.average",
+    p = Parser(prog="python -m tools.average",
                                 description="Average the weights of checkpoints of one model.")
     p.add_argument("checkpoints", nargs="+", type=Path, help="two or more checkpoints")
     p.add_argument("--out", required=True, type=Path, help="the averaged checkpoint to write")

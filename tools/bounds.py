@@ -11,7 +11,6 @@ Detections are perfect in every row but the last (an object that loses its occlu
 longer match its whole mask at IoU 0.5)."""
 from __future__ import annotations
 
-import argparse
 import json
 import sys
 from pathlib import Path
@@ -23,6 +22,7 @@ import numpy as np
 from perception import metrics
 from perception.data import OCCLUDED, VISIBLE, OcclusionDataset
 from perception.evaluate import json_safe
+from scenes.cli import Parser
 
 THIN_OCCLUDED_FRACTION = 0.1  # an occluded region under this share of its whole mask is thin
 
@@ -123,7 +123,7 @@ def bounds(data: Path) -> dict:
 
 
 def main(argv=None) -> int:
-    p = argparse.ArgumentParser(prog="python -m tools.bounds",
+    p = Parser(prog="python -m tools.bounds",
                                 description="mPQ of the ground truth, whole and spoiled.")
     p.add_argument("--data", required=True, type=Path, help="dataset directory")
     p.add_argument("--json", action="store_true", help="print the figures as one JSON object")

@@ -23,6 +23,7 @@ from pathlib import Path
 
 from perception.evaluate import METRIC_KEYS, json_safe
 from perception.metrics import nanmean, paired_difference
+from scenes.cli import Parser
 
 
 class RecordError(ValueError):
@@ -93,7 +94,7 @@ def _metrics(text: str) -> tuple[str, ...]:
 
 
 def main(argv=None) -> int:
-    p = argparse.ArgumentParser(prog="python -m tools.compare",
+    p = Parser(prog="python -m tools.compare",
                                 description="Two evaluations of one dataset, paired by pile.")
     p.add_argument("base", type=Path, help="perception.evaluate --json record to compare against")
     p.add_argument("other", type=Path, help="perception.evaluate --json record of the change")

@@ -14,7 +14,6 @@ and a finished one is skipped, so the whole table can be filled over several ses
 test set (its ground truth scored against itself)."""
 from __future__ import annotations
 
-import argparse
 import json
 import sys
 import time
@@ -30,6 +29,7 @@ from perception.decoding import RAW
 from perception.evaluate import evaluate_model, write_json
 from perception.metrics import paired_difference
 from perception.train import TrainConfig, train
+from scenes.cli import Parser
 from tools import bounds
 
 
@@ -179,7 +179,7 @@ def paired_differences(records: list[dict]) -> list[str]:
 
 
 def main(argv=None) -> int:
-    p = argparse.ArgumentParser(prog="python -m tools.experiments",
+    p = Parser(prog="python -m tools.experiments",
                                 description="The paper's perception comparisons, resumable.")
     p.add_argument("--train", required=True, type=Path, help="training dataset")
     p.add_argument("--test", required=True, type=Path, help="held-out test dataset")

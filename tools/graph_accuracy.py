@@ -19,7 +19,6 @@ carry the depth image and the camera, so the first choice demotes objects a neig
 """
 from __future__ import annotations
 
-import argparse
 import json
 import sys
 from dataclasses import asdict, dataclass
@@ -36,6 +35,7 @@ from perception.types import ImageFrame, Instance, mask_bbox
 from picker.contacts import rises_above
 from picker.occlusion import FULLY_VISIBLE_MAX_OCCLUDED, Masked, OcclusionGraph
 from picker.strategies import random_picking
+from scenes.cli import Parser
 
 MATCH_IOU = 0.5  # visible-mask IoU above which a detection is the object
 
@@ -157,7 +157,7 @@ def frame_counts(detections: Sequence[Instance], truth: Sequence[Instance],
 
 
 def main(argv=None) -> int:
-    p = argparse.ArgumentParser(prog="python -m tools.graph_accuracy",
+    p = Parser(prog="python -m tools.graph_accuracy",
                                 description="The segmenter's occlusion graph against the truth.")
     p.add_argument("--data", required=True, type=Path, help="dataset directory (scenes.generate)")
     p.add_argument("--checkpoint", type=Path, help="a trained model (default: the shipped one)")

@@ -18,7 +18,6 @@ mirrored, ROBOT_PROPOSALS proposals, masks completed from the fitted object mode
 Each of the last two is paired by pile against the robot's figure ("as_is")."""
 from __future__ import annotations
 
-import argparse
 import contextlib
 import json
 import sys
@@ -38,6 +37,7 @@ from perception.metrics import mask_iou
 from perception.model.occlsegm import as_image_tensor
 from perception.segmenter import ROBOT_MASK_MIRRORS, ROBOT_PROPOSALS
 from perception.shipped import SHIPPED_CHECKPOINT
+from scenes.cli import Parser
 
 HIDDEN_BINS = (0.0, 0.1, 0.5, 0.7, 0.9, 1.0)  # edges of the hidden fraction; the last bin closed
 MATCH_IOU = 0.5  # the metric's: a detection this near a true object counts as finding it
@@ -214,7 +214,7 @@ def _report(result: dict) -> str:
 
 
 def main(argv=None) -> int:
-    p = argparse.ArgumentParser(prog="python -m tools.recall",
+    p = Parser(prog="python -m tools.recall",
                                 description="Where the detector's recall is lost.")
     p.add_argument("--checkpoint", type=Path, default=SHIPPED_CHECKPOINT,
                    help="a trained model (default: the one shipped in the package)")

@@ -12,7 +12,6 @@ sees, and `test_robot_completed` those masks completed from the fitted object mo
 one null."""
 from __future__ import annotations
 
-import argparse
 import copy
 import json
 import sys
@@ -27,6 +26,7 @@ from perception.decoding import COMPLETED, RAW, SCORED
 from perception.evaluate import evaluate_decodings, write_json
 from perception.segmenter import ROBOT_MASK_MIRRORS, ROBOT_PROPOSALS
 from perception.shipped import ROBOT_COMPLETES, SHIPPED_CHECKPOINT, SHIPPED_METRICS
+from scenes.cli import Parser
 from tools.experiments import ceiling
 
 MAX_SHIPPED_MB = 50.0  # what a package may carry
@@ -103,7 +103,7 @@ def ship(run: Path, test: Path, checkpoint: str = "best.pt", dest: Path = SHIPPE
 
 
 def main(argv=None) -> int:
-    p = argparse.ArgumentParser(prog="python -m tools.ship",
+    p = Parser(prog="python -m tools.ship",
                                 description="Make a run's model the package's shipped model.")
     p.add_argument("--run", required=True, type=Path, help="training run directory")
     p.add_argument("--test", required=True, type=Path, help="held-out test dataset")

@@ -65,7 +65,7 @@ def test_bad_arguments_exit_2_with_one_line(tmp_path, capsys, case, message):
             "missing": [str(a), str(tmp_path / "none.pt"), "--out", str(out)]}[case]
     try:
         code = average_main(args)
-    except SystemExit as e:  # argparse's usage errors: its usage line, then the message
+    except SystemExit as e:  # argparse's refusals exit from inside main
         code = e.code
     err = capsys.readouterr().err.strip().splitlines()
     assert code == 2 and "tools.average: error: " in err[-1] and message in err[-1]
