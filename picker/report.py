@@ -8,6 +8,7 @@ import base64
 import html
 import json
 import re
+from collections import Counter
 from pathlib import Path
 from typing import Mapping
 
@@ -185,6 +186,75 @@ def success_figure(runs: Mapping[str, list[dict]], path: Path) -> None:
     _save(fig, path)
 
 
+def by_object(attempts: list[dict], episodes: list[dict]) -> list[dict]:
+    """Per catalog object of a run: the piles it was dropped in, its attempts and successes,
+    its failures by outcome, and the episodes that ended with it in the source bin; the
+    objects that fared worst first (lowest success, then most often left)."""
+    rows: dict[str, dict] = {}
+
+    def row(name: str) -> dict:
+        return rows.setdefault(name, {"object": name, "piles": 0, "attempts": 0, "successes": 0,
+                                      "failures": Counter(), "left": 0})
+    for e in episodes:
+        for name in set(e.get("objects", [])):
+            row(name)["piles"] += 1
+        for name in set(e.get("left_objects", [])):
+            row(name)["left"] += 1
+    for a in attempts:
+        r = row(a["object"])
+        r["attempts"] += 1
+        if a["outcome"] == "success":
+            r["successes"] += 1
+        else:
+            r["failures"][a["outcome"]] += 1
+    for r in rows.values():
+        r["success_rate"] = r["successes"] / r["attempts"] if r["attempts"] else None
+    return sorted(rows.values(), key=lambda r: (1.0 if r["success_rate"] is None
+                                                else r["success_rate"], -r["left"], r["object"]))
+
+
+def by_object_figure(runs: Mapping[str, list[dict]], path: Path) -> None:
+    """Attempt success per object, one bar per run, the objects of the first run's table in
+    its order (worst at the top)."""
+    plt = _plt()
+    first = next(iter(runs.values()))
+    names = [r["object"] for r in first if r["attempts"]]
+    fig, ax = plt.subplots(figsize=(6.5, 0.22 * len(names) + 1.2))
+    height = 0.8 / max(len(runs), 1)
+    y = np.arange(len(names))
+    lowest = 1.0
+    for k, (run, rows) in enumerate(runs.items()):
+        rate = {r["object"]: r["success_rate"] for r in rows}
+        values = [rate.get(n) or 0.0 for n in names]
+        lowest = min([lowest, *values])
+        ax.barh(y + (k - (len(runs) - 1) / 2) * height, values, height, label=run)
+    ax.set_yticks(y, names, fontsize=7)
+    ax.invert_yaxis()
+    # most objects lie near 1: the axis starts a little below the worst
+    ax.set_xlim(max(0.0, min(0.8, lowest - 0.05)), 1.0)
+    ax.set_xlabel("attempt success")
+    ax.legend(fontsize=8, loc="lower left")
+    ax.set_title("attempt success by object", fontsize=9)
+    _save(fig, path)
+
+
+def _by_object(names: list[str], tables: Mapping[str, list[dict]]) -> list[str]:
+    """Per run, the objects that failed an attempt or were left in the bin; the others in one
+    line."""
+    lines = ["## By object", "", "![attempt success by object](by_object.png)", ""]
+    for n in names:
+        worse = [r for r in tables[n] if r["failures"] or r["left"]]
+        lines += [f"**{n}**", "", "| object | piles | attempts | success | failures | left in the bin |",
+                  "|---|---|---|---|---|---|"]
+        for r in worse:
+            failed = ", ".join(f"{o} {c}" for o, c in r["failures"].most_common()) or "–"
+            lines.append(f"| {r['object']} | {r['piles']} | {r['attempts']} | "
+                         f"{_fmt(r['success_rate'], pct=True)} | {failed} | {r['left']} |")
+        fine = len(tables[n]) - len(worse)
+        lines += ["", f"{fine} other objects: every attempt succeeded, none left in the bin.", ""]
+    return lines
+
+
 # -- the report ---------------------------------------------------------------------------------
 
 def _fmt(v, pct=False, digits=1) -> str:
@@ -318,6 +388,9 @@ def write_report(runs: Mapping[str, Path], out: Path, title: str | None = None) 
                  for n in names]
         lines.append(f"| {lo:.1f}–{min(hi, 1.0):.1f} | " + " | ".join(cells) + " |")
     lines.append("")
+    tables = {n: by_object(loaded[n][1], loaded[n][2]) for n in names}
+    by_object_figure(tables, out / "by_object.png")
+    lines += _by_object(names, tables)
 
     frames = []
     for n in names:

@@ -3,7 +3,7 @@ figures are real PNGs, and a decision frame round-trips through the run folder."
 import numpy as np
 
 from picker.occlusion import OcclusionGraph
-from picker.report import (contact_sheet, draw_frame, frame_figure, pack_frame,
+from picker.report import (by_object, contact_sheet, draw_frame, frame_figure, pack_frame,
                            success_by_occlusion, write_report)
 from picker.trials import TrialConfig, run_trials
 from test_picker_occlusion import paint
@@ -21,7 +21,7 @@ def framed_episode(config, index, seed, emit):
               "occluded_ratio": 0.0, "true_occluded_ratio": [0.05, 0.6, 0.35][k],
               "plan_ms": 3.0, "motion_s": 5.0, "compute_s": 0.2,
               "frame": pack_frame(rgb, inst, graph, 1, f"episode {index}")})
-    return {"status": "completed", "completed": True}
+    return {"status": "completed", "completed": True, "objects": ["obj1"], "left_objects": []}
 
 
 def test_report_side_by_side(tmp_path):
@@ -36,7 +36,8 @@ def test_report_side_by_side(tmp_path):
     assert "| attempt success rate | 100.0% ✓ | 66.7% ✗ |" in text
     assert "| double_pick | 0 | 2 |" in text
     assert naive["failures"]["double_pick"] == 2 and occl["successes"] == 4
-    for png in ["outcomes.png", "success_vs_occlusion.png"] + \
+    assert "| obj1 | 2 | 6 | 66.7% | double_pick 2 | 0 |" in text  # naive's by-object row
+    for png in ["outcomes.png", "success_vs_occlusion.png", "by_object.png"] + \
             [l.split("(")[1].rstrip(")") for l in text.splitlines() if l.startswith("![frame")]:
         assert (tmp_path / png).read_bytes()[:8] == PNG_MAGIC
     assert "Decision frames" in text
@@ -85,6 +86,25 @@ def test_success_bins_count_by_true_occlusion():
     assert (rows[0]["attempts"], rows[0]["successes"]) == (2, 1)
     assert rows[-1]["attempts"] == 1 and rows[-1]["success_rate"] == 1.0
     assert sum(r["attempts"] for r in rows) == 3
+
+
+def test_by_object_counts_piles_attempts_failures_and_what_was_left():
+    episodes = [{"objects": ["book", "box", "can"], "left_objects": ["can"]},
+                {"objects": ["book", "box"], "left_objects": []},
+                {"objects": ["box"], "left_objects": ["box"]}]
+    attempts = [{"object": "book", "outcome": "success"},
+                {"object": "book", "outcome": "double_pick"},
+                {"object": "book", "outcome": "success"},
+                {"object": "box", "outcome": "success"},
+                {"object": "box", "outcome": "success"},
+                {"object": "can", "outcome": "grasp_failed"},
+                {"object": "can", "outcome": "grasp_failed"}]
+    rows = {r["object"]: r for r in by_object(attempts, episodes)}
+    assert [r["object"] for r in by_object(attempts, episodes)] == ["can", "book", "box"]
+    assert (rows["can"]["piles"], rows["can"]["attempts"], rows["can"]["left"]) == (1, 2, 1)
+    assert rows["can"]["success_rate"] == 0.0 and rows["can"]["failures"] == {"grasp_failed": 2}
+    assert rows["book"]["success_rate"] == 2 / 3 and rows["book"]["failures"] == {"double_pick": 1}
+    assert (rows["box"]["piles"], rows["box"]["successes"], rows["box"]["left"]) == (3, 2, 1)
 
 
 def test_frame_masks_survive_packing(tmp_path):
