@@ -66,6 +66,7 @@ The pieces
     closed_form  the Panda's closed-form IK for a given q7 (restart seeds of the IK)
     collision    the arm against the cell's static bodies (Pinocchio + coal)
     trajectory   ruckig joint segments, Cartesian lines timed by ruckig
+    cups         LARGE, SMALL (the cup's two lips) and SuctionSettings, with no simulator
     suction      SuctionGripper: activate(), release(), grasped, step()
     planner      Planner: plan_pick(q_start, ...), plan_push(q_start, ...), plan_to(q_from,
                  q_goal); ArmSettings, Payload, PickPlan, PushPlan: planning with no simulator
@@ -83,7 +84,7 @@ _HOME = {"DOWN": "planner", "Arm": "executor", "ArmSettings": "planner",
          "Planner": "planner", "PickRecord": "executor", "PushPlan": "planner",
          "PushRecord": "executor",
          "StageRecord": "executor", "place_above": "executor", "Robot": "robot",
-         "SuctionEvent": "suction", "SuctionGripper": "suction", "SuctionSettings": "suction",
+         "SuctionEvent": "suction", "SuctionGripper": "suction", "SuctionSettings": "cups",
          "CartesianLimits": "trajectory", "JointLimits": "trajectory",
          "PlanningError": "trajectory"}
 __all__ = sorted(_HOME)

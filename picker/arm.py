@@ -6,50 +6,16 @@ ids of the world, for the outcome classification only.
 """
 from __future__ import annotations
 
-from dataclasses import replace
-
 import numpy as np
 from ruckig import RuckigError
 
 from motion import Arm
 from motion import ArmSettings, Payload, PickPlan, PlanningError, SuctionSettings
 from motion.bounds import rest_to_rest_s, through_s
-from motion.suction import LARGE
 from picker.episode import PickResult, PushResult
-from picker.push import Push, PushParams
-from picker.suction_point import STEEP_MAX_TILT_DEG, SuctionParams, SuctionPoint
-from scenes.catalog import GRAVITY_M_S2, ObjectSpec, by_id
-
-
-def suction_params(settings: SuctionSettings | None = None, steep: bool = False,
-                   arm: ArmSettings | None = None, cup: str = LARGE) -> SuctionParams:
-    """The suction-point search sized for one lip of the arm's cup (`motion.suction.CUPS`); with
-    `steep`, surfaces too steep for the usual cone of approaches are met on a wider one
-    (STEEP_MAX_TILT_DEG). The cup's whole face, whatever lip seals, must stay clear of the
-    walls and of what stands around."""
-    whole = settings or SuctionSettings()
-    s = whole.zone(cup)
-    # The transfer is slowed until a held object's swing takes at most the arm's inertial share
-    # of the cup's peel moment; the rest is left to its weight, hanging off the grasp.
-    share = (arm or ArmSettings()).inertial_moment_share
-    weight_moment = None if s.max_moment_nm is None else (1.0 - share) * s.max_moment_nm
-    # At the suction point the whole of the cup's face must find the surface (`lip_radius_m`):
-    # the simulated lip is checked about the point where the cup first touches, which may lie
-    # off its axis, up to its rim. Where that first touch is found (`first_touch_seals`), the
-    # lip's own circle is checked (`touch_lip_radius_m`).
-    # The inner lip lifts only what weighs at most half its force: the rest is the lift's
-    # acceleration and the margin of a seal on a narrow face.
-    max_mass = None if cup == LARGE else 0.5 * s.max_force_n / GRAVITY_M_S2
-    params = SuctionParams(cup_radius_m=whole.cup_radius_m, seal_max_tilt_deg=s.max_tilt_deg,
-                           lip_radius_m=s.lip_radius_m or s.cup_radius_m, lip_gap_m=s.lip_gap_m,
-                           touch_lip_radius_m=s.lip_circle_m,
-                           weight_moment_nm=weight_moment, cup=cup, max_mass_kg=max_mass)
-    return replace(params, steep_max_tilt_deg=STEEP_MAX_TILT_DEG) if steep else params
-
-
-def push_params(settings: SuctionSettings | None = None) -> PushParams:
-    """Pushes sized for the arm's cup."""
-    return PushParams(cup_radius_m=(settings or SuctionSettings()).cup_radius_m)
+from picker.push import Push
+from picker.suction_point import SuctionPoint
+from scenes.catalog import ObjectSpec, by_id
 
 
 def reach_m(spec: ObjectSpec) -> float:

@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import time
 from dataclasses import dataclass, field, replace
-from typing import Any, Callable, Protocol
+from typing import Any, Callable, Mapping, Protocol
 
 import numpy as np
 
@@ -209,6 +209,40 @@ def choose(decision: Decision, suction_of: Callable[[int], SuctionPoint | None],
     return choice
 
 
+def look_at(obs, detected: list, spec: TaskSpec, bin_geometry: BinGeometry,
+            unsealed_at: Mapping[int, np.ndarray] | None = None) -> Look | None:
+    """The planner's look at a frame (`Look`) from what the segmenter detected in it: the
+    instances the filters keep (and the target, always) and the strategy's relations among
+    them; None when none is kept."""
+    keep = filter_instances(detected, obs.depth, obs.K, obs.cam_pose, bin_geometry,
+                            keep_label=spec.target_label)
+    instances = [detected[i] for i in keep]
+    if not instances:
+        return None
+    graph = relations(spec.strategy, instances, obs.depth, obs.K, obs.cam_pose)
+    return Look(obs, detected, instances, graph, spec, bin_geometry,
+                {} if unsealed_at is None else unsealed_at)
+
+
+def choose_on(look: Look, decision: Decision, arm: Manipulator) -> tuple[_Choice, bool]:
+    """The decision's first candidate `arm` can plan, on the usual cone of approaches or, when
+    nothing can be sealed on there, on the wider one; and whether it is on the wider one."""
+    spec = look.spec
+    choice = choose(decision, look.suction_of, arm, variants=look.variants(spec.suction),
+                    elsewhere=look.elsewhere, label_of=look.label_of, pile_top_z=look.pile_top_z)
+    if choice.considered == 0 and look.steep_suction_of is not None:
+        # Nothing can be sealed on within the usual cone of approaches: the objects left lean
+        # steeply. The same decision, with the tool tilted further, is taken when the arm can
+        # plan it; if not, this stays a frame with nothing to pick.
+        steep = spec.steep_suction
+        tilted = choose(decision, look.steep_suction_of, arm, variants=look.variants(steep),
+                        elsewhere=lambda i, sp: look.elsewhere(i, sp, steep),
+                        label_of=look.label_of, pile_top_z=look.pile_top_z)
+        if tilted.plan is not None:
+            return tilted, True
+    return choice, False
+
+
 def _demote(decision: Decision, failures: Callable[[int], int]) -> Decision:
     """The decision (and its fallbacks) with candidates that failed before put after all its
     other candidates (the further ones included), fewest failures first, and those that failed
@@ -347,14 +381,10 @@ class Episode:
         self._clock = (time.perf_counter(), time.process_time())
         detected = self.segmenter.segment(obs)
         self._clock += (time.perf_counter(), time.process_time())
-        keep = filter_instances(detected, obs.depth, obs.K, obs.cam_pose, self.bin_geo,
-                                keep_label=self.target)
-        instances = [detected[i] for i in keep]
-        if not instances:
+        look = look_at(obs, detected, self.spec, self.bin_geo, self.unsealed_at)
+        if look is None:
             self.status = "bin_empty" if self.target is None else "target_not_found"
-            return None
-        graph = relations(self.spec.strategy, instances, obs.depth, obs.K, obs.cam_pose)
-        return Look(obs, detected, instances, graph, self.spec, self.bin_geo, self.unsealed_at)
+        return look
 
     # -- decide --------------------------------------------------------------------------------
     def failures_of(self, look: Look) -> Callable[[int], int]:
@@ -374,23 +404,8 @@ class Episode:
         return self.planned(look, decision)
 
     def planned(self, look: Look, decision: Decision) -> _Plan:
-        """The decision's first candidate the arm can plan, on the usual cone of approaches or,
-        when nothing can be sealed on there, on the wider one."""
-        choice = choose(decision, look.suction_of, self.arm,
-                        variants=look.variants(self.spec.suction), elsewhere=look.elsewhere,
-                        label_of=look.label_of, pile_top_z=look.pile_top_z)
-        steep_cone = False
-        if choice.considered == 0 and look.steep_suction_of is not None:
-            # Nothing can be sealed on within the usual cone of approaches: the objects left
-            # lean steeply. The same decision, with the tool tilted further, is taken when the
-            # arm can plan it; if not, this stays a frame with nothing to pick.
-            steep = self.spec.steep_suction
-            tilted = choose(decision, look.steep_suction_of, self.arm,
-                            variants=look.variants(steep),
-                            elsewhere=lambda i, sp: look.elsewhere(i, sp, steep),
-                            label_of=look.label_of, pile_top_z=look.pile_top_z)
-            if tilted.plan is not None:
-                choice, steep_cone = tilted, True
+        """The decision's first candidate the arm can plan (`choose_on`)."""
+        choice, steep_cone = choose_on(look, decision, self.arm)
         return _Plan(choice.decision or decision, choice, steep_cone,
                      self._clock + (time.perf_counter(), time.process_time()))
 

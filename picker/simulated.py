@@ -14,7 +14,8 @@ import numpy as np
 
 from perception.oracle import OracleSegmenter
 from perception.types import Segmenter
-from picker.episode import TaskSpec, run_task
+from picker.episode import run_task
+from picker.plan import task_spec
 from picker.trials import TrialConfig, UsageError, pile_pool, target_spec
 from scenes.faults import Faults, FaultyView
 
@@ -83,24 +84,16 @@ def run_episode(config: TrialConfig, index: int, seed: int, emit: Callable[[dict
                     "target_boxed": False, "attempts": 0,
                     "detail": f"{target.name} is not in the scene: it fell out of the source bin "
                               f"while the pile was dropped; try another --seed"}
-        from motion.suction import SMALL  # the simulator loads only where an episode runs
-        from picker.arm import PandaManipulator, push_params, suction_params
+        from picker.arm import PandaManipulator  # the simulator loads only where an episode runs
         faults = Faults.parse(config.faults)
         if (faults.mass_scale, faults.friction_scale) != (1.0, 1.0):
             world.scale_dynamics(faults.mass_scale, faults.friction_scale)
         arm = PandaManipulator(world, suction=vacuum(faults))
-        spec = TaskSpec(strategy=config.strategy, target_label=target.id if target else None,
-                        max_attempts=(ATTEMPTS_PER_OBJECT * len(pile) + 2
-                                      if max_attempts is None else max_attempts),
-                        keep_frames=index < FRAMES_OF_FIRST_EPISODES,
-                        # digging out a target, a steep approach is worth its risk: the
-                        # alternative is to give the target up; clearing a bin, it is tried
-                        # only when nothing else can be sealed on
-                        suction=suction_params(steep=target is not None),
-                        steep_suction=None if target is not None else suction_params(steep=True),
-                        push=push_params(), last_resort=config.last_resort,
-                        inner_suction=(suction_params(steep=target is not None, cup=SMALL)
-                                       if SMALL in config.cups else None))
+        spec = task_spec(config.strategy, target.id if target else None, config.cups,
+                         max_attempts=(ATTEMPTS_PER_OBJECT * len(pile) + 2
+                                       if max_attempts is None else max_attempts),
+                         keep_frames=index < FRAMES_OF_FIRST_EPISODES,
+                         last_resort=config.last_resort)
         view = (FaultyView(world, faults, np.random.default_rng([seed, FAULT_STREAM]))
                 if faults.camera else world)
         recording = None

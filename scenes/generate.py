@@ -21,13 +21,12 @@ import time
 from pathlib import Path
 
 import numpy as np
-from pycocotools import mask as rle
 from tqdm import tqdm
 
 from scenes.catalog import CLASS_NAMES, DEFAULT_PILE_SIZE, SUCTIONABLE_IDS, resolve
 from scenes.cli import Parser
 from scenes.files import FolderLocked, folder_lock, write_bytes_atomic
-from scenes.masks import mask_bbox
+from scenes.masks import encode_rle, mask_bbox
 
 MAX_OBJECTS = 40
 
@@ -45,11 +44,6 @@ def written_piles(out: Path) -> list[int]:
                   and (d / "annotations.json").is_file())
 
 
-def _encode(mask: np.ndarray) -> dict:
-    code = rle.encode(np.asfortranarray(mask.astype(np.uint8)))
-    return {"size": [int(s) for s in code["size"]], "counts": code["counts"].decode("ascii")}
-
-
 def frame_annotations(frame, file_name: str) -> dict:
     """The COCO image record and its annotations (ids local to the pile, renumbered on merge)."""
     h, w = frame.observation.depth.shape
@@ -59,9 +53,9 @@ def frame_annotations(frame, file_name: str) -> dict:
         y1, x1, y2, x2 = mask_bbox(whole)
         anns.append({
             "category_id": inst.label, "iscrowd": 0,
-            "segmentation": _encode(whole), "area": int(whole.sum()),
+            "segmentation": encode_rle(whole), "area": int(whole.sum()),
             "bbox": [x1, y1, x2 - x1, y2 - y1],
-            "visible_mask": _encode(inst.visible), "invisible_mask": _encode(inst.occluded),
+            "visible_mask": encode_rle(inst.visible), "invisible_mask": encode_rle(inst.occluded),
             "visible_area": int(inst.visible.sum()),
             "occlude_rate": round(inst.occluded_ratio, 6),
             "instance_id": inst.instance_id,

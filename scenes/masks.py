@@ -2,6 +2,13 @@
 from __future__ import annotations
 
 import numpy as np
+from pycocotools import mask as rle
+
+
+def encode_rle(mask: np.ndarray) -> dict:
+    """COCO's run-length encoding of a boolean mask, as JSON takes it (counts a string)."""
+    code = rle.encode(np.asfortranarray(np.asarray(mask, np.uint8)))
+    return {"size": [int(s) for s in code["size"]], "counts": code["counts"].decode("ascii")}
 
 
 def mask_bbox(mask: np.ndarray) -> tuple[float, float, float, float]:

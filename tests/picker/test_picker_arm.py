@@ -2,7 +2,8 @@
 import numpy as np
 import pytest
 
-from picker.arm import PandaManipulator, expected_payload, reach_m, suction_params
+from picker.arm import PandaManipulator, expected_payload, reach_m
+from picker.cup import suction_params
 from picker.suction_point import BinGeometry, SuctionPoint, find_suction_point
 from scenes.catalog import resolve
 from scenes.world import World

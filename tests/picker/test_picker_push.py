@@ -7,7 +7,8 @@ import pybullet as pb
 import pytest
 
 from perception.oracle import OracleSegmenter
-from picker.arm import PandaManipulator, push_params, suction_params
+from picker.arm import PandaManipulator
+from picker.cup import push_params, suction_params
 from picker.episode import PickResult, PushResult, TaskSpec, run_task
 from picker.push import PushParams, plan_drag, plan_topple
 from picker.suction_point import BinGeometry, find_suction_point

@@ -456,7 +456,7 @@ def test_the_edge_distance_of_a_window_agrees_with_the_whole_image_on_the_lip_fi
 def test_on_a_face_narrower_than_the_cup_only_the_inner_lip_seals(half_width):
     # A box on its side: a strip 3 or 3.5 cm wide, 3 cm above the floor. The outer lip's circle
     # (1.9 cm radius) does not lie on it all round; the inner lip's (1.1 cm) does.
-    from picker.arm import suction_params
+    from picker.cup import suction_params
     depth, hits = plane_depth(np.array([0.5, 0.0, 0.03]), np.array([0.0, 0.0, 1.0]))
     strip = (np.abs(hits[..., 0] - 0.5) < 0.06) & (np.abs(hits[..., 1]) < half_width)
     depth = depth.copy()
@@ -472,7 +472,7 @@ def test_on_a_face_narrower_than_the_cup_only_the_inner_lip_seals(half_width):
 
 def test_the_inner_lip_lifts_only_what_half_its_force_holds():
     from motion.suction import SuctionSettings
-    from picker.arm import suction_params
+    from picker.cup import suction_params
     s = SuctionSettings()
     small = suction_params(cup="small")
     force = s.max_force_n * (s.inner_radius_m / s.cup_radius_m) ** 2  # same pressure
