@@ -1,10 +1,12 @@
-"""The dataset of npz frames (one per frame, grouped in pile folders) and the semantic targets
-derived from its instance masks."""
+"""The dataset of npz frames (one per frame, grouped in pile folders), or of a COCO-amodal
+annotations file (`perception.coco.CocoSet`), and the semantic targets derived from its
+instance masks."""
 from __future__ import annotations
 
 import zipfile
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import torch
@@ -17,8 +19,11 @@ OPTIONAL_KEYS = ("depth", "K", "cam_pose")  # read when present: RGB-D models ne
 # the planner's depth evidence (picker.contacts) all three
 
 
-def read_class_names(root: Path) -> list[str]:
-    """Line i of class_names.txt names id i; line 0 is __background__."""
+def read_class_names(root) -> list[str]:
+    """Line i of class_names.txt names id i; line 0 is __background__. A COCO set's names are
+    its categories'."""
+    if hasattr(root, "class_names"):
+        return root.class_names
     path = Path(root) / "class_names.txt"
     if not path.is_file():
         raise FileNotFoundError(f"{path}: no class_names.txt (is {root} a dataset directory?)")
@@ -97,11 +102,23 @@ def load_frame(path: Path) -> dict:
 class FrameRef:
     pile: str  # the pile folder's name, e.g. pile_000003
     path: Path
+    # the COCO set the frame is an image of (`perception.coco.CocoSet`), and its image id
+    coco: Any = field(default=None, compare=False, repr=False)
+    image_id: int | None = None
+
+    def load(self) -> dict:
+        return load_frame(self.path) if self.coco is None else self.coco.load(self.image_id)
 
 
-def list_frames(root: Path) -> list[FrameRef]:
+def list_frames(root) -> list[FrameRef]:
     """All frames of a dataset directory, sorted by pile then frame. Hidden folders are skipped:
-    `scenes.generate` writes a pile as `.<pile>.partial` and renames it when it is whole."""
+    `scenes.generate` writes a pile as `.<pile>.partial` and renames it when it is whole. A COCO
+    set's frames are its images."""
+    if hasattr(root, "refs"):
+        refs = root.refs()
+        if not refs:
+            raise FileNotFoundError(f"{root.annotations}: no images")
+        return refs
     root = Path(root)
     if not root.is_dir():
         raise FileNotFoundError(f"{root}: no such dataset directory")
@@ -141,7 +158,7 @@ class OcclusionDataset(torch.utils.data.Dataset):
     `augment` is called as augment(frame, rng) with a generator seeded from (seed, epoch, index),
     so a run is reproducible; training drops instances with no visible pixel."""
 
-    def __init__(self, root: Path, piles: list[str] | None = None, augment=None,
+    def __init__(self, root, piles: list[str] | None = None, augment=None,
                  train: bool = False, seed: int = 0, rgbd: bool = False):
         self.refs = [r for r in list_frames(root) if piles is None or r.pile in piles]
         if not self.refs:
@@ -153,7 +170,7 @@ class OcclusionDataset(torch.utils.data.Dataset):
         return len(self.refs)
 
     def frame(self, index: int) -> dict:
-        return load_frame(self.refs[index].path)
+        return self.refs[index].load()
 
     def __getitem__(self, index: int):
         frame = self.frame(index)

@@ -22,6 +22,7 @@ from tqdm import tqdm
 from perception import metrics
 from perception.checkpoint import CheckpointError, load_model
 from perception.cli import apply_threads
+from perception.coco import dataset_root
 from perception.data import OcclusionDataset, boxes_of, read_class_names, semantic_targets
 from perception.decoding import COMPLETED, RAW, SCORED, Decoding
 from perception.model.occlsegm import MIRRORS
@@ -169,7 +170,11 @@ def main(argv=None) -> int:
                                 description=__doc__.split("\n")[2])
     p.add_argument("--checkpoint", type=Path, default=SHIPPED_CHECKPOINT,
                    help="a trained model (default: the one shipped in the package)")
-    p.add_argument("--data", required=True, type=Path, help="dataset directory")
+    p.add_argument("--data", type=Path, help="dataset directory (npz piles)")
+    p.add_argument("--coco", type=Path, help="or a COCO-amodal annotations file "
+                   "(perception.coco), instead of --data")
+    p.add_argument("--images", type=Path, help="the folder of --coco's images (default: the "
+                   "file's folder)")
     p.add_argument("--piles", nargs="*", help="pile folder names (default: all)")
     p.add_argument("--json", action="store_true", help="print the figures as one JSON object")
     p.add_argument("--save-predictions", type=Path, metavar="DIR",
@@ -194,19 +199,24 @@ def main(argv=None) -> int:
                         "image (perception.completion), as the robot's segmenter does")
     p.add_argument("--threads", type=int, default=None, help="torch CPU threads")
     args = p.parse_args(argv)
+    if (args.data is None) == (args.coco is None):
+        p.error("give the dataset as --data DIR or as --coco FILE.json, one of the two")
+    if args.images is not None and args.coco is None:
+        p.error("--images goes with --coco")
     if args.complete and args.raw:
         p.error("--complete applies to the detections the robot keeps, not to --raw")
     apply_threads(p, args.threads)
     try:
         model, class_names, _ = load_model(args.checkpoint)
-        data_names = read_class_names(args.data)
-        dataset = OcclusionDataset(args.data, piles=args.piles, rgbd=model.config.rgbd)
+        root = dataset_root(args.coco or args.data, args.images)
+        data_names = read_class_names(root)
+        dataset = OcclusionDataset(root, piles=args.piles, rgbd=model.config.rgbd)
     except (CheckpointError, FileNotFoundError, ValueError) as e:
         print(f"perception.evaluate: error: {e}", file=sys.stderr)
         return 2
     if data_names != class_names:
-        print(f"perception.evaluate: error: {args.data}/class_names.txt differs from the "
-              f"checkpoint's {len(class_names)} class names", file=sys.stderr)
+        print(f"perception.evaluate: error: the class names of {args.coco or args.data} differ "
+              f"from the checkpoint's {len(class_names)}", file=sys.stderr)
         return 2
     if args.proposals is not None and args.proposals < 1:
         p.error("--proposals must be >= 1")
@@ -225,7 +235,7 @@ def main(argv=None) -> int:
         print(f"perception.evaluate: error: {e}", file=sys.stderr)
         return 2
     result["checkpoint"] = str(args.checkpoint)
-    result["data"] = str(args.data)
+    result["data"] = str(args.coco or args.data)
     result["mask_mirrors"] = list(mirrors)
     result["inference"] = {"proposals": model.rpn.post_nms_test,  # what ran, defaults included
                            "score_thresh": model.roi_heads.score_thresh,

@@ -21,6 +21,7 @@ from perception.augment import augment
 from perception.checkpoint import (CheckpointError, load_init_weights, load_torchvision_resnet,
                                    read_checkpoint, save_checkpoint, sha256_of)
 from perception.cli import apply_threads
+from perception.coco import dataset_root
 from perception.data import OcclusionDataset, list_frames, read_class_names, split_piles
 from perception.decoding import RAW
 from perception.evaluate import evaluate_model, json_safe, write_json
@@ -31,7 +32,7 @@ from scenes.files import FolderLocked, folder_lock, write_text_atomic
 
 @dataclass(frozen=True)
 class TrainConfig:
-    data: str
+    data: str  # a dataset folder of npz piles, or a COCO-amodal annotations file (.json)
     out: str
     val_data: str | None = None  # a separate validation dataset; else piles held out of `data`
     val_fraction: float = 0.25
@@ -55,6 +56,16 @@ class TrainConfig:
     # faster on 2 threads of a CPU with AMX; no gain on CPUs without bfloat16 instructions
     bf16: bool = False
     model: dict = field(default_factory=dict)  # ModelConfig fields
+    images: str | None = None  # the images of a COCO `data` (default: the file's folder)
+
+    @property
+    def root(self):
+        """What the dataset readers take for `data` (`perception.coco.dataset_root`)."""
+        return dataset_root(self.data, self.images)
+
+    @property
+    def val_root(self):
+        return None if self.val_data is None else dataset_root(self.val_data)
 
     def lr_at(self, it: int) -> float:
         warm = min(1.0, (it + 1) / self.warmup_iters) if self.warmup_iters > 0 else 1.0
@@ -74,14 +85,14 @@ def _append_log(path: Path, record: dict) -> None:
 
 
 def _datasets(cfg: TrainConfig, rgbd: bool):
-    piles = sorted({r.pile for r in list_frames(cfg.data)})
+    piles = sorted({r.pile for r in list_frames(cfg.root)})
     aug = augment if cfg.augment else None
     if cfg.val_data is not None:
-        train_piles, val_root, val_piles = piles, cfg.val_data, None
+        train_piles, val_root, val_piles = piles, cfg.val_root, None
     else:
         train_piles, val_piles = split_piles(piles, cfg.val_fraction, cfg.seed)
-        val_root = cfg.data
-    train_set = OcclusionDataset(cfg.data, piles=train_piles, augment=aug, train=True,
+        val_root = cfg.root
+    train_set = OcclusionDataset(cfg.root, piles=train_piles, augment=aug, train=True,
                                  seed=cfg.seed, rgbd=rgbd)
     val_set = None
     if cfg.val_data is not None or val_piles:
@@ -96,13 +107,13 @@ def train(cfg: TrainConfig, resume: bool = False, progress: bool = True) -> dict
     """Run (or resume) training; returns {"best_mpq", "best_iter", "iters"}. Every random choice
     derives from cfg.seed and the iteration number, so a resumed run continues the same sequence."""
     out = Path(cfg.out)
-    class_names = read_class_names(cfg.data)
+    class_names = read_class_names(cfg.root)
     model_cfg = ModelConfig(**{"n_fg_class": len(class_names) - 1, **cfg.model})
     if model_cfg.n_fg_class != len(class_names) - 1:
         raise ValueError(f"model has {model_cfg.n_fg_class} classes, {cfg.data} has "
                          f"{len(class_names) - 1}")
-    if cfg.val_data is not None and read_class_names(cfg.val_data) != class_names:
-        raise ValueError(f"{cfg.val_data}/class_names.txt differs from {cfg.data}'s")
+    if cfg.val_data is not None and read_class_names(cfg.val_root) != class_names:
+        raise ValueError(f"{cfg.val_data}'s class names differ from {cfg.data}'s")
     torch.manual_seed(cfg.seed)
     model = OcclusionSegmentationModel(model_cfg)
     if cfg.pretrained:
@@ -230,7 +241,11 @@ def native_bf16() -> bool:
 def main(argv=None) -> int:
     p = Parser(prog="python -m perception.train",
                                 description="Train the occlusion segmentation model.")
-    p.add_argument("--data", required=True, type=Path, help="dataset directory")
+    p.add_argument("--data", type=Path, help="dataset directory (npz piles)")
+    p.add_argument("--coco", type=Path, help="or a COCO-amodal annotations file "
+                   "(perception.coco), instead of --data")
+    p.add_argument("--images", type=Path, help="the folder of --coco's images (default: the "
+                   "file's folder)")
     p.add_argument("--out", required=True, type=Path, help="run directory")
     p.add_argument("--val-data", type=Path, help="validation dataset (default: held-out piles)")
     p.add_argument("--val-fraction", type=float, default=0.25, help="piles held out (0.25)")
@@ -263,6 +278,12 @@ def main(argv=None) -> int:
     p.add_argument("--bf16", action="store_true",
                    help="bfloat16 autocast: faster on CPUs with AMX or AVX512-BF16")
     args = p.parse_args(argv)
+    if (args.data is None) == (args.coco is None):
+        p.error("give the dataset as --data DIR or as --coco FILE.json, one of the two")
+    if args.images is not None and args.coco is None:
+        p.error("--images goes with --coco")
+    if args.coco is not None and args.coco.suffix.lower() != ".json":
+        p.error(f"--coco takes a COCO annotations file (.json), got {args.coco}")
     for name in ("iters", "eval_every", "checkpoint_every"):
         if getattr(args, name) < 1:
             p.error(f"--{name.replace('_', '-')} must be >= 1")
@@ -280,7 +301,8 @@ def main(argv=None) -> int:
             ModelConfig(**{"n_fg_class": 1, **model})  # validates the fields early
         except TypeError as e:
             raise ValueError(f"bad model setting: {e}") from e
-        cfg = TrainConfig(data=str(args.data), out=str(args.out),
+        cfg = TrainConfig(data=str(args.coco or args.data), out=str(args.out),
+                          images=str(args.images) if args.images else None,
                           val_data=str(args.val_data) if args.val_data else None,
                           val_fraction=args.val_fraction, iters=args.iters, lr=args.lr,
                           warmup_iters=args.warmup, augment=not args.no_aug,
@@ -289,8 +311,9 @@ def main(argv=None) -> int:
                           pretrained=str(args.pretrained) if args.pretrained else None,
                           init=str(args.init) if args.init else None,
                           seed=args.seed, bf16=args.bf16, model=model)
-        for data in filter(None, (args.data, args.val_data)):
-            read_class_names(data)  # a dataset there, before the run folder is made
+        for root in filter(None, (cfg.root, cfg.val_root)):
+            read_class_names(root)  # a dataset there, before the run folder is made
+            list_frames(root)
         args.out.mkdir(parents=True, exist_ok=True)
         with folder_lock(args.out):  # one training run at a time in a run folder
             result = train(cfg, resume=args.resume)
