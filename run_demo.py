@@ -95,6 +95,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--json", action="store_true", help="print the summary as JSON")
     p.add_argument("--video-episodes", type=int, default=0, metavar="N",
                    help="record the first N episodes of each strategy into --out's videos/")
+    p.add_argument("--save-dataset", type=Path, metavar="DIR",
+                   help="save every frame the robot acts on, with its exact masks, as a dataset "
+                        "(npz piles and COCO-amodal) to fine-tune the segmenter on")
     common(p, many_strategies=True)
     return parser
 
@@ -227,6 +230,9 @@ def stats(args) -> int:
         raise UsageError(f"--workers must be at least 1, got {args.workers}")
     if args.video_episodes < 0:
         raise UsageError(f"--video-episodes must be 0 or more, got {args.video_episodes}")
+    if args.save_dataset is not None and (args.save_dataset.exists()
+                                          and not args.save_dataset.is_dir()):
+        raise UsageError(f"--save-dataset {args.save_dataset} is not a folder")
     out = args.out or Path("runs") / f"stats-{task}"
     for strategy, config in configs.items():
         check_run_dir(config, out / strategy if len(configs) > 1 else out, args.resume)
@@ -244,14 +250,25 @@ def stats(args) -> int:
                 print(f"[{strategy}] episode {ep['episode']} {ep['status']} "
                       f"({done[0]} this run)", flush=True)
 
-        episode_fn = run_episode
+        options = {}
         if args.video_episodes:
             (run_dir / "videos").mkdir(parents=True, exist_ok=True)
-            episode_fn = functools.partial(run_episode, video_dir=run_dir / "videos",
-                                           video_episodes=args.video_episodes)
+            options.update(video_dir=run_dir / "videos", video_episodes=args.video_episodes)
+        frames_dir = None
+        if args.save_dataset is not None:
+            frames_dir = args.save_dataset / strategy if len(strategies) > 1 else args.save_dataset
+            frames_dir.mkdir(parents=True, exist_ok=True)
+            options.update(dataset_dir=frames_dir)
+        episode_fn = functools.partial(run_episode, **options) if options else run_episode
         summaries[strategy] = run_trials(config, run_dir, episode_fn, workers=args.workers,
                                          resume=args.resume, on_episode=progress)
         runs[strategy] = run_dir
+        if frames_dir is not None:
+            from picker.dataset import finish_dataset
+            saved = finish_dataset(frames_dir)
+            if not args.json:
+                print(f"[{strategy}] dataset: {saved['frames']} frames of {saved['piles']} piles "
+                      f"in {frames_dir}")
         write_report({strategy: run_dir}, run_dir)
     if len(strategies) > 1:
         write_report(runs, out, title=f"{task} picking: " + " versus ".join(strategies))

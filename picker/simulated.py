@@ -52,7 +52,7 @@ def run_episode(config: TrialConfig, index: int, seed: int, emit: Callable[[dict
                 gui: bool = False, redraw_missing_target: bool = True,
                 max_attempts: int | None = None, video: Path | None = None,
                 video_dir: Path | None = None, video_episodes: int = 0,
-                gui_hold_s: float | None = None) -> dict:
+                gui_hold_s: float | None = None, dataset_dir: Path | None = None) -> dict:
     """One episode of a trial run: a fresh world, a pile from `seed`, the task loop. A target
     that fell out of the bin while the pile was dropped makes the pile be drawn again from the
     same generator (so the seed still fixes the episode), up to PILE_DRAWS piles; without
@@ -61,7 +61,8 @@ def run_episode(config: TrialConfig, index: int, seed: int, emit: Callable[[dict
     `video`: an .mp4 of the episode (`picker.video`); or, for the first `video_episodes`
     episodes of a run, `video_dir`/epNNNN.mp4. With the `gui`, each decision is drawn in the
     3D view, and the window stays open after the episode for `gui_hold_s` seconds (None: until
-    it is closed)."""
+    it is closed). `dataset_dir`: every frame the loop acts on, with its exact masks, is saved
+    there as pile `index` (`picker.dataset`)."""
     if video is None and video_dir is not None and index < video_episodes:
         video = Path(video_dir) / f"ep{index:04d}.mp4"
     from scenes.world import World  # the simulator loads only where an episode runs
@@ -100,13 +101,19 @@ def run_episode(config: TrialConfig, index: int, seed: int, emit: Callable[[dict
         if video is not None:
             from picker.video import EpisodeVideo
             recording = EpisodeVideo(world, video)
-        observers = [o for o in (recording, ShowDecisions(world) if gui else None) if o]
+        frames = None
+        if dataset_dir is not None:
+            from picker.dataset import FrameRecorder
+            frames = FrameRecorder(dataset_dir, index, seed)
+        observers = [o for o in (recording, ShowDecisions(world) if gui else None, frames) if o]
         try:
             episode = run_task(view, segmenter, arm, spec, emit,
                                Observers(observers) if observers else None)
         finally:
             if recording is not None:
                 recording.close()
+        if frames is not None:
+            frames.close()
         world.hold_gui(gui_hold_s)
         return {**record, **episode, **({"video": str(video)} if video is not None else {})}
 

@@ -48,6 +48,8 @@ import run_demo  # noqa: E402
     (["random", "--video", "run_demo.py/e.mp4"], "--video run_demo.py/e.mp4: run_demo.py is not a folder"),
     (["stats", "--task", "random", "--episodes", "2", "--video-episodes", "-1"],
      "--video-episodes must be 0 or more, got -1"),
+    (["stats", "--task", "random", "--episodes", "2", "--save-dataset", "run_demo.py"],
+     "--save-dataset run_demo.py is not a folder"),
     ([], "required"),
 ])
 def test_bad_input_exits_2_with_one_line(argv, expected, capsys, tmp_path):

@@ -106,3 +106,31 @@ def test_trials_draw_the_pile_again_when_the_target_fell_out(tmp_path, capsys, m
     episode = json.loads((tmp_path / "episodes.jsonl").read_text())
     assert episode["pile_draws"] == 2 and "composition_book" in episode["objects"]
     assert episode["status"] != "target_not_in_scene"
+
+
+def test_stats_save_the_frames_they_act_on_as_a_dataset(tmp_path, capsys):
+    import numpy as np
+    from perception.coco import dataset_root
+    from perception.data import list_frames, read_class_names
+    from scenes.catalog import CLASS_NAMES
+
+    data = tmp_path / "data"
+    code = run_demo.main(["stats", "--task", "random", "--episodes", "1", "--seed", "5",
+                          "--perception", "oracle", "--out", str(tmp_path / "run"),
+                          "--save-dataset", str(data)])
+    assert code == 0
+    attempts = [json.loads(line) for line in
+                (tmp_path / "run" / "attempts.jsonl").read_text().splitlines()]
+    frames = list_frames(data)
+    # one frame per attempt, each holding the object the attempt went for
+    assert len(frames) == len(attempts) and {f.pile for f in frames} == {"pile_000000"}
+    assert read_class_names(data) == list(CLASS_NAMES)
+    for ref, attempt in zip(frames, sorted(attempts, key=lambda a: a["attempt"])):
+        frame = ref.load()
+        assert CLASS_NAMES.index(attempt["object"]) in frame["labels"].tolist()
+        assert (frame["masks"] == 1).any(axis=(1, 2)).all()  # every instance is seen
+    coco = dataset_root(data / "coco" / "annotations.json", data / "coco" / "images")
+    back = list_frames(coco)
+    assert len(back) == len(frames)
+    assert np.array_equal(back[0].load()["img"], frames[0].load()["img"])
+    assert "dataset: " in capsys.readouterr().out
