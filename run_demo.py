@@ -27,7 +27,7 @@ from pathlib import Path
 # Only modules that do not load the simulator come first: bad input is refused in one line,
 # before pybullet prints its banner.
 from picker.trials import (DEFAULT_N_OBJECTS, TASKS, TrialConfig, UsageError, check_run_dir,
-                           run_trials)
+                           run_trials, stopped)
 
 
 class _Parser(argparse.ArgumentParser):
@@ -290,12 +290,9 @@ def main(argv: list[str] | None = None) -> int:
     except UsageError as err:
         print(f"run_demo.py: error: {err}", file=sys.stderr)
         return 2
-    except KeyboardInterrupt:
+    except KeyboardInterrupt as stop:
         resumable = args is not None and args.command == "stats" and args.out is not None
-        print("run_demo.py: interrupted" + (
-            f"; the finished episodes are kept in {args.out}: the same command with --resume "
-            "runs the others" if resumable else ""), file=sys.stderr)
-        return 130
+        return stopped("run_demo.py", args.out if resumable else None, stop)
 
 
 if __name__ == "__main__":

@@ -258,7 +258,7 @@ def check_floors(figures: dict) -> dict:
 
 def main(argv: list[str] | None = None) -> int:
     parser = Parser(prog="python -m motion.benchmark", description=__doc__.split(
-        "\n")[0])
+                    "\n")[0])
     parser.add_argument("--json", action="store_true", help="write one JSON object to stdout")
     parser.add_argument("--seed", type=int, default=0, help="seed of every random draw")
     parser.add_argument("--ik-poses", type=int, default=10_000)

@@ -89,7 +89,7 @@ def bench_train(config: ModelConfig, frames: list[dict], iters: int) -> dict:
 
 def main(argv=None) -> int:
     p = Parser(prog="python -m perception.benchmark",
-                                description=__doc__.split("\n")[2])
+               description=__doc__.split("\n")[2])
     p.add_argument("--checkpoint", type=Path, help="a trained model (default: untrained default)")
     p.add_argument("--data", type=Path, help="dataset directory to take frames from")
     p.add_argument("--frames", type=int, default=8)

@@ -167,7 +167,7 @@ def _mirrors(text: str) -> tuple[str, ...]:
 
 def main(argv=None) -> int:
     p = Parser(prog="python -m perception.evaluate",
-                                description=__doc__.split("\n")[2])
+               description=__doc__.split("\n")[2])
     p.add_argument("--checkpoint", type=Path, default=SHIPPED_CHECKPOINT,
                    help="a trained model (default: the one shipped in the package)")
     p.add_argument("--data", type=Path, help="dataset directory (npz piles)")

@@ -240,7 +240,7 @@ def native_bf16() -> bool:
 
 def main(argv=None) -> int:
     p = Parser(prog="python -m perception.train",
-                                description="Train the occlusion segmentation model.")
+               description="Train the occlusion segmentation model.")
     p.add_argument("--data", type=Path, help="dataset directory (npz piles)")
     p.add_argument("--coco", type=Path, help="or a COCO-amodal annotations file "
                    "(perception.coco), instead of --data")

@@ -83,7 +83,7 @@ def summarise(per_pile: list[dict]) -> dict:
 
 def main(argv=None) -> int:
     p = Parser(prog="python -m picker.benchmark",
-                                description="The task loop's plan time, comparable across runs.")
+               description="The task loop's plan time, comparable across runs.")
     p.add_argument("--piles", type=int, default=20, help="piles (episodes 0..N-1; default 20)")
     p.add_argument("--repeats", type=int, default=3, help="plans of each pile (default 3)")
     p.add_argument("--seed", type=int, default=0)

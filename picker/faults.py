@@ -14,7 +14,8 @@ import json
 import sys
 from pathlib import Path
 
-from picker.trials import REPORTING_SEED, TrialConfig, UsageError, run_trials, seed_set
+from picker.trials import (REPORTING_SEED, TrialConfig, UsageError, run_trials, seed_set,
+                           stopped)
 from scenes.cli import Parser
 from scenes.faults import Faults
 
@@ -79,7 +80,7 @@ def table(result: dict) -> str:
 
 def main(argv: list[str] | None = None) -> int:
     parser = Parser(prog="python -m picker.faults",
-                                     description=__doc__.split("\n\n")[1])
+                    description=__doc__.split("\n\n")[1])
     parser.add_argument("--episodes", type=int, default=100)
     parser.add_argument("--seed", type=int, default=REPORTING_SEED)
     parser.add_argument("--perception", default="oracle")
@@ -96,6 +97,8 @@ def main(argv: list[str] | None = None) -> int:
             raise UsageError(f"--episodes must be at least 1, got {args.episodes}")
         result = run(fault_sets(args.faults), args.episodes, args.seed, args.perception,
                      args.workers, args.out, args.resume)
+    except KeyboardInterrupt as stop:
+        return stopped(parser.prog, args.out, stop)
     except UsageError as err:
         print(f"{parser.prog}: error: {err}", file=sys.stderr)
         return 2

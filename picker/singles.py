@@ -14,7 +14,7 @@ import json
 import sys
 from pathlib import Path
 
-from picker.trials import (REPORTING_SEED, TrialConfig, UsageError, run_trials, seed_set,
+from picker.trials import (REPORTING_SEED, TrialConfig, UsageError, run_trials, seed_set, stopped,
                            target_spec)
 from scenes.catalog import OBJECTS
 from scenes.cli import Parser
@@ -59,7 +59,7 @@ def table(result: dict) -> str:
 
 def main(argv: list[str] | None = None) -> int:
     parser = Parser(prog="python -m picker.singles",
-                                     description=__doc__.split("\n\n")[1])
+                    description=__doc__.split("\n\n")[1])
     parser.add_argument("--drops", type=int, default=20)
     parser.add_argument("--seed", type=int, default=REPORTING_SEED)
     parser.add_argument("--perception", default="oracle")
@@ -77,6 +77,8 @@ def main(argv: list[str] | None = None) -> int:
                  if args.objects else [o.name for o in OBJECTS if o.suctionable])
         result = run(names, args.drops, args.seed, args.perception, args.workers, args.out,
                      args.resume)
+    except KeyboardInterrupt as stop:
+        return stopped(parser.prog, args.out, stop)
     except UsageError as err:
         print(f"picker.singles: error: {err}", file=sys.stderr)
         return 2

@@ -32,6 +32,7 @@ from perception.shipped import ROBOT_COMPLETES, SHIPPED_CHECKPOINT
 from picker.outcomes import FAILURES, Outcome
 from picker.strategies import STRATEGIES
 from scenes.catalog import SUCTIONABLE_IDS, ObjectSpec, resolve
+from scenes.cli import Terminated, sigterm_as_interrupt
 from scenes.faults import Faults
 from scenes.files import (FolderLocked, folder_lock, replaced_atomically,
                           write_text_atomic)
@@ -367,6 +368,16 @@ def load_run(out: Path) -> tuple[TrialConfig, list[dict], list[dict]]:
     return config, read_jsonl(out / ATTEMPTS_FILE), read_jsonl(out / EPISODES_FILE)
 
 
+def stopped(prog: str, out: Path | None, stop: KeyboardInterrupt) -> int:
+    """Says in one line that a run was stopped (Ctrl-C, or SIGTERM: `Terminated`) and how to go
+    on with it; the exit status that goes with the signal."""
+    terminated = isinstance(stop, Terminated)
+    print(f"{prog}: " + ("stopped (SIGTERM)" if terminated else "interrupted") + (
+        f"; the finished episodes are kept in {out}: the same command with --resume runs the "
+        "others" if out is not None else ""), file=sys.stderr)
+    return 143 if terminated else 130
+
+
 def run_trials(config: TrialConfig, out: Path, episode_fn: EpisodeFn, workers: int = 1,
                resume: bool = False, on_attempt: Callable[[dict], None] | None = None,
                on_episode: Callable[[dict], None] | None = None) -> dict:
@@ -375,7 +386,7 @@ def run_trials(config: TrialConfig, out: Path, episode_fn: EpisodeFn, workers: i
     if workers < 1:
         raise UsageError(f"--workers must be at least 1, got {workers}")
     out = Path(out)
-    with _run_lock(out):
+    with sigterm_as_interrupt(), _run_lock(out):
         return _run_locked(config, out, episode_fn, workers, resume, on_attempt, on_episode)
 
 

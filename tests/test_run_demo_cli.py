@@ -10,6 +10,7 @@ import pytest
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))  # run_demo.py lives at the root, outside the packages
 import run_demo  # noqa: E402
+from scenes.cli import Terminated  # noqa: E402
 
 
 @pytest.mark.parametrize("argv, expected", [
@@ -109,19 +110,22 @@ def test_a_corrupt_checkpoint_is_refused_in_one_line(tmp_path, capsys):
     assert err.count("\n") == 1 and str(bad) in err
 
 
-def test_an_interrupted_run_says_how_to_continue_it(tmp_path, capsys, monkeypatch):
+@pytest.mark.parametrize("stop, code, said", [(KeyboardInterrupt, 130, "interrupted"),
+                                               (Terminated, 143, "stopped (SIGTERM)")])
+def test_an_interrupted_run_says_how_to_continue_it(tmp_path, capsys, monkeypatch, stop, code,
+                                                   said):
     import picker.trials
 
     def interrupted(*args, **kwargs):
-        raise KeyboardInterrupt
+        raise stop
 
     monkeypatch.setattr(picker.trials, "run_trials", interrupted)
     monkeypatch.setattr(run_demo, "run_trials", interrupted)
-    code = run_demo.main(["stats", "--task", "random", "--episodes", "2", "--perception",
-                          "oracle", "--out", str(tmp_path / "o")])
+    exit_code = run_demo.main(["stats", "--task", "random", "--episodes", "2", "--perception",
+                               "oracle", "--out", str(tmp_path / "o")])
     err = capsys.readouterr().err.strip()
-    assert code == 130 and len(err.splitlines()) == 1
-    assert err == (f"run_demo.py: interrupted; the finished episodes are kept in {tmp_path / 'o'}: "
+    assert exit_code == code and len(err.splitlines()) == 1
+    assert err == (f"run_demo.py: {said}; the finished episodes are kept in {tmp_path / 'o'}: "
                    "the same command with --resume runs the others")
 
 

@@ -62,7 +62,7 @@ def average_checkpoints(paths: list[Path], out: Path) -> dict:
 
 def main(argv=None) -> int:
     p = Parser(prog="python -m tools.average",
-                                description="Average the weights of checkpoints of one model.")
+               description="Average the weights of checkpoints of one model.")
     p.add_argument("checkpoints", nargs="+", type=Path, help="two or more checkpoints")
     p.add_argument("--out", required=True, type=Path, help="the averaged checkpoint to write")
     args = p.parse_args(argv)

@@ -124,7 +124,7 @@ def bounds(data: Path) -> dict:
 
 def main(argv=None) -> int:
     p = Parser(prog="python -m tools.bounds",
-                                description="mPQ of the ground truth, whole and spoiled.")
+               description="mPQ of the ground truth, whole and spoiled.")
     p.add_argument("--data", required=True, type=Path, help="dataset directory")
     p.add_argument("--json", action="store_true", help="print the figures as one JSON object")
     args = p.parse_args(argv)

@@ -95,7 +95,7 @@ def _metrics(text: str) -> tuple[str, ...]:
 
 def main(argv=None) -> int:
     p = Parser(prog="python -m tools.compare",
-                                description="Two evaluations of one dataset, paired by pile.")
+               description="Two evaluations of one dataset, paired by pile.")
     p.add_argument("base", type=Path, help="perception.evaluate --json record to compare against")
     p.add_argument("other", type=Path, help="perception.evaluate --json record of the change")
     p.add_argument("--metrics", type=_metrics, default=METRIC_KEYS, metavar="M[,M...]",

@@ -180,7 +180,7 @@ def paired_differences(records: list[dict]) -> list[str]:
 
 def main(argv=None) -> int:
     p = Parser(prog="python -m tools.experiments",
-                                description="The paper's perception comparisons, resumable.")
+               description="The paper's perception comparisons, resumable.")
     p.add_argument("--train", required=True, type=Path, help="training dataset")
     p.add_argument("--test", required=True, type=Path, help="held-out test dataset")
     p.add_argument("--out", required=True, type=Path, help="folder of the runs")

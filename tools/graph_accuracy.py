@@ -158,7 +158,7 @@ def frame_counts(detections: Sequence[Instance], truth: Sequence[Instance],
 
 def main(argv=None) -> int:
     p = Parser(prog="python -m tools.graph_accuracy",
-                                description="The segmenter's occlusion graph against the truth.")
+               description="The segmenter's occlusion graph against the truth.")
     p.add_argument("--data", required=True, type=Path, help="dataset directory (scenes.generate)")
     p.add_argument("--checkpoint", type=Path, help="a trained model (default: the shipped one)")
     p.add_argument("--every", type=int, default=1, help="every N-th frame only (default 1)")

@@ -215,7 +215,7 @@ def _report(result: dict) -> str:
 
 def main(argv=None) -> int:
     p = Parser(prog="python -m tools.recall",
-                                description="Where the detector's recall is lost.")
+               description="Where the detector's recall is lost.")
     p.add_argument("--checkpoint", type=Path, default=SHIPPED_CHECKPOINT,
                    help="a trained model (default: the one shipped in the package)")
     p.add_argument("--data", required=True, type=Path, help="dataset directory")

@@ -104,7 +104,7 @@ def ship(run: Path, test: Path, checkpoint: str = "best.pt", dest: Path = SHIPPE
 
 def main(argv=None) -> int:
     p = Parser(prog="python -m tools.ship",
-                                description="Make a run's model the package's shipped model.")
+               description="Make a run's model the package's shipped model.")
     p.add_argument("--run", required=True, type=Path, help="training run directory")
     p.add_argument("--test", required=True, type=Path, help="held-out test dataset")
     p.add_argument("--checkpoint", default="best.pt", help="file of the run (best.pt)")

@@ -320,7 +320,7 @@ def slow_episode(config, index, seed, emit):
     return {"status": "completed", "completed": True}
 
 
-def _background_run(out, episodes: int, seed: int, workers: int):
+def _background_run(out, episodes: int, seed: int, workers: int, stderr=None):
     """A trial run of `slow_episode`s into `out`, in a process of its own."""
     import subprocess
     import sys
@@ -330,7 +330,8 @@ def _background_run(out, episodes: int, seed: int, workers: int):
             f"run_trials(TrialConfig(task='random', episodes={episodes}, seed={seed}, "
             "strategy='occlusion'), "
             f"Path(sys.argv[2]), slow_episode, workers={workers})")
-    return subprocess.Popen([sys.executable, "-c", code, os.path.dirname(__file__), str(out)])
+    return subprocess.Popen([sys.executable, "-c", code, os.path.dirname(__file__), str(out)],
+                            stderr=stderr)
 
 
 def test_workers_end_when_the_run_is_killed(tmp_path):
@@ -362,6 +363,44 @@ def test_workers_end_when_the_run_is_killed(tmp_path):
     while any(alive(p) for p in pids) and time.time() < deadline:
         time.sleep(0.2)
     assert not any(alive(p) for p in pids), "workers outlived the killed run"
+
+
+def _alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    with open(f"/proc/{pid}/stat") as f:  # a zombie has ended: it waits only to be reaped
+        return f.read().split(")")[-1].split()[0] != "Z"
+
+
+def test_sigterm_stops_the_workers_at_once_and_the_run_resumes(tmp_path):
+    import signal
+    import time
+    out = tmp_path / "run"
+    import subprocess
+    proc = _background_run(out, episodes=8, seed=2, workers=2, stderr=subprocess.PIPE)
+    deadline = time.time() + 120
+    pids: set[int] = set()
+    while len(pids) < 2 and time.time() < deadline:
+        time.sleep(0.2)
+        pids = {a["pid"] for a in read_jsonl(out / "attempts.jsonl")}
+    assert len(pids) == 2, "the workers did not start"
+    proc.send_signal(signal.SIGTERM)
+    err = proc.communicate(timeout=10)[1].decode()
+    # the run ended by its own clean-up (Terminated, a KeyboardInterrupt), not by the signal,
+    # and stopped its workers and their queues: nothing left for the resource tracker
+    assert proc.returncode != -signal.SIGTERM and "Terminated" in err
+    assert "leaked" not in err
+    deadline = time.time() + 5
+    while any(_alive(p) for p in pids) and time.time() < deadline:
+        time.sleep(0.1)
+    assert not any(_alive(p) for p in pids), "workers outlived the stopped run"
+    config = TrialConfig(task="random", episodes=8, seed=2, strategy="occlusion")
+    summary = run_trials(config, out, slow_episode, workers=2, resume=True)
+    assert summary["episodes"] == 8
+    episodes = read_jsonl(out / "episodes.jsonl")
+    assert sorted(e["episode"] for e in episodes) == list(range(8))  # none lost, none twice
 
 
 def test_a_run_folder_in_use_is_refused_and_a_killed_run_s_folder_is_resumed(tmp_path):
