@@ -95,6 +95,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--json", action="store_true", help="print the summary as JSON")
     p.add_argument("--video-episodes", type=int, default=0, metavar="N",
                    help="record the first N episodes of each strategy into --out's videos/")
+    p.add_argument("--backend", default="local",
+                   help="local (this machine's processes, the default) or ray (picker.cluster)")
+    p.add_argument("--address", default=None,
+                   help="with --backend ray: a Ray cluster's address, or auto (default: a Ray "
+                        "of --workers CPUs started here)")
     p.add_argument("--save-dataset", type=Path, metavar="DIR",
                    help="save every frame the robot acts on, with its exact masks, as a dataset "
                         "(npz piles and COCO-amodal) to fine-tune the segmenter on")
@@ -230,6 +235,8 @@ def stats(args) -> int:
         raise UsageError(f"--workers must be at least 1, got {args.workers}")
     if args.video_episodes < 0:
         raise UsageError(f"--video-episodes must be 0 or more, got {args.video_episodes}")
+    from picker.cluster import check_backend
+    check_backend(args.backend, args.address)
     if args.save_dataset is not None and (args.save_dataset.exists()
                                           and not args.save_dataset.is_dir()):
         raise UsageError(f"--save-dataset {args.save_dataset} is not a folder")
@@ -261,7 +268,8 @@ def stats(args) -> int:
             options.update(dataset_dir=frames_dir)
         episode_fn = functools.partial(run_episode, **options) if options else run_episode
         summaries[strategy] = run_trials(config, run_dir, episode_fn, workers=args.workers,
-                                         resume=args.resume, on_episode=progress)
+                                         resume=args.resume, on_episode=progress,
+                                         backend=args.backend, address=args.address)
         runs[strategy] = run_dir
         if frames_dir is not None:
             from picker.dataset import finish_dataset

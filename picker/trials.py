@@ -380,14 +380,20 @@ def stopped(prog: str, out: Path | None, stop: KeyboardInterrupt) -> int:
 
 def run_trials(config: TrialConfig, out: Path, episode_fn: EpisodeFn, workers: int = 1,
                resume: bool = False, on_attempt: Callable[[dict], None] | None = None,
-               on_episode: Callable[[dict], None] | None = None) -> dict:
+               on_episode: Callable[[dict], None] | None = None, backend: str = "local",
+               address: str | None = None) -> dict:
     """Runs the episodes still to run, streaming their records into `out`; returns the summary
-    of every finished episode of the run (also in summary.json)."""
+    of every finished episode of the run (also in summary.json). `backend`: this machine's
+    process pool ("local") or Ray ("ray", `picker.cluster`: a local Ray of `workers` CPUs, or
+    the cluster at `address`)."""
     if workers < 1:
         raise UsageError(f"--workers must be at least 1, got {workers}")
+    from picker.cluster import check_backend
+    check_backend(backend, address)
     out = Path(out)
     with sigterm_as_interrupt(), _run_lock(out):
-        return _run_locked(config, out, episode_fn, workers, resume, on_attempt, on_episode)
+        return _run_locked(config, out, episode_fn, workers, resume, on_attempt, on_episode,
+                           backend, address)
 
 
 @contextlib.contextmanager
@@ -416,7 +422,8 @@ def _make_dir(out: Path) -> None:
 
 def _run_locked(config: TrialConfig, out: Path, episode_fn: EpisodeFn, workers: int,
                 resume: bool, on_attempt: Callable[[dict], None] | None,
-                on_episode: Callable[[dict], None] | None) -> dict:
+                on_episode: Callable[[dict], None] | None, backend: str = "local",
+                address: str | None = None) -> dict:
     todo = prepare_run(config, out, resume)
     files = _RunFiles(out)
 
@@ -432,7 +439,10 @@ def _run_locked(config: TrialConfig, out: Path, episode_fn: EpisodeFn, workers: 
             on_episode(rec)
 
     try:
-        if workers == 1 or len(todo) <= 1:
+        if backend == "ray" and todo:
+            from picker.cluster import run_on_ray
+            run_on_ray(config, episode_fn, todo, workers, attempt, episode, address)
+        elif workers == 1 or len(todo) <= 1:
             for index in todo:
                 episode(_run_one(config, index, episode_fn, attempt))
         else:

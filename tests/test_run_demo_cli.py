@@ -51,6 +51,10 @@ from scenes.cli import Terminated  # noqa: E402
      "--video-episodes must be 0 or more, got -1"),
     (["stats", "--task", "random", "--episodes", "2", "--save-dataset", "run_demo.py"],
      "--save-dataset run_demo.py is not a folder"),
+    (["stats", "--task", "random", "--episodes", "2", "--backend", "slurm"],
+     "unknown backend 'slurm'; valid: local, ray"),
+    (["stats", "--task", "random", "--episodes", "2", "--address", "auto"],
+     "--address goes with --backend ray"),
     ([], "required"),
 ])
 def test_bad_input_exits_2_with_one_line(argv, expected, capsys, tmp_path):
