@@ -1,4 +1,4 @@
-"""python -m scenes.generate --out DIR --piles N --seed S [--objects K] [--workers W]
+"""python -m scenes.generate --out DIR --piles N --seed S [--objects K] [--workers W] [--backend ray]
 
 Writes DIR/class_names.txt, DIR/pile_NNNNNN/frame_NNNN.npz (the original format plus depth, K,
 cam_pose, pile id and seed) and DIR/annotations.json (COCO with amodal masks, COCOA style: each
@@ -19,12 +19,14 @@ import shutil
 import sys
 import time
 from pathlib import Path
+from typing import Iterator
 
 import numpy as np
 from tqdm import tqdm
 
 from scenes.catalog import CLASS_NAMES, DEFAULT_PILE_SIZE, SUCTIONABLE_IDS, resolve
 from scenes.cli import Parser
+from scenes.cluster import BackendError, check_backend
 from scenes.files import FolderLocked, folder_lock, write_bytes_atomic
 from scenes.masks import encode_rle, mask_bbox
 
@@ -65,29 +67,45 @@ def frame_annotations(frame, file_name: str) -> dict:
     return {"image": image, "annotations": anns}
 
 
-def build_pile(out: Path, seed: int, pile_id: int, n_objects: int | None,
-               object_ids: list[int] | None) -> dict:
-    """Writes one pile; returns its summary (frames, occluded ratios of its instances)."""
+def pile_files(seed: int, pile_id: int, n_objects: int | None,
+               object_ids: list[int] | None) -> tuple[dict[str, bytes], dict]:
+    """One pile's files (its frames, then its annotations.json), by name, and its summary
+    (frames, occluded ratios of its instances): built in memory, for whoever writes them."""
     # Imported here so that argument errors are reported before pybullet loads and prints.
     from scenes.dataset import pile_frames
     from scenes.world import World
 
-    final = pile_dir(out, pile_id)
-    work = out / f".{final.name}.partial"
-    shutil.rmtree(work, ignore_errors=True)
-    work.mkdir(parents=True)
-    records, ratios = [], []
+    folder = pile_dir(Path("."), pile_id).name
+    files, records, ratios = {}, [], []
     with World() as world:
         for frame in pile_frames(world, seed, pile_id, n_objects, object_ids):
             name = f"frame_{frame.index:04d}.npz"
             buf = io.BytesIO()
             np.savez_compressed(buf, **frame.arrays())
-            write_bytes_atomic(work / name, buf.getvalue())
-            records.append(frame_annotations(frame, f"{final.name}/{name}"))
+            files[name] = buf.getvalue()
+            records.append(frame_annotations(frame, f"{folder}/{name}"))
             ratios.append([i.occluded_ratio for i in frame.instances])
-    write_bytes_atomic(work / "annotations.json", json.dumps(records).encode())
+    files["annotations.json"] = json.dumps(records).encode()
+    return files, {"pile_id": pile_id, "frames": len(records), "occluded_ratios": ratios}
+
+
+def write_pile(out: Path, pile_id: int, files: dict[str, bytes]) -> None:
+    """A pile's files into its folder, which appears only whole (renamed from a hidden one)."""
+    final = pile_dir(out, pile_id)
+    work = out / f".{final.name}.partial"
+    shutil.rmtree(work, ignore_errors=True)
+    work.mkdir(parents=True)
+    for name, data in files.items():
+        write_bytes_atomic(work / name, data)
     os.replace(work, final)
-    return {"pile_id": pile_id, "frames": len(records), "occluded_ratios": ratios}
+
+
+def build_pile(out: Path, seed: int, pile_id: int, n_objects: int | None,
+               object_ids: list[int] | None) -> dict:
+    """Writes one pile; returns its summary (frames, occluded ratios of its instances)."""
+    files, summary = pile_files(seed, pile_id, n_objects, object_ids)
+    write_pile(out, pile_id, files)
+    return summary
 
 
 def _build_pile_star(args) -> dict:
@@ -133,6 +151,11 @@ def parse_args(argv=None) -> argparse.Namespace:
     parser.add_argument("--only", default=None, metavar="NAMES",
                         help="comma-separated object names or ids to draw piles from")
     parser.add_argument("--workers", type=int, default=1, help="parallel processes")
+    parser.add_argument("--backend", default="local",
+                        help="local (this machine's processes, the default) or ray")
+    parser.add_argument("--address", default=None,
+                        help="with --backend ray: a Ray cluster's address, or auto (default: a "
+                             "Ray of --workers CPUs started here)")
     parser.add_argument("--first-pile", type=int, default=0,
                         help="id of the first pile (to grow a dataset with new piles)")
     args = parser.parse_args(argv)
@@ -157,6 +180,10 @@ def parse_args(argv=None) -> argparse.Namespace:
         _usage_error(parser, f"--workers must be at least 1, got {args.workers}")
     if args.seed < 0 or args.first_pile < 0:
         _usage_error(parser, "--seed and --first-pile must be non-negative")
+    try:
+        check_backend(args.backend, args.address)
+    except BackendError as e:
+        _usage_error(parser, str(e))
     try:
         args.out.mkdir(parents=True, exist_ok=True)
         probe = args.out / ".write_probe"
@@ -208,6 +235,23 @@ def main(argv=None) -> int:
     return 0
 
 
+def _ray_piles(args: argparse.Namespace, todo: list[int], object_ids) -> Iterator[dict]:
+    """The piles `todo` built as Ray tasks (`scenes.cluster`) and written here, by the driver,
+    as each comes back; the summary of each. A pile whose task failed is not written: a run
+    with the same settings builds it again."""
+    from scenes.cluster import as_completed, ray_session
+    with ray_session(args.workers, args.address) as ray:
+        calls = {p: (args.seed, p, args.objects, object_ids) for p in todo}
+        for pile_id, result, error in as_completed(ray, pile_files, calls):
+            if error is not None:
+                print(f"{PROG}: pile {pile_id} failed on Ray ({type(error).__name__}); the "
+                      f"same command builds it again", file=sys.stderr)
+                continue
+            files, summary = result
+            write_pile(args.out, pile_id, files)
+            yield summary
+
+
 def run(args: argparse.Namespace) -> dict:
     """Builds the missing piles and the merged annotations; returns the run's summary."""
     out: Path = args.out
@@ -223,7 +267,10 @@ def run(args: argparse.Namespace) -> dict:
     if len(pile_ids) > len(todo):
         print(f"resuming: {len(pile_ids) - len(todo)} of {len(pile_ids)} piles already written",
               file=sys.stderr)
-    if args.workers == 1:
+    pool = None
+    if args.backend == "ray":
+        results = _ray_piles(args, todo, object_ids)
+    elif args.workers == 1:
         results = map(_build_pile_star, jobs)
     else:
         pool = mp.get_context("spawn").Pool(args.workers)
@@ -235,7 +282,7 @@ def run(args: argparse.Namespace) -> dict:
         bar.update(1)
         bar.set_postfix(frames=frames)
     bar.close()
-    if args.workers > 1:
+    if pool is not None:
         pool.close()
         pool.join()
     elapsed = time.perf_counter() - start

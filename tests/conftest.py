@@ -10,3 +10,13 @@ def one_thread():
     torch.set_num_threads(1)
     yield
     torch.set_num_threads(n)
+
+
+@pytest.fixture(scope="session")
+def local_ray():
+    """A Ray of this machine (2 CPUs), started once for the tests that run on it."""
+    ray = pytest.importorskip("ray")
+    from scenes.cluster import local_settings
+    ray.init(**local_settings(2))
+    yield ray
+    ray.shutdown()

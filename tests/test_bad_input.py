@@ -12,6 +12,8 @@ CASES = [
     ("scenes.generate", ["--out", "{out}", "--piles", "2", "--objects", "99"],
      "--objects must be in 1..40"),
     ("scenes.generate", ["--out", "{file}", "--piles", "2"], "is not a writable folder"),
+    ("scenes.generate", ["--out", "{out}", "--piles", "2", "--backend", "slurm"],
+     "unknown backend 'slurm'; valid: local, ray"),
     ("scenes.benchmark", ["--bogus"], "unrecognized arguments: --bogus"),
     ("perception.train", ["--data", "{missing}", "--out", "{out}"], "no class_names.txt"),
     ("perception.train", ["--data", "{missing}", "--out", "{out}", "--iters", "0"],

@@ -7,20 +7,12 @@ import sys
 
 import pytest
 
-from picker.cluster import INSTALL, check_backend
+from picker.cluster import check_backend
+from scenes.cluster import INSTALL
 from picker.trials import TrialConfig, UsageError, read_jsonl, run_trials
 from test_picker_trials import fake_episode
 
 CONFIG = TrialConfig(task="random", episodes=4, seed=7, strategy="occlusion")
-
-
-@pytest.fixture(scope="module")
-def local_ray():
-    ray = pytest.importorskip("ray")
-    from picker.cluster import _local_ray
-    ray.init(**_local_ray(2))
-    yield ray
-    ray.shutdown()
 
 
 def _records(out):

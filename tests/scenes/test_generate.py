@@ -146,3 +146,24 @@ def test_a_dataset_refuses_piles_drawn_otherwise_and_a_second_writer(dataset, tm
     finally:
         proc.kill()
         proc.wait(timeout=10)
+
+
+def test_piles_built_on_ray_are_the_local_ones_byte_for_byte(tmp_path, local_ray):
+    args = ["--piles", "4", "--seed", "5", "--objects", "3", "--workers", "2"]
+    assert generate.main(["--out", str(tmp_path / "local"), *args]) == 0
+    assert generate.main(["--out", str(tmp_path / "ray"), *args, "--backend", "ray"]) == 0
+    files = sorted(p.relative_to(tmp_path / "local") for p in (tmp_path / "local").rglob("*")
+                   if p.is_file() and p.name != ".lock")
+    assert len([f for f in files if f.suffix == ".npz"]) >= 4
+    for f in files:
+        assert (tmp_path / "ray" / f).read_bytes() == (tmp_path / "local" / f).read_bytes(), f
+
+
+def test_ray_asked_for_without_ray_is_one_line(tmp_path, capsys, monkeypatch):
+    import sys
+    monkeypatch.setitem(sys.modules, "ray", None)  # as when the extra is not installed
+    with pytest.raises(SystemExit) as code:
+        generate.main(["--out", str(tmp_path / "d"), "--piles", "1", "--backend", "ray"])
+    err = capsys.readouterr().err
+    assert code.value.code == 2 and err.count("\n") == 1
+    assert "pip install -e '.[cluster]'" in err and not (tmp_path / "d").exists()
