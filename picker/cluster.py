@@ -51,3 +51,78 @@ def run_on_ray(config: TrialConfig, episode_fn: EpisodeFn, todo: list[int], work
             for rec in attempts:
                 attempt(rec)
             episode(record)
+
+
+# -- the benchmark --------------------------------------------------------------------------------
+
+FLOOR_RATE_SHARE = 0.85  # Ray's episodes per minute, at least this share of the pool's
+TIMING_KEYS = {"perception_ms", "plan_ms", "motion_plan_ms", "decide_ms", "compute_s",
+               "plan_cpu_ms", "compute_cpu_s", "wall_s"}
+
+
+def comparable(out) -> tuple[list, list]:
+    """A run folder's attempt and episode records, in episode order, less their timings."""
+    from picker.trials import ATTEMPTS_FILE, EPISODES_FILE, read_jsonl
+
+    def strip(records, key):
+        return sorted(({k: v for k, v in r.items() if k not in TIMING_KEYS} for r in records),
+                      key=key)
+    return (strip(read_jsonl(out / ATTEMPTS_FILE), lambda r: (r["episode"], r["attempt"])),
+            strip(read_jsonl(out / EPISODES_FILE), lambda r: r["episode"]))
+
+
+def benchmark(episodes: int, workers: int, seed: int, out) -> dict:
+    """The same oracle piles run by the process pool and by a local Ray: each one's episodes
+    per minute (wall clock, Ray's start included), and whether their records are the same."""
+    import time
+    from pathlib import Path
+    from picker.simulated import run_episode
+    from picker.trials import TrialConfig, run_trials
+    config = TrialConfig(task="random", episodes=episodes, seed=seed, perception="oracle")
+    result: dict = {"episodes": episodes, "workers": workers, "seed": seed}
+    for backend in ("local", "ray"):
+        t0 = time.perf_counter()
+        run_trials(config, Path(out) / backend, run_episode, workers=workers, backend=backend)
+        result[f"{backend}_episodes_per_min"] = round(60 * episodes / (time.perf_counter() - t0), 2)
+    result["ray_over_local"] = round(result["ray_episodes_per_min"]
+                                     / result["local_episodes_per_min"], 3)
+    result["same_records"] = comparable(Path(out) / "local") == comparable(Path(out) / "ray")
+    result["floor_met"] = result["same_records"] and result["ray_over_local"] >= FLOOR_RATE_SHARE
+    return result
+
+
+def main(argv=None) -> int:
+    """python -m picker.cluster --episodes 40 --workers 2 --out DIR [--seed S] [--json]"""
+    import json
+    import sys
+    from pathlib import Path
+    from scenes.cli import Parser
+    p = Parser(prog="python -m picker.cluster",
+               description="Ray against the process pool on the same oracle piles.")
+    p.add_argument("--episodes", type=int, default=40)
+    p.add_argument("--workers", type=int, default=2)
+    p.add_argument("--seed", type=int, default=4242, help="a tuning seed (default 4242)")
+    p.add_argument("--out", type=Path, required=True, help="folder for the two runs")
+    p.add_argument("--json", action="store_true")
+    args = p.parse_args(argv)
+    try:
+        if args.episodes < 1 or args.workers < 1:
+            raise UsageError("--episodes and --workers must be at least 1")
+        check_backend("ray")
+        result = benchmark(args.episodes, args.workers, args.seed, args.out)
+    except UsageError as err:
+        print(f"{p.prog}: error: {err}", file=sys.stderr)
+        return 2
+    if args.json:
+        print(json.dumps(result))
+    else:
+        print(f"{args.episodes} oracle piles of seed {args.seed}, {args.workers} workers: "
+              f"process pool {result['local_episodes_per_min']} episodes/min, local Ray "
+              f"{result['ray_episodes_per_min']} ({100 * result['ray_over_local']:.0f}%; floor "
+              f"{100 * FLOOR_RATE_SHARE:.0f}%); records "
+              + ("the same" if result["same_records"] else "DIFFERENT"))
+    return 0 if result["floor_met"] else 1
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
