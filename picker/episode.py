@@ -372,6 +372,11 @@ class Episode:
         obs = self.world.observe()
         obs.depth = fill_holes(obs.depth)  # the camera's holes: none in the simulator's own
         self.looks += 1
+        if self.looks == 1:
+            # how buried each object of the pile was when the episode began (the truth; None:
+            # out of the camera's view), for the report's objects cleared by burial
+            start = {t.instance_id: round(t.occluded_ratio, 4) for t in obs.truth}
+            self.record["start_occluded"] = [start.get(i) for i in self.pile_ids]
         if self.looks == 1 and self.target is not None:
             self.record["min_obstacles"] = len(truth_obstacles(obs.truth, self.target_id))
             t = next((t for t in obs.truth if t.instance_id == self.target_id), None)
@@ -611,6 +616,7 @@ class Episode:
                                   if final.get(i) in (DESTINATION_BIN, CARDBOARD_BOX)),
                       left_objects=[name for i, name in zip(pile_ids, record["objects"])
                                     if final.get(i) == SOURCE_BIN],
+                      ended_in=[final.get(i) for i in pile_ids],  # container, or None: out
                       plan_errors=getattr(self.arm, "plan_errors", 0), tote_swaps=self.swaps,
                       pushes=self.pushes)
         return record

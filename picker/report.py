@@ -15,6 +15,7 @@ from typing import Mapping
 import numpy as np
 
 from picker.outcomes import OUTCOMES
+from picker.strategies import CARDBOARD_BOX, DESTINATION_BIN
 from picker.trials import SUMMARY_FILE, load_run
 from scenes.files import replaced_atomically, write_text_atomic
 
@@ -183,6 +184,45 @@ def success_figure(runs: Mapping[str, list[dict]], path: Path) -> None:
     ax.set_xlim(0, 1)
     ax.legend(fontsize=8)
     ax.set_title("success versus occlusion (labels: attempts per bin)", fontsize=9)
+    _save(fig, path)
+
+
+DESTINATIONS = (DESTINATION_BIN, CARDBOARD_BOX)
+
+
+def cleared_by_burial(episodes: list[dict]) -> list[dict]:
+    """Objects cleared (ended in a destination) per bin of how buried they were when their
+    episode began (the truth's occluded ratio; objects out of the camera's view left out)."""
+    pairs = [(r, end) for e in episodes if "start_occluded" in e and "ended_in" in e
+             for r, end in zip(e["start_occluded"], e["ended_in"]) if r is not None]
+    rows = []
+    for lo, hi in zip(OCCLUSION_BINS[:-1], OCCLUSION_BINS[1:]):
+        ends = [end for r, end in pairs if lo <= r < hi]
+        n_ok = sum(end in DESTINATIONS for end in ends)
+        rows.append({"lo": lo, "hi": min(hi, 1.0), "objects": len(ends), "cleared": n_ok,
+                     "cleared_rate": n_ok / len(ends) if ends else None})
+    return rows
+
+
+def burial_figure(runs: Mapping[str, list[dict]], path: Path) -> None:
+    """Objects cleared per bin of burial at the start, one bar per run, labelled with the
+    number of objects."""
+    plt = _plt()
+    fig, ax = plt.subplots(figsize=(6.5, 3.4))
+    width = 0.8 / max(len(runs), 1)
+    labels = [f"{lo:.1f}–{min(hi, 1.0):.1f}" for lo, hi in zip(OCCLUSION_BINS[:-1],
+                                                             OCCLUSION_BINS[1:])]
+    x = np.arange(len(labels))
+    for k, (name, rows) in enumerate(runs.items()):
+        bars = ax.bar(x + (k - (len(runs) - 1) / 2) * width,
+                      [r["cleared_rate"] or 0.0 for r in rows], width, label=name)
+        ax.bar_label(bars, [str(r["objects"]) for r in rows], fontsize=7)
+    ax.set_xticks(x, labels, fontsize=8)
+    ax.set_xlabel("occluded ratio of the object when its episode began (truth)")
+    ax.set_ylabel("objects cleared")
+    ax.set_ylim(0, 1.15)
+    ax.legend(fontsize=8, loc="upper left", bbox_to_anchor=(1.0, 1.0))
+    ax.set_title("objects cleared by how buried they began (labels: objects)", fontsize=9)
     _save(fig, path)
 
 
@@ -388,6 +428,18 @@ def write_report(runs: Mapping[str, Path], out: Path, title: str | None = None) 
                  for n in names]
         lines.append(f"| {lo:.1f}–{min(hi, 1.0):.1f} | " + " | ".join(cells) + " |")
     lines.append("")
+    burial = {n: cleared_by_burial(loaded[n][2]) for n in names}
+    if any(r["objects"] for rows in burial.values() for r in rows):
+        burial_figure(burial, out / "cleared_by_burial.png")
+        lines += ["## Objects cleared by how buried they began", "",
+                  "![objects cleared by burial](cleared_by_burial.png)", "",
+                  "| occluded ratio at the start | " + " | ".join(names) + " |",
+                  "|---|" + "---|" * len(names)]
+        for k, (lo, hi) in enumerate(zip(OCCLUSION_BINS[:-1], OCCLUSION_BINS[1:])):
+            cells = [f"{r['cleared']}/{r['objects']}" if (r := burial[n][k])["objects"] else "–"
+                     for n in names]
+            lines.append(f"| {lo:.1f}–{min(hi, 1.0):.1f} | " + " | ".join(cells) + " |")
+        lines.append("")
     tables = {n: by_object(loaded[n][1], loaded[n][2]) for n in names}
     by_object_figure(tables, out / "by_object.png")
     lines += _by_object(names, tables)

@@ -3,7 +3,7 @@ figures are real PNGs, and a decision frame round-trips through the run folder."
 import numpy as np
 
 from picker.occlusion import OcclusionGraph
-from picker.report import (by_object, contact_sheet, draw_frame, frame_figure, pack_frame,
+from picker.report import (by_object, cleared_by_burial, contact_sheet, draw_frame, frame_figure, pack_frame,
                            success_by_occlusion, write_report)
 from picker.trials import TrialConfig, run_trials
 from test_picker_occlusion import paint
@@ -105,6 +105,17 @@ def test_by_object_counts_piles_attempts_failures_and_what_was_left():
     assert rows["can"]["success_rate"] == 0.0 and rows["can"]["failures"] == {"grasp_failed": 2}
     assert rows["book"]["success_rate"] == 2 / 3 and rows["book"]["failures"] == {"double_pick": 1}
     assert (rows["box"]["piles"], rows["box"]["successes"], rows["box"]["left"]) == (3, 2, 1)
+
+
+def test_objects_cleared_count_by_how_buried_they_began():
+    episodes = [{"start_occluded": [0.0, 0.05, 0.6, None],
+                 "ended_in": ["destination_bin", "source_bin", "destination_bin", None]},
+                {"start_occluded": [0.95, 0.2], "ended_in": ["cardboard_box", None]},
+                {"objects": ["old record, without them"]}]
+    rows = cleared_by_burial(episodes)
+    assert [(r["objects"], r["cleared"]) for r in rows] == [(2, 1), (1, 0), (0, 0), (1, 1),
+                                                            (1, 1)]
+    assert rows[0]["cleared_rate"] == 0.5 and rows[2]["cleared_rate"] is None
 
 
 def test_frame_masks_survive_packing(tmp_path):
