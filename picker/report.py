@@ -16,7 +16,7 @@ import numpy as np
 
 from picker.outcomes import OUTCOMES
 from picker.strategies import CARDBOARD_BOX, DESTINATION_BIN
-from picker.trials import SUMMARY_FILE, load_run
+from picker.trials import HEADLINE_PILES, SUMMARY_FILE, load_run
 from scenes.files import replaced_atomically, write_text_atomic
 
 OCCLUSION_BINS = (0.0, 0.1, 0.3, 0.5, 0.7, 1.0001)  # occluded ratio bins of the success figure
@@ -307,9 +307,15 @@ def _fmt(v, pct=False, digits=1) -> str:
     return str(v)
 
 
+def _judged(summary: dict) -> bool:
+    """Whether the run is big enough for its floors to be judged: the issues' floors hold over
+    HEADLINE_PILES piles or more."""
+    return summary["episodes"] >= HEADLINE_PILES
+
+
 def _floor_cell(summary: dict, key: str) -> str:
     f = summary["floors"].get(key)
-    if f is None or f["met"] is None:
+    if f is None or f["met"] is None or not _judged(summary):
         return ""
     return " ✓" if f["met"] else " ✗"
 
@@ -411,8 +417,11 @@ def write_report(runs: Mapping[str, Path], out: Path, title: str | None = None) 
         if any(s["failures"][outcome] for s in summaries.values()):
             lines.append(f"| {outcome} | " + " | ".join(str(summaries[n]["failures"][outcome])
                                                      for n in names) + " |")
-    lines += ["", "Floors (✓ met, ✗ not): " + "; ".join(
-        f"{k} {'≤' if k in ('mean_plan_ms', 'double_pick_rate', 'mean_picks_to_target') else '≥'} "
+    small = [n for n in names if not _judged(summaries[n])]
+    lines += ["", (f"Floors are judged on runs of {HEADLINE_PILES} piles or more; not on "
+                   f"{', '.join(small)} ({summaries[small[0]]['episodes']} piles). The floors: "
+                   if small else "Floors (✓ met, ✗ not): ") + "; ".join(
+        f"{k} {'≤' if k in ('mean_plan_cpu_ms', 'double_pick_rate', 'mean_picks_to_target') else '≥'} "
         f"{_fmt(v['bound'], digits=3)}" for k, v in first["floors"].items() if v["bound"] is not None), ""]
     lines += _unfinished(summaries)
     lines += _time(summaries)

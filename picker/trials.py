@@ -665,8 +665,9 @@ def floors(s: dict) -> dict:
         return {"value": value, "bound": bound, "met": met}
 
     p = s["perception"]
+    # timing judged on CPU time: the wall clock of a shared machine moves with its load
     out = {"picks_per_hour_cpu": check(s["picks_per_hour_cpu"], FLOOR_PICKS_PER_HOUR[p]),
-           "mean_plan_ms": check(s["mean_plan_ms"], FLOOR_PLAN_MS, at_least=False)}
+           "mean_plan_cpu_ms": check(s.get("mean_plan_cpu_ms"), FLOOR_PLAN_MS, at_least=False)}
     oracle = p == "oracle"
     if s["task"] == "random":
         out["success_rate"] = check(s["success_rate"], FLOOR_SUCCESS_RATE[p])

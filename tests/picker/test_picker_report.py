@@ -32,8 +32,10 @@ def test_report_side_by_side(tmp_path):
     path = write_report({"occlusion": tmp_path / "occlusion", "naive": tmp_path / "naive"},
                         tmp_path)
     text = path.read_text()
-    assert "| attempts | 4 ✗ | 6 ✗ |" in text  # below the floor of 100 attempts
-    assert "| attempt success rate | 100.0% ✓ | 66.7% ✗ |" in text
+    # two piles each: too few for the floors to be judged, which the report says
+    assert "| attempts | 4 | 6 |" in text
+    assert "| attempt success rate | 100.0% | 66.7% |" in text
+    assert "Floors are judged on runs of 200 piles or more; not on occlusion, naive (2 piles)" in text
     assert "| double_pick | 0 | 2 |" in text
     assert naive["failures"]["double_pick"] == 2 and occl["successes"] == 4
     assert "| obj1 | 2 | 6 | 66.7% | double_pick 2 | 0 |" in text  # naive's by-object row
@@ -75,6 +77,15 @@ def _check_html(path, n_images):
     assert len(page.images) == n_images
     assert all(src.startswith("data:image/png;base64,") for src in page.images)
     assert all((path.parent / href).exists() for href in page.links if "://" not in href)
+
+
+def test_floors_are_marked_on_runs_of_200_piles_or_more():
+    from picker.report import _floor_cell
+    floors = {"success_rate": {"value": 0.95, "bound": 0.99, "met": False},
+              "attempts": {"value": 1500, "bound": 100, "met": True}}
+    assert _floor_cell({"episodes": 200, "floors": floors}, "success_rate") == " ✗"
+    assert _floor_cell({"episodes": 200, "floors": floors}, "attempts") == " ✓"
+    assert _floor_cell({"episodes": 199, "floors": floors}, "success_rate") == ""
 
 
 def test_success_bins_count_by_true_occlusion():
