@@ -307,6 +307,9 @@ def _fmt(v, pct=False, digits=1) -> str:
     return str(v)
 
 
+AT_MOST = ("mean_plan_cpu_ms", "mean_plan_ms", "double_pick_rate", "mean_picks_to_target")
+
+
 def _judged(summary: dict) -> bool:
     """Whether the run is big enough for its floors to be judged: the issues' floors hold over
     HEADLINE_PILES piles or more."""
@@ -356,6 +359,7 @@ def _unfinished(summaries: Mapping[str, dict]) -> list[str]:
                   else "ended with objects in the source bin")
         lines.append(f"**{name}**: {len(left)} of {s['episodes']} episodes {undone}"
                      + (":" if left else "."))
+        lines += [""] if left else []  # a list only after a blank line, for report.html
         lines += [f"- episode {u['episode']}: {u['status']}, left {', '.join(u['left']) or '–'}"
                   for u in left]
         lines.append("")
@@ -421,7 +425,7 @@ def write_report(runs: Mapping[str, Path], out: Path, title: str | None = None) 
     lines += ["", (f"Floors are judged on runs of {HEADLINE_PILES} piles or more; not on "
                    f"{', '.join(small)} ({summaries[small[0]]['episodes']} piles). The floors: "
                    if small else "Floors (✓ met, ✗ not): ") + "; ".join(
-        f"{k} {'≤' if k in ('mean_plan_cpu_ms', 'double_pick_rate', 'mean_picks_to_target') else '≥'} "
+        f"{k} {'≤' if k in AT_MOST else '≥'} "
         f"{_fmt(v['bound'], digits=3)}" for k, v in first["floors"].items() if v["bound"] is not None), ""]
     lines += _unfinished(summaries)
     lines += _time(summaries)
