@@ -1,4 +1,4 @@
-"""python -m picker.faults [--episodes 100] [--seed 100003] [--perception oracle] [--workers 2]
+"""python -m picker.faults [--episodes 100] [--seed 100004] [--perception oracle] [--workers 2]
                          [--faults NAME=VALUE;NAME=VALUE...] --out DIR [--resume] [--json]
 
 How picking holds up when the cell is less kind than the simulator's defaults: the same piles

@@ -1,4 +1,4 @@
-"""python -m picker.singles [--drops 20] [--seed 100003] [--perception oracle] [--workers 2]
+"""python -m picker.singles [--drops 20] [--seed 100004] [--perception oracle] [--workers 2]
                           [--objects NAME,NAME...] --out DIR [--json]
 
 Every object the cup should take, in every resting pose: each suctionable catalog object dropped

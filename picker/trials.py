@@ -53,12 +53,12 @@ MAX_FRAMES = 40  # decision frames kept per run folder
 # release reports come from reporting seeds, which nobody looks at while tuning.
 TUNING_SEEDS = range(0, 100_000)
 REPORTING_SEEDS = range(100_000, 200_000)
-# The headline runs: --seed 100003 --episodes 200. A reporting seed whose records were read
+# The headline runs: --seed 100004 --episodes 200. A reporting seed whose records were read
 # beyond its summary while rules were still being changed is spent, no longer held out:
 # 100000 (its report led to a larger inner lip) and 100001 (its failed attempts were listed
-# before the drags and the seal's standoff were built); 100002 gave the previous release's
-# figures; see docs/PICKING.md.
-REPORTING_SEED = 100_003
+# before the drags and the seal's standoff were built); 100002 and 100003 gave earlier
+# releases' figures; see docs/PICKING.md.
+REPORTING_SEED = 100_004
 HEADLINE_PILES = 200
 
 
