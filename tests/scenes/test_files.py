@@ -100,12 +100,15 @@ def test_a_locked_folder_is_refused_naming_its_holder_until_the_holder_is_killed
 
 
 def test_a_training_run_folder_in_use_is_refused(tmp_path, capsys):
+    from perception.synthetic import write_toy_dataset
     from perception.train import main
+    data = tmp_path / "data"  # a dataset there: the folder's lock is what refuses the run
+    write_toy_dataset(data, n_piles=1, frames_per_pile=1, n_fg=2, seed=0, objects=(1, 1))
     out = tmp_path / "run"
     out.mkdir()
     proc = _holder(out)
     try:
-        assert main(["--data", str(tmp_path / "no_data"), "--out", str(out)]) == 2
+        assert main(["--data", str(data), "--out", str(out)]) == 2
         err = capsys.readouterr().err
         assert err.count("\n") == 1 and f"in use by process {proc.pid}" in err
     finally:
