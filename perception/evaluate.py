@@ -21,7 +21,7 @@ from tqdm import tqdm
 
 from perception import metrics
 from perception.checkpoint import CheckpointError, load_model
-from perception.cli import apply_threads
+from perception.cli import add_dataset_args, apply_threads, check_dataset_args
 from perception.coco import dataset_root
 from perception.data import OcclusionDataset, boxes_of, read_class_names, semantic_targets
 from perception.decoding import COMPLETED, RAW, SCORED, Decoding
@@ -170,11 +170,7 @@ def main(argv=None) -> int:
                description=__doc__.split("\n")[2])
     p.add_argument("--checkpoint", type=Path, default=SHIPPED_CHECKPOINT,
                    help="a trained model (default: the one shipped in the package)")
-    p.add_argument("--data", type=Path, help="dataset directory (npz piles)")
-    p.add_argument("--coco", type=Path, help="or a COCO-amodal annotations file "
-                   "(perception.coco), instead of --data")
-    p.add_argument("--images", type=Path, help="the folder of --coco's images (default: the "
-                   "file's folder)")
+    add_dataset_args(p)
     p.add_argument("--piles", nargs="*", help="pile folder names (default: all)")
     p.add_argument("--json", action="store_true", help="print the figures as one JSON object")
     p.add_argument("--save-predictions", type=Path, metavar="DIR",
@@ -199,10 +195,7 @@ def main(argv=None) -> int:
                         "image (perception.completion), as the robot's segmenter does")
     p.add_argument("--threads", type=int, default=None, help="torch CPU threads")
     args = p.parse_args(argv)
-    if (args.data is None) == (args.coco is None):
-        p.error("give the dataset as --data DIR or as --coco FILE.json, one of the two")
-    if args.images is not None and args.coco is None:
-        p.error("--images goes with --coco")
+    check_dataset_args(p, args)
     if args.complete and args.raw:
         p.error("--complete applies to the detections the robot keeps, not to --raw")
     apply_threads(p, args.threads)

@@ -20,7 +20,7 @@ from tqdm import tqdm
 from perception.augment import augment
 from perception.checkpoint import (CheckpointError, load_init_weights, load_torchvision_resnet,
                                    read_checkpoint, save_checkpoint, sha256_of)
-from perception.cli import apply_threads
+from perception.cli import add_dataset_args, apply_threads, check_dataset_args
 from perception.coco import dataset_root
 from perception.data import OcclusionDataset, list_frames, read_class_names, split_piles
 from perception.decoding import RAW
@@ -241,11 +241,7 @@ def native_bf16() -> bool:
 def main(argv=None) -> int:
     p = Parser(prog="python -m perception.train",
                description="Train the occlusion segmentation model.")
-    p.add_argument("--data", type=Path, help="dataset directory (npz piles)")
-    p.add_argument("--coco", type=Path, help="or a COCO-amodal annotations file "
-                   "(perception.coco), instead of --data")
-    p.add_argument("--images", type=Path, help="the folder of --coco's images (default: the "
-                   "file's folder)")
+    add_dataset_args(p)
     p.add_argument("--out", required=True, type=Path, help="run directory")
     p.add_argument("--val-data", type=Path, help="validation dataset (default: held-out piles)")
     p.add_argument("--val-fraction", type=float, default=0.25, help="piles held out (0.25)")
@@ -278,12 +274,7 @@ def main(argv=None) -> int:
     p.add_argument("--bf16", action="store_true",
                    help="bfloat16 autocast: faster on CPUs with AMX or AVX512-BF16")
     args = p.parse_args(argv)
-    if (args.data is None) == (args.coco is None):
-        p.error("give the dataset as --data DIR or as --coco FILE.json, one of the two")
-    if args.images is not None and args.coco is None:
-        p.error("--images goes with --coco")
-    if args.coco is not None and args.coco.suffix.lower() != ".json":
-        p.error(f"--coco takes a COCO annotations file (.json), got {args.coco}")
+    check_dataset_args(p, args)
     for name in ("iters", "eval_every", "checkpoint_every"):
         if getattr(args, name) < 1:
             p.error(f"--{name.replace('_', '-')} must be >= 1")

@@ -134,11 +134,6 @@ def occlusion_summary(ratios: list[float]) -> dict:
             "histogram": {"edges": edges.round(2).tolist(), "counts": hist.tolist()}}
 
 
-def _usage_error(parser: argparse.ArgumentParser, message: str) -> None:
-    print(f"{parser.prog}: error: {message}", file=sys.stderr)
-    raise SystemExit(2)
-
-
 def parse_args(argv=None) -> argparse.Namespace:
     parser = Parser(prog=PROG, description=__doc__.split("\n")[0])
     parser.add_argument("--out", required=True, type=Path, help="dataset folder")
@@ -164,33 +159,33 @@ def parse_args(argv=None) -> argparse.Namespace:
         try:
             only = sorted({resolve(n).id for n in args.only.split(",") if n.strip()})
         except ValueError as e:
-            _usage_error(parser, str(e))
+            parser.error(str(e))
         if not only:
-            _usage_error(parser, "--only names no object")
+            parser.error("--only names no object")
         args.object_ids = [i for i in only if args.object_ids is None or i in args.object_ids]
     pool = len(args.object_ids) if args.object_ids is not None else MAX_OBJECTS
     if args.piles < 1:
-        _usage_error(parser, f"--piles must be at least 1, got {args.piles}")
+        parser.error(f"--piles must be at least 1, got {args.piles}")
     if args.objects is not None and not 1 <= args.objects <= pool:
-        _usage_error(parser, f"--objects must be in 1..{pool} (the objects to draw from), "
-                             f"got {args.objects}")
+        parser.error(f"--objects must be in 1..{pool} (the objects to draw from), "
+                     f"got {args.objects}")
     if args.objects is None and pool < DEFAULT_PILE_SIZE[1]:
-        _usage_error(parser, f"only {pool} objects to draw from: give --objects 1..{pool}")
+        parser.error(f"only {pool} objects to draw from: give --objects 1..{pool}")
     if args.workers < 1:
-        _usage_error(parser, f"--workers must be at least 1, got {args.workers}")
+        parser.error(f"--workers must be at least 1, got {args.workers}")
     if args.seed < 0 or args.first_pile < 0:
-        _usage_error(parser, "--seed and --first-pile must be non-negative")
+        parser.error("--seed and --first-pile must be non-negative")
     try:
         check_backend(args.backend, args.address)
     except BackendError as e:
-        _usage_error(parser, str(e))
+        parser.error(str(e))
     try:
         args.out.mkdir(parents=True, exist_ok=True)
         probe = args.out / ".write_probe"
         probe.write_bytes(b"")
         probe.unlink()
     except OSError as e:
-        _usage_error(parser, f"--out {args.out} is not a writable folder ({e.strerror})")
+        parser.error(f"--out {args.out} is not a writable folder ({e.strerror})")
     return args
 
 

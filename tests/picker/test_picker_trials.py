@@ -334,37 +334,6 @@ def _background_run(out, episodes: int, seed: int, workers: int, stderr=None):
                             stderr=stderr)
 
 
-def test_workers_end_when_the_run_is_killed(tmp_path):
-    import signal
-    import time
-    out = tmp_path / "run"
-    proc = _background_run(out, episodes=40, seed=1, workers=2)
-    try:
-        deadline = time.time() + 120
-        pids: set[int] = set()
-        while len(pids) < 2 and time.time() < deadline:
-            time.sleep(0.2)
-            pids = {a["pid"] for a in read_jsonl(out / "attempts.jsonl")}
-        assert len(pids) == 2, "the workers did not start"
-    finally:
-        proc.send_signal(signal.SIGKILL)
-        proc.wait()
-
-    def alive(pid: int) -> bool:
-        try:
-            os.kill(pid, 0)
-        except ProcessLookupError:
-            return False
-        # a zombie has ended: it waits only for its new parent to reap it
-        with open(f"/proc/{pid}/stat") as f:
-            return f.read().split(")")[-1].split()[0] != "Z"
-
-    deadline = time.time() + 15
-    while any(alive(p) for p in pids) and time.time() < deadline:
-        time.sleep(0.2)
-    assert not any(alive(p) for p in pids), "workers outlived the killed run"
-
-
 def _alive(pid: int) -> bool:
     try:
         os.kill(pid, 0)
@@ -374,28 +343,51 @@ def _alive(pid: int) -> bool:
         return f.read().split(")")[-1].split()[0] != "Z"
 
 
-def test_sigterm_stops_the_workers_at_once_and_the_run_resumes(tmp_path):
-    import signal
+def _workers_of(out, n: int = 2) -> set[int]:
+    """The process ids of a background run's workers, once each has written an attempt."""
     import time
-    out = tmp_path / "run"
-    import subprocess
-    proc = _background_run(out, episodes=8, seed=2, workers=2, stderr=subprocess.PIPE)
     deadline = time.time() + 120
     pids: set[int] = set()
-    while len(pids) < 2 and time.time() < deadline:
+    while len(pids) < n and time.time() < deadline:
         time.sleep(0.2)
         pids = {a["pid"] for a in read_jsonl(out / "attempts.jsonl")}
-    assert len(pids) == 2, "the workers did not start"
+    assert len(pids) == n, "the workers did not start"
+    return pids
+
+
+def _all_gone(pids: set[int], within_s: float) -> bool:
+    import time
+    deadline = time.time() + within_s
+    while any(_alive(p) for p in pids) and time.time() < deadline:
+        time.sleep(0.1)
+    return not any(_alive(p) for p in pids)
+
+
+def test_workers_end_when_the_run_is_killed(tmp_path):
+    import signal
+    out = tmp_path / "run"
+    proc = _background_run(out, episodes=40, seed=1, workers=2)
+    try:
+        pids = _workers_of(out)
+    finally:
+        proc.send_signal(signal.SIGKILL)
+        proc.wait()
+    assert _all_gone(pids, within_s=15), "workers outlived the killed run"
+
+
+def test_sigterm_stops_the_workers_at_once_and_the_run_resumes(tmp_path):
+    import signal
+    import subprocess
+    out = tmp_path / "run"
+    proc = _background_run(out, episodes=8, seed=2, workers=2, stderr=subprocess.PIPE)
+    pids = _workers_of(out)
     proc.send_signal(signal.SIGTERM)
     err = proc.communicate(timeout=10)[1].decode()
     # the run ended by its own clean-up (Terminated, a KeyboardInterrupt), not by the signal,
     # and stopped its workers and their queues: nothing left for the resource tracker
     assert proc.returncode != -signal.SIGTERM and "Terminated" in err
     assert "leaked" not in err
-    deadline = time.time() + 5
-    while any(_alive(p) for p in pids) and time.time() < deadline:
-        time.sleep(0.1)
-    assert not any(_alive(p) for p in pids), "workers outlived the stopped run"
+    assert _all_gone(pids, within_s=5), "workers outlived the stopped run"
     config = TrialConfig(task="random", episodes=8, seed=2, strategy="occlusion")
     summary = run_trials(config, out, slow_episode, workers=2, resume=True)
     assert summary["episodes"] == 8
