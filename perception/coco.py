@@ -30,7 +30,7 @@ from perception.data import OCCLUDED, VISIBLE, FrameRef, boxes_of, list_frames, 
 from perception.data import read_class_names
 from scenes.cli import Parser
 from scenes.files import FolderLocked, folder_lock, write_bytes_atomic, write_text_atomic
-from scenes.masks import encode_rle
+from scenes.masks import encode_rle, mask_bbox
 
 VISIBLE_KEYS = ("visible_mask", "i_segm", "inmodal_seg")
 OCCLUDED_KEYS = ("invisible_mask", "occluded_mask")
@@ -169,12 +169,10 @@ def export(data: Path, out: Path) -> dict:
             whole = visible | occluded
             if not whole.any():
                 continue
-            ys, xs = np.nonzero(whole)
+            y1, x1, y2, x2 = (int(v) for v in mask_bbox(whole))
             annotations.append({
                 "id": len(annotations) + 1, "image_id": image_id, "category_id": int(label),
-                "iscrowd": 0, "area": int(whole.sum()),
-                "bbox": [int(xs.min()), int(ys.min()), int(xs.max() - xs.min() + 1),
-                         int(ys.max() - ys.min() + 1)],
+                "iscrowd": 0, "area": int(whole.sum()), "bbox": [x1, y1, x2 - x1, y2 - y1],
                 "segmentation": encode_rle(whole), "visible_mask": encode_rle(visible),
                 "invisible_mask": encode_rle(occluded)})
     categories = [{"id": k, "name": n} for k, n in enumerate(names) if k > 0]
