@@ -234,8 +234,19 @@ def _run_one(config: TrialConfig, index: int, episode_fn: EpisodeFn,
                  "detail": tb.strip().splitlines()[-1], "plan_ms": None, "motion_s": 0.0,
                  "compute_s": 0.0})
         record = {"status": "error", "traceback": tb}
-    record.update(episode=index, seed=seed, wall_s=round(time.perf_counter() - t0, 3))
+    record.update(episode=index, seed=seed, wall_s=round(time.perf_counter() - t0, 3),
+                  worker_pid=os.getpid(), rss_mb=resident_mb())
     return record
+
+
+def resident_mb() -> float | None:
+    """This process's resident memory (MiB) now, where the system says (Linux); a soak run
+    (`picker.soak`) follows it episode by episode to catch a leak."""
+    try:
+        pages = int(Path("/proc/self/statm").read_text().split()[1])
+    except (OSError, IndexError, ValueError):
+        return None
+    return round(pages * os.sysconf("SC_PAGE_SIZE") / 2**20, 1)
 
 
 def _one_compute_thread() -> None:

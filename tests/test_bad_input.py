@@ -41,6 +41,9 @@ CASES = [
      "--seed must be a non-negative integer, got -3"),
     ("picker.singles", ["--drops", "2", "--objects", "blue_thing", "--out", "{out}"],
      "unknown object 'blue_thing'; valid names: avery_binder"),
+    ("picker.soak", ["--episodes", "0", "--out", "{out}"], "--episodes must be at least 1"),
+    ("picker.soak", ["--workers", "0", "--out", "{out}"], "--workers must be at least 1"),
+    ("picker.soak", ["--check", "--out", "{missing}"], "holds no run (run.json is missing)"),
     ("tools.compare", [], "the following arguments are required: base, other"),
 ]
 

@@ -1,0 +1,61 @@
+"""The soak's checks on hand-made records: each fault of the records is counted once, and a
+worker's memory growth is the ratio of its end to its start, read from the episodes it ran."""
+import numpy as np
+
+from picker.soak import memory_by_worker, record_checks
+from picker.trials import resident_mb
+
+
+def _attempts(episode, n):
+    return [{"episode": episode, "attempt": k, "outcome": "success"} for k in range(n)]
+
+
+def _episodes(indices, pid=1, rss=100.0):
+    return [{"episode": i, "status": "finished", "worker_pid": pid, "rss_mb": rss}
+            for i in indices]
+
+
+def test_clean_records_count_nothing():
+    attempts = _attempts(0, 3) + _attempts(1, 2)
+    counts = record_checks(attempts, _episodes([0, 1]), planned=2)
+    assert not any(counts.values()), counts
+
+
+def test_each_fault_of_the_records_is_counted():
+    attempts = (_attempts(0, 3) + [{"episode": 0, "attempt": 1, "outcome": "success"}]  # repeat
+                + [{"episode": 1, "attempt": 0, "outcome": "error"},
+                   {"episode": 1, "attempt": 2, "outcome": "success"}]  # attempt 1 skipped
+                + _attempts(7, 1))  # an episode never recorded
+    episodes = _episodes([0, 1, 1, 5])  # 1 twice, 5 beyond a plan of 4, 2 and 3 missing
+    episodes[0]["status"] = "error"
+    counts = record_checks(attempts, episodes, planned=4)
+    assert counts == {"error_episodes": 1, "error_attempts": 1, "missing_episodes": 2,
+                      "duplicated_episodes": 1, "unplanned_episodes": 1,
+                      "duplicated_attempts": 1, "episodes_with_skipped_attempts": 1,
+                      "attempts_without_episode": 1}
+
+
+def test_memory_growth_compares_a_workers_last_window_with_its_first():
+    # worker 1 grows linearly from 100 to 139 MiB over episodes 50..89 (interleaved with
+    # worker 2, flat at 200); episodes before 50 are not judged, whatever they hold
+    episodes = [{"episode": i, "worker_pid": 1 if i % 2 else 2,
+                 "rss_mb": (100.0 + (i - 50)) if i % 2 else 200.0} for i in range(50, 130)]
+    episodes += [{"episode": i, "worker_pid": 1, "rss_mb": 10.0} for i in range(50)]
+    rows = {r["worker_pid"]: r for r in memory_by_worker(episodes, from_episode=50, window=10)}
+    odd = [100.0 + (i - 50) for i in range(51, 130, 2)]  # worker 1's 40 episodes
+    assert rows[1]["episodes"] == 40
+    assert np.isclose(rows[1]["growth"], np.median(odd[-10:]) / np.median(odd[:10]) - 1)
+    assert np.isclose(rows[1]["peak_growth"], max(odd) / np.median(odd[:10]) - 1)
+    assert rows[2]["growth"] == 0.0
+
+
+def test_a_worker_with_too_few_episodes_is_not_judged():
+    rows = memory_by_worker(_episodes(range(50, 60)), from_episode=50, window=10)
+    assert rows[0]["episodes"] == 10 and rows[0]["growth"] is None
+
+
+def test_resident_memory_rises_with_touched_memory():
+    before = resident_mb()
+    block = np.ones(64 * 2**20 // 8)  # 64 MiB written, so resident
+    after = resident_mb()
+    assert block.sum() > 0 and after - before > 50
