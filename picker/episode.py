@@ -14,7 +14,7 @@ from typing import Any, Callable, Mapping, Protocol
 
 import numpy as np
 
-from perception.depth import fill_holes
+from perception.depth import prepare
 from perception.types import Segmenter
 from picker.filters import filter_instances
 from picker.look import Look
@@ -370,7 +370,6 @@ class Episode:
     def look(self) -> Look | None:
         """A frame, segmented and filtered; None (and the status said) when nothing is left."""
         obs = self.world.observe()
-        obs.depth = fill_holes(obs.depth)  # the camera's holes: none in the simulator's own
         self.looks += 1
         if self.looks == 1:
             # how buried each object of the pile was when the episode began (the truth; None:
@@ -384,6 +383,7 @@ class Episode:
         # Wall time, and the process's CPU time beside it: on a shared machine the wall clock
         # also counts the other programs' turns on the cores.
         self._clock = (time.perf_counter(), time.process_time())
+        obs.depth = prepare(obs.depth)  # a camera's holes and noise: none in the simulator's
         detected = self.segmenter.segment(obs)
         self._clock += (time.perf_counter(), time.process_time())
         look = look_at(obs, detected, self.spec, self.bin_geo, self.unsealed_at)

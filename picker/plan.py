@@ -30,7 +30,7 @@ import cv2
 import numpy as np
 
 from motion.cups import CUPS, SMALL
-from perception.depth import fill_holes
+from perception.depth import prepare
 from picker.cup import push_params, suction_params
 from picker.episode import TaskSpec, choose_on, look_at
 from picker.look import Look
@@ -90,7 +90,7 @@ def plan_frame(rgb: np.ndarray, depth: np.ndarray, K: np.ndarray, cam_pose: np.n
                segmenter, spec: TaskSpec, bin_geometry: BinGeometry) -> FramePlan:
     """The planner on one frame (depth in metres, `cam_pose` the camera's pose in the base
     frame): the loop's look and decision, and its first candidate that can be sealed on."""
-    obs = Observation(rgb=rgb, depth=fill_holes(np.asarray(depth, np.float32)),
+    obs = Observation(rgb=rgb, depth=prepare(np.asarray(depth, np.float32)),
                       K=np.asarray(K, float), cam_pose=np.asarray(cam_pose, float))
     t0 = time.perf_counter()
     detected = segmenter.segment(obs)
