@@ -68,6 +68,10 @@ def build_parser() -> argparse.ArgumentParser:
                        help="faults of the cell the planner is not told of: depth_noise (m), "
                             "depth_holes (share of pixels), extrinsics_mm, extrinsics_deg, "
                             "mass_scale, friction_scale, vacuum_scale (default none)")
+        p.add_argument("--pipeline", action="store_true",
+                       help="look at the bin while the arm carries the last pick away, from a "
+                            "frame taken once it has left the camera's view: the arm waits only "
+                            "for the compute that outlasts its motion")
         p.add_argument("--last-resort", action="store_true",
                        help="random picking lifts an object from under those it cannot pick or "
                             "push over, rather than give the bin up: fewer objects left behind, "
@@ -160,7 +164,8 @@ def demo(args) -> int:
                          strategy=args.strategy, perception=args.perception,
                          target=args.object if args.command == "target" else None,
                          checkpoint=args.checkpoint, last_resort=args.last_resort,
-                         complete=args.complete, cups=_names(args.cups), faults=args.faults)
+                         complete=args.complete, cups=_names(args.cups), faults=args.faults,
+                         pipelined=args.pipeline)
     _check_perception(config)
     if args.gui and sys.platform.startswith("linux") and not os.environ.get("DISPLAY"):
         # pybullet would print "cannot connect to X server" and then hang
@@ -229,7 +234,8 @@ def stats(args) -> int:
                               n_objects=args.objects, strategy=s, perception=args.perception,
                               target=args.object, checkpoint=args.checkpoint,
                               last_resort=args.last_resort, complete=args.complete,
-                              cups=_names(args.cups), faults=args.faults)
+                              cups=_names(args.cups), faults=args.faults,
+                              pipelined=args.pipeline)
                for s in strategies}
     if args.workers < 1:
         raise UsageError(f"--workers must be at least 1, got {args.workers}")

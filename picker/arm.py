@@ -6,7 +6,11 @@ ids of the world, for the outcome classification only.
 """
 from __future__ import annotations
 
+from dataclasses import replace
+from typing import Callable
+
 import numpy as np
+import pybullet as pb
 from ruckig import RuckigError
 
 from motion import Arm
@@ -34,6 +38,50 @@ def expected_payload(label: int, suction: SuctionPoint, floor_z: float) -> Paylo
     spec = by_id(label)
     depth = min(max(float(suction.position[2]) - floor_z, 0.0) / 2, reach_m(spec))
     return Payload(mass_kg=spec.mass_kg, com_depth_m=depth)
+
+
+CLEAR_CHECK_STEPS = 6  # simulator steps (25 ms) between checks that the arm has left the view
+NEAR_M = 0.01  # a corner nearer the camera's plane than this cannot be projected
+
+
+def image_box(corners: np.ndarray, K: np.ndarray, cam_pose: np.ndarray):
+    """The image rectangle (u0, v0, u1, v1) that 3D points (world, N×3) project into; None when
+    they all lie behind the camera, "across" when some do and some do not (no rectangle bounds
+    them)."""
+    cam = (np.asarray(corners, float) - cam_pose[:3, 3]) @ cam_pose[:3, :3]
+    ahead = cam[:, 2] > NEAR_M
+    if not ahead.any():
+        return None
+    if not ahead.all():
+        return "across"
+    uv = (cam[:, :2] / cam[:, 2:3]) * np.diag(K)[:2] + K[:2, 2]
+    return (*uv.min(axis=0), *uv.max(axis=0))
+
+
+def box_corners(lo, hi) -> np.ndarray:
+    lo, hi = np.asarray(lo, float), np.asarray(hi, float)
+    return np.array([[(lo, hi)[i][0], (lo, hi)[j][1], (lo, hi)[k][2]]
+                     for i in (0, 1) for j in (0, 1) for k in (0, 1)])
+
+
+def bin_image_box(container, K: np.ndarray, cam_pose: np.ndarray):
+    """Where the container's inside, floor to rim, lies in the image."""
+    lo, hi = container.inner_bounds()
+    return image_box(box_corners([*lo, container.floor_z], [*hi, container.rim_z]), K, cam_pose)
+
+
+def in_view(boxes, region, K: np.ndarray, cam_pose: np.ndarray) -> bool:
+    """Whether any of the boxes ((lo, hi) corners, world frame) may hide part of the image
+    rectangle `region` from the camera: its image overlaps the rectangle, or it lies across the
+    camera's plane, where its image is unbounded."""
+    for lo, hi in boxes:
+        box = image_box(box_corners(lo, hi), K, cam_pose)
+        if box is None:
+            continue
+        if box == "across" or (box[0] < region[2] and box[2] > region[0]
+                               and box[1] < region[3] and box[3] > region[1]):
+            return True
+    return False
 
 
 class PandaManipulator:
@@ -84,7 +132,55 @@ class PandaManipulator:
         self.last_plan_error = self.arm.last_plan_error
         return None if plan is None else (plan, destination)
 
-    def execute(self, planned: tuple[PickPlan, str]) -> PickResult:
+    def arm_boxes(self) -> list:
+        """The axis-aligned boxes of the arm's links and of what the cup holds: where the arm's
+        own model (its forward kinematics) and the catalog say they are."""
+        body, client = self.arm.body.body_id, self.world.client
+        boxes = [pb.getAABB(body, link, physicsClientId=client)
+                 for link in range(-1, pb.getNumJoints(body, physicsClientId=client))]
+        held = self.arm.gripper.grasped
+        if held is not None:
+            boxes.append(pb.getAABB(held, physicsClientId=client))
+        return boxes
+
+    def _watch_view(self, when_clear: Callable[[], None]):
+        """A step hook that calls `when_clear` once, the first time the arm and what it holds
+        have left the camera's view of the source bin after being in it; its `at` is the
+        simulated time it did (None until then)."""
+        camera = self.world.camera
+        K, pose = camera.K, camera.pose
+        region = bin_image_box(self.world.layout.source_bin, K, pose)
+        state = {"seen": False, "steps": 0, "at": None}
+
+        def hook(t: float) -> None:
+            state["steps"] += 1
+            if state["at"] is not None or state["steps"] % CLEAR_CHECK_STEPS:
+                return
+            if in_view(self.arm_boxes(), region, K, pose):
+                state["seen"] = True
+            elif state["seen"]:
+                state["at"] = t
+                when_clear()
+        return hook, state
+
+    def execute(self, planned: tuple[PickPlan, str],
+                when_clear: Callable[[], None] | None = None) -> PickResult:
+        """Runs the pick. `when_clear` is called once mid-motion, when the arm has left the
+        camera's view of the bin (a frame taken then shows the bin as the arm left it); the
+        result's `after_clear_s` is the motion time that followed."""
+        if when_clear is None:
+            return self._execute(planned)
+        hook, state = self._watch_view(when_clear)
+        self.world.step_hooks.append(hook)
+        try:
+            result = self._execute(planned)
+        finally:
+            self.world.step_hooks.remove(hook)
+        if state["at"] is None:
+            return result
+        return replace(result, after_clear_s=round(self.world.sim_time_s - state["at"], 4))
+
+    def _execute(self, planned: tuple[PickPlan, str]) -> PickResult:
         plan, destination = planned
         try:
             rec = self.arm.execute(plan)

@@ -56,8 +56,9 @@ def run_on_ray(config: TrialConfig, episode_fn: EpisodeFn, todo: list[int], work
 # -- the benchmark --------------------------------------------------------------------------------
 
 FLOOR_RATE_SHARE = 0.85  # Ray's episodes per minute, at least this share of the pool's
+# what differs between two runs of the same episodes: their timings, and which process ran them
 TIMING_KEYS = {"perception_ms", "plan_ms", "motion_plan_ms", "decide_ms", "compute_s",
-               "plan_cpu_ms", "compute_cpu_s", "wall_s"}
+               "plan_cpu_ms", "compute_cpu_s", "wall_s", "worker_pid", "rss_mb"}
 
 
 def comparable(out) -> tuple[list, list]:

@@ -35,6 +35,11 @@ LOW_SEAL_QUALITY = 0.35
 MAX_TRIES_PER_OBJECT = 2  # failed attempts on one object after which it is left alone
 MAX_PUSHES = 6  # pushes and drags in one episode, made when nothing seen can be sealed on
 TOTE_FULL_ABOVE_RIM_M = 0.03  # m; an object in a destination rising higher over its rim fills the tote
+# A frame taken while the arm carried the last pick away shows the bin as it is now unless more
+# than STALE_SHARE of its pixels moved by more than STALE_DEPTH_M since (an object settling):
+# then the loop looks again, and waits for the whole look.
+STALE_DEPTH_M = 0.01
+STALE_SHARE = 0.002
 
 
 @dataclass(frozen=True)
@@ -64,6 +69,9 @@ class PickResult:
     # lower bounds on the motion's time through the same configurations at the arm's limits
     # ("through" them, and "rest_to_rest" stopping at each), for the cycle's distance to them
     bound_s: dict[str, float] = field(default_factory=dict)
+    # when the arm was asked to tell when it left the camera's view (`Manipulator.execute`):
+    # the motion time after it did; None when it was not asked, or never left it
+    after_clear_s: float | None = None
 
 
 class Manipulator(Protocol):
@@ -79,6 +87,10 @@ class Manipulator(Protocol):
     def execute(self, plan: Any) -> PickResult:
         ...
 
+    # Optional: `execute(plan, when_clear)` calls `when_clear()` once, mid-motion, when the arm
+    # and what it carries have left the camera's view of the bin, and gives the motion time
+    # after that in the result's `after_clear_s`; the loop then looks at the bin while the arm
+    # is still moving (`TaskSpec.pipelined`).
     # Optional: `push(stroke: Push) -> PushResult | None` plans and runs a push (None when it
     # cannot be planned). An arm without it never pushes.
 
@@ -94,6 +106,10 @@ class TaskSpec:
     # (as on a conveyor), counted as delivered. The cell's destination bin holds fewer objects
     # than a pile has; without this, later objects would spill over its walls.
     swap_full_totes: bool = True
+    # Look at the bin while the arm carries the last pick away, from a frame taken once the arm
+    # has left the camera's view, so that the arm waits only for the compute that outlasts the
+    # rest of its motion (with an arm whose `execute` takes `when_clear`; `Manipulator`).
+    pipelined: bool = False
     # When no fully visible object can be picked or pushed over, random picking lifts an object
     # from under them (`last_resort_picking`) rather than give the bin up: fewer objects left
     # behind, more double picks: off by default, as with the oracle they go over its floor of 1%.
@@ -207,6 +223,15 @@ def choose(decision: Decision, suction_of: Callable[[int], SuctionPoint | None],
             return other
     choice.decision = decision
     return choice
+
+
+def same_bin(early: np.ndarray, now: np.ndarray, tolerance_m: float = STALE_DEPTH_M,
+             share: float = STALE_SHARE) -> bool:
+    """Whether two depth images of the bin show it the same: at most `share` of the pixels
+    valid in both differ by more than `tolerance_m`."""
+    valid = (early > 0) & (now > 0) & np.isfinite(early) & np.isfinite(now)
+    moved = np.abs(np.where(valid, early - now, 0.0)) > tolerance_m
+    return bool(moved.sum() <= share * max(int(valid.sum()), 1))
 
 
 def look_at(obs, detected: list, spec: TaskSpec, bin_geometry: BinGeometry,
@@ -343,6 +368,9 @@ class Episode:
         self.pushes: list[dict] = []  # the pushes made, in order
         self.pushed: dict[int, list[tuple[str, bool]]] = {}  # label -> (kind, moved it) made
         self.push = getattr(arm, "push", None) if spec.max_pushes > 0 else None
+        # pipelined: the frame taken as the arm left the view, and the motion time after it
+        self.early: tuple[Any, float] | None = None
+        self.overlap: tuple[float, bool] = (0.0, False)  # the look's (overlap_s, stale)
 
     # -- the loop ------------------------------------------------------------------------------
     def run(self) -> dict:
@@ -369,7 +397,7 @@ class Episode:
     # -- look ----------------------------------------------------------------------------------
     def look(self) -> Look | None:
         """A frame, segmented and filtered; None (and the status said) when nothing is left."""
-        obs = self.world.observe()
+        obs = self.fresh_frame()
         self.looks += 1
         if self.looks == 1:
             # how buried each object of the pile was when the episode began (the truth; None:
@@ -390,6 +418,19 @@ class Episode:
         if look is None:
             self.status = "bin_empty" if self.target is None else "target_not_found"
         return look
+
+    def fresh_frame(self):
+        """The frame to look at: the one taken while the arm carried the last pick away, when
+        the bin has not changed since (its look's compute then overlaps the motion after it:
+        `overlap`), or else one taken now."""
+        now = self.world.observe()
+        early, self.early = self.early, None
+        if early is None:
+            self.overlap = (0.0, False)
+            return now
+        fresh = same_bin(early[0].depth, now.depth)
+        self.overlap = (early[1], not fresh)
+        return early[0] if fresh else now
 
     # -- decide --------------------------------------------------------------------------------
     def failures_of(self, look: Look) -> Callable[[int], int]:
@@ -474,7 +515,7 @@ class Episode:
             facts = AttemptFacts(destination=decision.destination, before=before, after=before,
                                  intended=intended, planned=False, target=self.target_id)
         else:
-            result = self.arm.execute(choice.plan)
+            result = self.execute(choice.plan)
             self.world.settle()
             facts = AttemptFacts(destination=decision.destination, before=before,
                                  after=self.where(), intended=intended,
@@ -492,6 +533,17 @@ class Episode:
         if self.spec.swap_full_totes:
             self.swaps += _swap_full_totes(self.world, self.delivered)
         return self.stops_after(look, choice, facts, verdict)
+
+    def execute(self, plan) -> PickResult:
+        """The arm runs the plan; pipelined, with a frame of the bin taken for the next look as
+        soon as the arm has left the camera's view."""
+        if not self.spec.pipelined:
+            return self.arm.execute(plan)
+        taken = []
+        result = self.arm.execute(plan, when_clear=lambda: taken.append(self.world.observe()))
+        if taken and result.after_clear_s is not None:
+            self.early = (taken[0], result.after_clear_s)
+        return result
 
     def remember(self, chosen, choice: _Choice, result: PickResult | None,
                  verdict: Verdict) -> None:
@@ -555,6 +607,10 @@ class Episode:
             "compute_s": round(t2 - t0, 5),
             "plan_cpu_ms": round(1e3 * (c2 - c1), 3),
             "compute_cpu_s": round(c2 - c0, 5),
+            # pipelined: the motion time the look could run beside, and whether its frame was
+            # stale, so that the look was made again (`picker.trials.waited_s`)
+            **({"look_overlap_s": round(self.overlap[0], 4), "look_stale": self.overlap[1]}
+               if self.spec.pipelined else {}),
             "motion_detail": (result.detail if result is not None
                               else getattr(self.arm, "last_plan_error", "")),
             "placed_at": (_vec(world.object_pose(intended)[:3, 3])

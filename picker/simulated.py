@@ -94,7 +94,7 @@ def run_episode(config: TrialConfig, index: int, seed: int, emit: Callable[[dict
                          max_attempts=(ATTEMPTS_PER_OBJECT * len(pile) + 2
                                        if max_attempts is None else max_attempts),
                          keep_frames=index < FRAMES_OF_FIRST_EPISODES,
-                         last_resort=config.last_resort)
+                         last_resort=config.last_resort, pipelined=config.pipelined)
         view = (FaultyView(world, faults, np.random.default_rng([seed, FAULT_STREAM]))
                 if faults.camera else world)
         recording = None

@@ -129,6 +129,8 @@ class TrialConfig:
     # faults of the cell (`scenes.faults.Faults.parse`): what a real camera and real objects
     # do that the simulator's defaults do not; "none" for none
     faults: str = "none"
+    # look at the bin while the arm carries the last pick away (`TaskSpec.pipelined`)
+    pipelined: bool = False
 
     def __post_init__(self):
         if self.task not in TASKS:
@@ -371,6 +373,7 @@ def config_of(recorded: dict) -> TrialConfig:
     recorded.setdefault("complete", False)  # before the completion of the masks: without it
     recorded.setdefault("cups", [LARGE])  # before the cup's inner lip: the outer one alone
     recorded.setdefault("faults", "none")  # before the faults: none
+    recorded.setdefault("pipelined", False)  # before the pipelined look: one look at a time
     return TrialConfig(**recorded)
 
 
@@ -535,6 +538,18 @@ def _rate(num: int, den: int) -> float | None:
     return num / den if den else None
 
 
+def waited_s(attempt: dict, key: str = "compute_cpu_s") -> float:
+    """The compute (CPU time, or wall time with key "compute_s") of an attempt's look and plan
+    that the arm waited for: all of it, or, for a look pipelined beside the last pick's motion
+    (`TaskSpec.pipelined`), what outlasted that motion, and after a stale frame a whole look more
+    (the one on the stale frame ran beside the motion; it is taken to have cost the same)."""
+    compute = attempt.get(key, attempt.get("compute_s", 0.0))
+    if "look_overlap_s" not in attempt:
+        return compute
+    return (max(compute - attempt["look_overlap_s"], 0.0)
+            + (compute if attempt["look_stale"] else 0.0))
+
+
 def summarize(config: TrialConfig, attempts: list[dict], episodes: list[dict]) -> dict:
     """The figures of a run from its records (every finished episode counts)."""
     n_att = len(attempts)
@@ -542,10 +557,8 @@ def summarize(config: TrialConfig, attempts: list[dict], episodes: list[dict]) -
     successes = outcomes.count(Outcome.SUCCESS.value)
     pushes = [p for e in episodes for p in e.get("pushes", [])]
     push_s = sum(p.get("motion_s", 0.0) for p in pushes)  # the arm's time spent pushing
-    cycle_s = push_s + sum(a.get("motion_s", 0.0) + a.get("compute_s", 0.0) for a in attempts)
-    cpu_cycle_s = push_s + sum(a.get("motion_s", 0.0)
-                               + a.get("compute_cpu_s", a.get("compute_s", 0.0))
-                               for a in attempts)
+    cycle_s = push_s + sum(a.get("motion_s", 0.0) + waited_s(a, "compute_s") for a in attempts)
+    cpu_cycle_s = push_s + sum(a.get("motion_s", 0.0) + waited_s(a) for a in attempts)
     plan_ms = [a.get("plan_ms") for a in attempts]
     completed = sum(1 for e in episodes if e.get("completed"))
     n_objects = sum(e.get("n_objects", 0) for e in episodes)
@@ -621,6 +634,12 @@ def summarize(config: TrialConfig, attempts: list[dict], episodes: list[dict]) -
         "mean_push_s": push_s / n_att if n_att else None,
         "mean_compute_cpu_s": _mean(a.get("compute_cpu_s", a.get("compute_s"))
                                     for a in attempts),
+        # pipelined looks: the compute the arm waited for, and the looks made on a frame taken
+        # as the arm left the view (fresh) or made again (stale)
+        "mean_wait_cpu_s": _mean(waited_s(a) for a in attempts),
+        "pipelined_looks": sum(1 for a in attempts if a.get("look_overlap_s", 0.0) > 0
+                               and not a.get("look_stale")),
+        "stale_looks": sum(1 for a in attempts if a.get("look_stale")),
     }
     if config.task == "target":
         boxed = [e for e in episodes if e.get("target_boxed")]

@@ -143,3 +143,21 @@ def test_the_pile_top_is_the_highest_point_seen_inside_the_bin():
         obs = w.observe()
         top = pile_top_z(obs.depth, obs.K, obs.cam_pose, geo)
         assert top == pytest.approx(box.floor_z + 0.18, abs=0.003)
+
+
+def test_the_arm_says_when_it_has_left_the_cameras_view(box_on_end):
+    """A pick asked to tell when it leaves the view does so once, mid-transfer: the arm and the
+    box it carries are then out of the camera's view of the bin, and were in it before."""
+    from picker.arm import bin_image_box, in_view
+    arm, sp = box_on_end
+    world = arm.world
+    region = bin_image_box(world.layout.source_bin, world.camera.K, world.camera.pose)
+    told = []
+    result = arm.execute(arm.plan(sp, "destination_bin", label=EPSOM.id),
+                         when_clear=lambda: told.append(
+                             (world.sim_time_s, in_view(arm.arm_boxes(), region,
+                                                        world.camera.K, world.camera.pose))))
+    assert result.held_after_lift and len(told) == 1
+    assert told[0][1] is False  # out of view when told
+    before = result.stage_s["approach"] + result.stage_s["descend"] + result.stage_s["lift"]
+    assert before < result.motion_s - result.after_clear_s < result.motion_s

@@ -19,7 +19,8 @@ def _records(out):
     attempts = sorted(read_jsonl(out / "attempts.jsonl"), key=lambda r: (r["episode"], r["attempt"]))
     episodes = sorted(read_jsonl(out / "episodes.jsonl"), key=lambda r: r["episode"])
     for e in episodes:
-        e.pop("wall_s")  # a timing
+        for key in ("wall_s", "worker_pid", "rss_mb"):  # a timing, the process, its memory
+            e.pop(key)
         if "traceback" in e:  # the same error, raised through a stand-in's own frames
             e["traceback"] = e["traceback"].strip().splitlines()[-1]
     return attempts, episodes

@@ -41,11 +41,11 @@ def key(a):
 
 
 def strip(episodes):
-    """Episode records without what may differ between runs: the time taken, and the stack of
-    a traceback (its last line, the error, stays)."""
+    """Episode records without what may differ between runs: the time taken, the process that
+    ran it and its memory, and the stack of a traceback (its last line, the error, stays)."""
     out = []
     for e in episodes:
-        e = {k: v for k, v in e.items() if k != "wall_s"}
+        e = {k: v for k, v in e.items() if k not in ("wall_s", "worker_pid", "rss_mb")}
         if "traceback" in e:
             e["traceback"] = e["traceback"].strip().splitlines()[-1]
         out.append(e)
