@@ -12,14 +12,18 @@ import numpy as np
 
 from picker.contacts import rises_above
 from picker.occlusion import OcclusionGraph
-from picker.suction_point import (BinGeometry, SuctionParams, SuctionPoint, approach_variants,
-                                  find_suction_point, first_touch_seals, project_point,
-                                  surface_mask)
+from picker.suction_point import (FLAT_PATCH_RMS_M, BinGeometry, SuctionParams, SuctionPoint,
+                                  approach_variants, find_suction_point, first_touch_seals,
+                                  project_point, seals_off_centre, surface_mask)
 from scenes.catalog import by_id
 from scenes.observation import backproject_pixels
 
 ELSEWHERE_RADIUS_M = 0.04  # a second suction point on an object lies at least this far from a
 # first one the arm could not plan at, or from where the cup last failed to seal on it
+# How far the cup may land from where the camera puts a point (the error of a hand-eye
+# calibration) and still seal there: on a curved top (a bottle on its side) the outer lip seals
+# only within a few millimetres of the crest, the inner lip further.
+CALIBRATION_TOLERANCE_M = 0.005
 
 
 def pile_top_z(depth: np.ndarray, K: np.ndarray, cam_pose: np.ndarray, geo: BinGeometry,
@@ -91,12 +95,25 @@ class Look:
             if i not in cache:
                 sp = self.lip_point(i, params)
                 inner = self.spec.inner_of(params)
-                if (sp is None or sp.quality <= 0.0) and inner is not None:
+                if inner is not None and (sp is None or sp.quality <= 0.0
+                                          or not self.tolerant(i, sp, params)):
                     small = self.lip_point(i, inner)
-                    sp = small if small is not None and small.quality > 0.0 else sp
+                    if small is not None and small.quality > 0.0 and (
+                            sp is None or sp.quality <= 0.0 or self.tolerant(i, small, inner)):
+                        sp = small
                 cache[i] = sp
             return cache[i]
         return suction_of
+
+    def tolerant(self, i: int, sp: SuctionPoint, params: SuctionParams) -> bool:
+        """Whether the seal at `sp` survives a cup landing CALIBRATION_TOLERANCE_M off it
+        (`seals_off_centre`); a flat patch under the cup, which does, is not checked."""
+        if sp.flatness_rms_m <= FLAT_PATCH_RMS_M:
+            return True
+        obs = self.obs
+        member = surface_mask(self.instances[i].visible, obs.depth, params)
+        return seals_off_centre(obs.depth, obs.K, obs.cam_pose, member, sp, params,
+                                CALIBRATION_TOLERANCE_M)
 
     def quality(self, i: int) -> float:
         """The seal quality of instance i's suction point; -1 without one."""

@@ -511,6 +511,25 @@ def first_touch_seals(depth: np.ndarray, K: np.ndarray, cam_pose: np.ndarray,
     return False
 
 
+def seals_off_centre(depth: np.ndarray, K: np.ndarray, cam_pose: np.ndarray,
+                     member: np.ndarray, sp: SuctionPoint, params: SuctionParams,
+                     offset_m: float) -> bool:
+    """Whether the cup, coming down its approach `offset_m` to either side of the suction point
+    along the two directions across it, still seals where it first touches (`first_touch_seals`):
+    the seal survives a cup that lands where the camera's calibration did not put it."""
+    axis = -np.asarray(sp.approach, float)
+    across = np.cross(axis, [1.0, 0.0, 0.0] if abs(axis[0]) < 0.9 else [0.0, 1.0, 0.0])
+    across /= np.linalg.norm(across)
+    for e in (across, np.cross(axis, across)):
+        for sign in (1.0, -1.0):
+            position = sp.position + sign * offset_m * e
+            seen = project_point(position, K, cam_pose)
+            if seen is None or not first_touch_seals(depth, K, cam_pose, member, position,
+                                                     sp.approach, seen[0], params):
+                return False
+    return True
+
+
 def _pixels_of(points: np.ndarray, K: np.ndarray, cam_pose: np.ndarray
                ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """(rows, cols, depths in m) of the pixels world points (N×3) fall on: `project_point` for

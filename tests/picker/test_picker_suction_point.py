@@ -482,3 +482,24 @@ def test_the_inner_lip_lifts_only_what_half_its_force_holds():
     depth, hits = plane_depth(np.array([0.5, 0.0, 0.03]), np.array([0.0, 0.0, 1.0]))
     top = (np.abs(hits[..., 0] - 0.5) < 0.06) & (np.abs(hits[..., 1]) < 0.0125)
     assert find_suction_point(depth, K, POSE, top, params=small, mass_kg=0.6) is None
+
+
+@pytest.mark.parametrize("cup, tolerant", [("large", False), ("small", True)])
+def test_on_a_curved_top_only_the_inner_lip_survives_a_cup_landing_5_mm_off(cup, tolerant):
+    # A cylinder of R = 37 mm (the tennis-ball can on its side), met straight down at its crest:
+    # both lips seal there. Landing 5 mm across from it, the face rests on the crest and the
+    # outer lip's circle (17.1 mm) reaches 22.1 mm across, 7.3 mm above the surface: past its
+    # 5 mm. The inner lip's (9.9 mm, 14.9 mm across) lies 3.1 mm above it and seals.
+    from picker.cup import suction_params
+    from picker.suction_point import SuctionPoint, seals_off_centre
+    params = suction_params(cup=cup)
+    axis_point, radius = np.array([0.5, 0.0, 0.03]), 0.037
+    depth, hits = cylinder_depth(axis_point, radius)
+    mask = np.isfinite(depth) & (np.abs(hits[..., 0] - 0.5) < 0.08)
+    crest = axis_point + [0.0, 0.0, radius]
+    down = np.array([0.0, 0.0, -1.0])
+    pixel, _ = project_point(crest, K, POSE)
+    assert first_touch_seals(depth, K, POSE, mask, crest, down, pixel, params)
+    sp = SuctionPoint(crest, -down, down, pixel, 1.0, 0.001, 1.0, 100, cup=cup)
+    assert seals_off_centre(depth, K, POSE, mask, sp, params, 0.005) is tolerant
+    assert seals_off_centre(depth, K, POSE, mask, sp, params, 0.0005)  # a hair off: both do
