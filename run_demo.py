@@ -68,10 +68,11 @@ def build_parser() -> argparse.ArgumentParser:
                        help="faults of the cell the planner is not told of: depth_noise (m), "
                             "depth_holes (share of pixels), extrinsics_mm, extrinsics_deg, "
                             "mass_scale, friction_scale, vacuum_scale (default none)")
-        p.add_argument("--pipeline", action="store_true",
+        p.add_argument("--pipeline", action=argparse.BooleanOptionalAction, default=True,
                        help="look at the bin while the arm carries the last pick away, from a "
-                            "frame taken once it has left the camera's view: the arm waits only "
-                            "for the compute that outlasts its motion")
+                            "frame taken once it has left the camera's view, so that the arm "
+                            "waits only for the compute that outlasts its motion (the default); "
+                            "--no-pipeline: look once the arm is back")
         p.add_argument("--last-resort", action="store_true",
                        help="random picking lifts an object from under those it cannot pick or "
                             "push over, rather than give the bin up: fewer objects left behind, "

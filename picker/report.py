@@ -366,6 +366,10 @@ def _unfinished(summaries: Mapping[str, dict]) -> list[str]:
     return lines
 
 
+def _share(part: int | None, whole: int | None) -> float | None:
+    return None if not part or not whole else part / whole
+
+
 def _time(summaries: Mapping[str, dict]) -> list[str]:
     """Where a cycle's time goes: the mean per attempt of each stage of the arm's motion, its
     pushes and the compute it waited for."""
@@ -379,7 +383,12 @@ def _time(summaries: Mapping[str, dict]) -> list[str]:
              "| | " + " | ".join(names) + " |", "|---|" + "---|" * len(names)]
     rows = [(k, [summaries[n]["mean_stage_s"].get(k) for n in names]) for k in stages]
     rows += [("pushes", [summaries[n].get("mean_push_s") for n in names]),
-             ("compute", [summaries[n].get("mean_compute_cpu_s") for n in names])]
+             ("compute", [summaries[n].get("mean_compute_cpu_s") for n in names]),
+             ("compute the arm waited for (pipelined looks)",
+              [summaries[n].get("mean_wait_cpu_s") for n in names]),
+             ("looks on a frame taken as the arm left, of attempts",
+              [_share(summaries[n].get("pipelined_looks"), summaries[n].get("attempts"))
+               for n in names])]
     rows += [("moving (stages less the dwells)", [summaries[n].get("mean_moving_s")
                                                   for n in names]),
              ("lower bound through the same configurations",

@@ -130,7 +130,7 @@ class TrialConfig:
     # do that the simulator's defaults do not; "none" for none
     faults: str = "none"
     # look at the bin while the arm carries the last pick away (`TaskSpec.pipelined`)
-    pipelined: bool = False
+    pipelined: bool = True
 
     def __post_init__(self):
         if self.task not in TASKS:

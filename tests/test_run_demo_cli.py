@@ -81,12 +81,13 @@ def test_a_folder_holding_another_run_is_refused(tmp_path, capsys):
                                   '"target": null}}')
     assert run_demo.main(["stats", "--task", "random", "--episodes", "1", "--out", str(out),
                           "--perception", "oracle", "--resume"]) == 2
-    # a run recorded before the cup's inner lip used the outer one alone
-    assert "other settings (strategy, cups)" in capsys.readouterr().err
+    # a run recorded before the cup's inner lip used the outer one alone, and before the
+    # pipelined look, one look at a time
+    assert "other settings (strategy, cups, pipelined)" in capsys.readouterr().err
     # a run recorded before the last resort was a setting is one without it
     assert run_demo.main(["stats", "--task", "random", "--episodes", "1", "--out", str(out),
                           "--perception", "oracle", "--strategy", "naive", "--last-resort",
-                          "--cups", "large", "--resume"]) == 2
+                          "--cups", "large", "--no-pipeline", "--resume"]) == 2
     assert "other settings (last_resort)" in capsys.readouterr().err
     # and one recorded before the completion of the masks was a setting, one without it
     (out / "run.json").write_text('{"config": {"task": "random", "episodes": 1, "seed": 0, '
@@ -94,7 +95,7 @@ def test_a_folder_holding_another_run_is_refused(tmp_path, capsys):
                                   '"perception": "learned", "target": null}}')
     assert run_demo.main(["stats", "--task", "random", "--episodes", "1", "--out", str(out),
                           "--complete", "--strategy", "occlusion", "--cups", "large",
-                          "--resume"]) == 2
+                          "--no-pipeline", "--resume"]) == 2
     assert "other settings (complete)" in capsys.readouterr().err
 
 

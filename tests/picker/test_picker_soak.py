@@ -1,5 +1,7 @@
 """The soak's checks on hand-made records: each fault of the records is counted once, and a
 worker's memory growth is the ratio of its end to its start, read from the episodes it ran."""
+import mmap
+
 import numpy as np
 
 from picker.soak import memory_by_worker, record_checks
@@ -55,7 +57,11 @@ def test_a_worker_with_too_few_episodes_is_not_judged():
 
 
 def test_resident_memory_rises_with_touched_memory():
+    # fresh pages of an anonymous mapping, written to, so resident: the allocator cannot hand
+    # back memory this process already holds, as it may for an array
+    size = 64 * 2**20
     before = resident_mb()
-    block = np.ones(64 * 2**20 // 8)  # 64 MiB written, so resident
-    after = resident_mb()
-    assert block.sum() > 0 and after - before > 50
+    with mmap.mmap(-1, size) as block:
+        block.write(b"\x01" * size)
+        after = resident_mb()
+    assert after - before > 50
