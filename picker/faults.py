@@ -1,4 +1,4 @@
-"""python -m picker.faults [--episodes 100] [--seed 100004] [--perception oracle] [--workers 2]
+"""python -m picker.faults [--episodes 100] [--seed 100005] [--perception oracle] [--workers 2]
                          [--faults NAME=VALUE;NAME=VALUE...] --out DIR [--resume] [--json]
 
 How picking holds up when the cell is less kind than the simulator's defaults: the same piles
@@ -10,13 +10,11 @@ success at least 95% under each fault. Exit status 1 when a run misses it, 2 on 
 """
 from __future__ import annotations
 
-import json
 import sys
 from pathlib import Path
 
-from picker.trials import (REPORTING_SEED, TrialConfig, UsageError, run_trials, seed_set,
-                           stopped)
-from scenes.cli import Parser
+from picker.trials import (TrialConfig, UsageError, run_command, run_trials, seed_set,
+                           trial_parser)
 from scenes.faults import Faults
 
 DEFAULT_FAULTS = ("depth_noise=0.002", "depth_holes=0.03", "extrinsics_mm=5",
@@ -79,31 +77,14 @@ def table(result: dict) -> str:
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = Parser(prog="python -m picker.faults",
-                    description=__doc__.split("\n\n")[1])
-    parser.add_argument("--episodes", type=int, default=100)
-    parser.add_argument("--seed", type=int, default=REPORTING_SEED)
-    parser.add_argument("--perception", default="oracle")
-    parser.add_argument("--workers", type=int, default=1)
+    parser = trial_parser("python -m picker.faults", __doc__)
     parser.add_argument("--faults", default=None,
                         help="sets of faults joined by ';' (default: each of "
                              f"{', '.join(DEFAULT_FAULTS)} alone)")
-    parser.add_argument("--out", type=Path, required=True)
-    parser.add_argument("--resume", action="store_true")
-    parser.add_argument("--json", action="store_true")
     args = parser.parse_args(argv)
-    try:
-        if args.episodes < 1:
-            raise UsageError(f"--episodes must be at least 1, got {args.episodes}")
-        result = run(fault_sets(args.faults), args.episodes, args.seed, args.perception,
-                     args.workers, args.out, args.resume)
-    except KeyboardInterrupt as stop:
-        return stopped(parser.prog, args.out, stop)
-    except UsageError as err:
-        print(f"{parser.prog}: error: {err}", file=sys.stderr)
-        return 2
-    print(json.dumps(result, indent=2) if args.json else table(result))
-    return 0 if result["floor_met"] else 1
+    return run_command(parser, args, "--episodes", lambda: run(
+        fault_sets(args.faults), args.episodes, args.seed, args.perception, args.workers,
+        args.out, args.resume), table, lambda r: r["floor_met"])
 
 
 if __name__ == "__main__":

@@ -1,4 +1,4 @@
-"""python -m picker.singles [--drops 20] [--seed 100004] [--perception oracle] [--workers 2]
+"""python -m picker.singles [--drops 20] [--seed 100005] [--perception oracle] [--workers 2]
                           [--objects NAME,NAME...] --out DIR [--json]
 
 Every object the cup should take, in every resting pose: each suctionable catalog object dropped
@@ -10,14 +10,12 @@ its drops. Exit status 1 when an object misses it, 2 on bad arguments.
 """
 from __future__ import annotations
 
-import json
 import sys
 from pathlib import Path
 
-from picker.trials import (REPORTING_SEED, TrialConfig, UsageError, run_trials, seed_set, stopped,
-                           target_spec)
+from picker.trials import (TrialConfig, run_command, run_trials, seed_set, target_spec,
+                           trial_parser)
 from scenes.catalog import OBJECTS
-from scenes.cli import Parser
 
 FLOOR_PICKED = 0.98  # of each object's drops
 
@@ -58,32 +56,17 @@ def table(result: dict) -> str:
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = Parser(prog="python -m picker.singles",
-                    description=__doc__.split("\n\n")[1])
-    parser.add_argument("--drops", type=int, default=20)
-    parser.add_argument("--seed", type=int, default=REPORTING_SEED)
-    parser.add_argument("--perception", default="oracle")
-    parser.add_argument("--workers", type=int, default=1)
+    parser = trial_parser("python -m picker.singles", __doc__, count="--drops", count_default=20)
     parser.add_argument("--objects", default=None,
                         help="catalog names joined by commas (default: every suctionable one)")
-    parser.add_argument("--out", type=Path, required=True)
-    parser.add_argument("--resume", action="store_true")
-    parser.add_argument("--json", action="store_true")
     args = parser.parse_args(argv)
-    try:
-        if args.drops < 1:
-            raise UsageError(f"--drops must be at least 1, got {args.drops}")
+
+    def work() -> dict:
         names = ([target_spec(n.strip()).name for n in args.objects.split(",") if n.strip()]
                  if args.objects else [o.name for o in OBJECTS if o.suctionable])
-        result = run(names, args.drops, args.seed, args.perception, args.workers, args.out,
-                     args.resume)
-    except KeyboardInterrupt as stop:
-        return stopped(parser.prog, args.out, stop)
-    except UsageError as err:
-        print(f"picker.singles: error: {err}", file=sys.stderr)
-        return 2
-    print(json.dumps(result, indent=2) if args.json else table(result))
-    return 0 if result["floor_met"] else 1
+        return run(names, args.drops, args.seed, args.perception, args.workers, args.out,
+                   args.resume)
+    return run_command(parser, args, "--drops", work, table, lambda r: r["floor_met"])
 
 
 if __name__ == "__main__":

@@ -11,17 +11,14 @@ fails, 2 on bad arguments.
 """
 from __future__ import annotations
 
-import json
-import sys
 from collections import Counter, defaultdict
 from pathlib import Path
 
 import numpy as np
 
 from picker.outcomes import Outcome
-from picker.trials import (RUN_FILE, TrialConfig, UsageError, load_run, run_trials, seed_set,
-                           stopped)
-from scenes.cli import Parser
+from picker.trials import (RUN_FILE, TrialConfig, UsageError, load_run, run_command, run_trials,
+                           seed_set, summarize, trial_parser)
 
 SOAK_SEED = 100010  # a reporting seed of its own: the soak's piles are only reported on
 FROM_EPISODE = 50  # memory is judged from here on: the caches of the first piles have filled
@@ -80,7 +77,6 @@ def check(out: Path) -> dict:
     if episodes and all(e.get("rss_mb") is None for e in episodes):
         raise UsageError(f"{out}: its episodes do not record their worker's memory (a run made "
                          "before the soak's records, or on a system without /proc)")
-    from picker.trials import summarize
     summary = summarize(config, attempts, episodes)
     counts = record_checks(attempts, episodes, config.episodes)
     workers = memory_by_worker(episodes)
@@ -118,29 +114,20 @@ def text(result: dict) -> str:
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = Parser(prog="python -m picker.soak", description=__doc__.split("\n\n")[1])
-    parser.add_argument("--episodes", type=int, default=1000)
-    parser.add_argument("--seed", type=int, default=SOAK_SEED)
-    parser.add_argument("--workers", type=int, default=2)
-    parser.add_argument("--out", type=Path, required=True)
-    parser.add_argument("--resume", action="store_true")
+    parser = trial_parser("python -m picker.soak", __doc__, count_default=1000, seed=SOAK_SEED,
+                          workers=2, perception=False)
     parser.add_argument("--check", action="store_true", help="check the run in --out only")
-    parser.add_argument("--json", action="store_true")
     args = parser.parse_args(argv)
-    try:
+
+    def work() -> dict:
         if not args.check:
             from picker.simulated import run_episode  # the simulator, once the arguments are good
             config = TrialConfig(task="random", episodes=args.episodes, seed=args.seed,
                                  perception="oracle")
             run_trials(config, args.out, run_episode, workers=args.workers, resume=args.resume)
-        result = check(args.out)
-    except KeyboardInterrupt as stop:
-        return stopped(parser.prog, args.out, stop)
-    except UsageError as err:
-        print(f"{parser.prog}: error: {err}", file=sys.stderr)
-        return 2
-    print(json.dumps(result, indent=2) if args.json else text(result))
-    return 0 if result["records_clean"] and result["memory_flat"] else 1
+        return check(args.out)
+    return run_command(parser, args, "--episodes", work, text,
+                       lambda r: r["records_clean"] and r["memory_flat"])
 
 
 if __name__ == "__main__":

@@ -32,7 +32,7 @@ from perception.shipped import ROBOT_COMPLETES, SHIPPED_CHECKPOINT
 from picker.outcomes import FAILURES, Outcome
 from picker.strategies import STRATEGIES
 from scenes.catalog import SUCTIONABLE_IDS, ObjectSpec, resolve
-from scenes.cli import Terminated, sigterm_as_interrupt
+from scenes.cli import Parser, Terminated, sigterm_as_interrupt
 from scenes.faults import Faults
 from scenes.files import (FolderLocked, folder_lock, replaced_atomically,
                           write_text_atomic)
@@ -53,12 +53,12 @@ MAX_FRAMES = 40  # decision frames kept per run folder
 # release reports come from reporting seeds, which nobody looks at while tuning.
 TUNING_SEEDS = range(0, 100_000)
 REPORTING_SEEDS = range(100_000, 200_000)
-# The headline runs: --seed 100004 --episodes 200. A reporting seed whose records were read
+# The headline runs: --seed 100005 --episodes 200. A reporting seed whose records were read
 # beyond its summary while rules were still being changed is spent, no longer held out:
 # 100000 (its report led to a larger inner lip) and 100001 (its failed attempts were listed
-# before the drags and the seal's standoff were built); 100002 and 100003 gave earlier
-# releases' figures; see docs/PICKING.md.
-REPORTING_SEED = 100_004
+# before the drags and the seal's standoff were built); 100002 to 100004 gave earlier
+# releases' figures; 100010 is the soak's (`picker.soak`); see docs/PICKING.md.
+REPORTING_SEED = 100_005
 HEADLINE_PILES = 200
 
 
@@ -390,6 +390,43 @@ def stopped(prog: str, out: Path | None, stop: KeyboardInterrupt) -> int:
         f"; the finished episodes are kept in {out}: the same command with --resume runs the "
         "others" if out is not None else ""), file=sys.stderr)
     return 143 if terminated else 130
+
+
+def trial_parser(prog: str, doc: str, count: str = "--episodes", count_default: int = 100,
+                 seed: int = REPORTING_SEED, workers: int = 1, perception: bool = True
+                 ) -> Parser:
+    """The command line of a command that makes trial runs (`picker.faults`, `picker.singles`,
+    `picker.soak`): how many (`count`), --seed, --perception, --workers, --out, --resume and
+    --json; the description is the second paragraph of the module's `doc`."""
+    parser = Parser(prog=prog, description=doc.split("\n\n")[1])
+    parser.add_argument(count, type=int, default=count_default)
+    parser.add_argument("--seed", type=int, default=seed)
+    if perception:
+        parser.add_argument("--perception", default="oracle")
+    parser.add_argument("--workers", type=int, default=workers)
+    parser.add_argument("--out", type=Path, required=True)
+    parser.add_argument("--resume", action="store_true")
+    parser.add_argument("--json", action="store_true")
+    return parser
+
+
+def run_command(parser: Parser, args, count: str, work: Callable[[], dict],
+                text: Callable[[dict], str], passed: Callable[[dict], bool]) -> int:
+    """Runs a trial command's `work` and prints its result (`text`, or JSON with --json): exit
+    status 0 when it `passed`, 1 when not, 2 on bad input (one line), 130 or 143 when stopped
+    (with the line that says how to resume)."""
+    try:
+        n = getattr(args, count.lstrip("-").replace("-", "_"))
+        if n < 1:
+            raise UsageError(f"{count} must be at least 1, got {n}")
+        result = work()
+    except KeyboardInterrupt as stop:
+        return stopped(parser.prog, args.out, stop)
+    except UsageError as err:
+        print(f"{parser.prog}: error: {err}", file=sys.stderr)
+        return 2
+    print(json.dumps(result, indent=2) if args.json else text(result))
+    return 0 if passed(result) else 1
 
 
 def run_trials(config: TrialConfig, out: Path, episode_fn: EpisodeFn, workers: int = 1,
