@@ -15,8 +15,8 @@ Files: colour as PNG or JPEG; depth as a 16-bit PNG in millimetres (`--depth-sca
 unit) or as float .npy/.npz in metres; intrinsics as {"fx", "fy", "cx", "cy"} or {"K": 3×3};
 the camera's pose in the base frame as {"cam_pose": 4×4} (without it, the camera looks straight
 down from the height of its median depth, its x along the base's x); the bin as {"min": [x, y,
-floor z], "max": [x, y, rim z]} in the base frame (without it, the whole image). Nothing here
-loads the simulator.
+floor z], "max": [x, y, rim z]} in the base frame, or as {"polygon": [[u, v], ...]}, the
+corners of its rim in the image (without it, the whole image). Nothing here loads the simulator.
 """
 from __future__ import annotations
 
@@ -207,16 +207,66 @@ def looking_down(depth: np.ndarray) -> np.ndarray:
     return T
 
 
-def read_bin(path: Path) -> BinGeometry:
+def read_bin(path: Path, depth: np.ndarray, K: np.ndarray, cam_pose: np.ndarray) -> BinGeometry:
+    """The bin of a JSON file: {"min": [x, y, floor z], "max": [x, y, rim z]} in the base frame,
+    or {"polygon": [[u, v], ...]}, the corners of its rim in the image (`bin_from_polygon`)."""
     data = _json(path, "bin")
+    if isinstance(data, dict) and "polygon" in data:
+        try:
+            polygon = np.asarray(data["polygon"], float)
+        except (TypeError, ValueError):
+            polygon = np.zeros((0,))
+        h, w = depth.shape
+        if (polygon.ndim != 2 or polygon.shape[0] < 3 or polygon.shape[1] != 2
+                or not np.all((polygon >= 0) & (polygon <= [w - 1, h - 1]))):
+            raise UsageError(f"{path}: the bin's polygon is 3 or more [u, v] pixels of the "
+                             f"{w}×{h} image, the corners of its rim")
+        geo = bin_from_polygon(polygon, depth, K, cam_pose)
+        if geo is None:
+            raise UsageError(f"{path}: the depth image has no reading at the polygon's corners")
+        return geo
     try:
         lo, hi = np.asarray(data["min"], float), np.asarray(data["max"], float)
     except (KeyError, TypeError, ValueError):
         lo = hi = None
     if lo is None or lo.shape != (3,) or hi.shape != (3,) or not np.all(hi > lo):
         raise UsageError(f"{path}: the bin is {{\"min\": [x, y, floor z], \"max\": [x, y, rim z]}} "
-                         f"in the base frame (m), max above min")
+                         f"in the base frame (m), max above min, or {{\"polygon\": [[u, v], "
+                         f"...]}}, its rim's corners in the image")
     return BinGeometry((lo[0], lo[1]), (hi[0], hi[1]), lo[2], hi[2])
+
+
+CORNER_WINDOW_PX = 2  # a polygon corner's depth: the median reading within this many pixels
+FLOOR_PERCENTILE = 2  # the floor: this percentile of the heights seen inside the polygon
+
+
+def bin_from_polygon(polygon: np.ndarray, depth: np.ndarray, K: np.ndarray,
+                     cam_pose: np.ndarray) -> BinGeometry | None:
+    """The bin whose rim's inner corners lie at `polygon` ([u, v] pixels) in the image: its walls
+    along the box in the base frame of the corners seen there, its rim at their median height,
+    its floor the lowest of what is seen inside the polygon (FLOOR_PERCENTILE of its heights);
+    None when a corner has no depth reading around it. The walls are taken as upright: a bin
+    whose walls lean outward is taken as wide as its rim, and one whose walls do not run along
+    the base's axes as its bounding box."""
+    h, w = depth.shape
+    corners = []
+    for u, v in np.round(polygon).astype(int):
+        r = CORNER_WINDOW_PX
+        patch = depth[max(v - r, 0):v + r + 1, max(u - r, 0):u + r + 1]
+        seen = patch[np.isfinite(patch) & (patch > 0)]
+        if not seen.size:
+            return None
+        z = np.zeros((h, w), bool)
+        z[v, u] = True
+        corners.append(backproject(np.where(z, float(np.median(seen)), 0.0), K, cam_pose, z)[0])
+    corners = np.array(corners)
+    inside = np.zeros((h, w), np.uint8)
+    cv2.fillPoly(inside, [np.round(polygon).astype(np.int32)], 1)
+    inside = inside.astype(bool) & np.isfinite(depth) & (depth > 0)
+    floor = float(np.percentile(backproject(depth, K, cam_pose, inside)[:, 2], FLOOR_PERCENTILE))
+    lo, hi = corners[:, :2].min(axis=0), corners[:, :2].max(axis=0)
+    return BinGeometry((float(lo[0]), float(lo[1])), (float(hi[0]), float(hi[1])), floor,
+                       float(np.median(corners[:, 2])))
 
 
 def whole_view(depth: np.ndarray, K: np.ndarray, cam_pose: np.ndarray) -> BinGeometry:
@@ -307,8 +357,8 @@ def parse_args(argv=None):
     p.add_argument("--intrinsics", type=Path, required=True, help="JSON: fx, fy, cx, cy or K")
     p.add_argument("--cam-pose", type=Path, help="JSON: cam_pose, the base frame from the "
                    "camera's (default: looking straight down)")
-    p.add_argument("--bin", type=Path, help="JSON: min, max of the bin in the base frame "
-                   "(default: the whole image)")
+    p.add_argument("--bin", type=Path, help="JSON: min, max of the bin in the base frame, "
+                   "or polygon, its rim's corners in the image (default: the whole image)")
     p.add_argument("--target", help="a catalog object to dig out (default: random picking)")
     p.add_argument("--strategy", default="support", help=f"one of {', '.join(STRATEGIES)}")
     p.add_argument("--checkpoint", help="the segmenter's model (default: the shipped one)")
@@ -330,7 +380,7 @@ def _load(args) -> tuple[np.ndarray, np.ndarray, float, np.ndarray, np.ndarray, 
                          f"image {rgb.shape[0]}×{rgb.shape[1]}: they must be the same frame")
     K = read_intrinsics(args.intrinsics)
     cam_pose = read_pose(args.cam_pose) if args.cam_pose else looking_down(depth)
-    geo = read_bin(args.bin) if args.bin else whole_view(depth, K, cam_pose)
+    geo = read_bin(args.bin, depth, K, cam_pose) if args.bin else whole_view(depth, K, cam_pose)
     return rgb, depth, unit, K, cam_pose, geo
 
 

@@ -84,6 +84,31 @@ def test_a_depth_png_in_millimetres_reads_as_the_same_frame(sim_frame):
                      ["instances"]}
 
 
+def test_a_bin_given_by_its_rims_corners_in_the_image_is_the_cells_bin(sim_frame):
+    """The source bin's inner rim corners, projected into the frame, give back its opening at
+    the rim (its walls lean outward from the floor by their draft), its rim and its floor within
+    a few millimetres (a pixel is about 1 mm there), and the same decision."""
+    from picker.suction_point import project_point
+    from scenes.cell import CellLayout
+    d, obs, attempt = sim_frame
+    box = CellLayout().source_bin
+    lean = (box.rim_z - box.floor_z) * np.tan(np.radians(box.draft_deg))
+    (x0, y0), (x1, y1) = box.inner_bounds(margin=-lean)
+    corners = [project_point(np.array([x, y, box.rim_z]), obs.K, obs.cam_pose)[0]
+               for x, y in ((x0, y0), (x1, y0), (x1, y1), (x0, y1))]
+    polygon = [[c, r] for r, c in corners]  # (row, col) pixels as [u, v]
+    (d / "polygon.json").write_text(json.dumps({"polygon": polygon}))
+    geo = P.read_bin(d / "polygon.json", obs.depth, obs.K, obs.cam_pose)
+    assert np.allclose(geo.lo_xy, (x0, y0), atol=0.004)
+    assert np.allclose(geo.hi_xy, (x1, y1), atol=0.004)
+    assert abs(geo.rim_z - box.rim_z) < 0.004 and abs(geo.floor_z - box.floor_z) < 0.004
+    args = _args(d, "depth.npy", "out_polygon")
+    args[args.index("--bin") + 1] = str(d / "polygon.json")
+    assert P.main(args) == 0
+    record = json.loads((d / "out_polygon" / "decision.json").read_text())
+    assert record["chosen"]["name"] == attempt["object"]
+
+
 def test_depth_units_are_read_and_checked(tmp_path):
     mm = np.full((4, 5), 700, np.uint16)
     cv2.imwrite(str(tmp_path / "d.png"), mm)
@@ -120,6 +145,8 @@ def test_without_a_pose_the_camera_looks_straight_down_onto_its_median_depth():
     ({"--intrinsics": "bad.json"}, "bad.json: not JSON"),
     ({"--cam-pose": "skew.json"}, "skew.json: the camera's pose is"),
     ({"--bin": "flat.json"}, "flat.json: the bin is"),
+    ({"--bin": "line.json"}, "line.json: the bin's polygon is 3 or more [u, v] pixels of the 5×4"),
+    ({"--bin": "off.json"}, "off.json: the bin's polygon is 3 or more"),
     ({"--strategy": "greedy"}, "unknown strategy 'greedy'; valid: support, occlusion, naive"),
     ({"--target": "blue_thing"}, "unknown object 'blue_thing'"),
     ({"--out": "K.json"}, "--out"),
@@ -137,6 +164,8 @@ def test_bad_input_is_one_line_exit_2_and_writes_nothing(tmp_path, capsys, chang
     (tmp_path / "bad.json").write_text("{fx: 1")
     (tmp_path / "skew.json").write_text(json.dumps({"cam_pose": (2 * np.eye(4)).tolist()}))
     (tmp_path / "flat.json").write_text(json.dumps({"min": [0, 0, 0], "max": [1, 1, 0]}))
+    (tmp_path / "line.json").write_text(json.dumps({"polygon": [[0, 0], [4, 3]]}))
+    (tmp_path / "off.json").write_text(json.dumps({"polygon": [[0, 0], [4, 0], [9, 3]]}))
     (tmp_path / "pose.json").write_text(json.dumps({"cam_pose": np.eye(4).tolist()}))
     (tmp_path / "bin.json").write_text(json.dumps({"min": [-1, -1, 0], "max": [1, 1, 0.2]}))
     args = {"--rgb": "rgb.png", "--depth": "depth.npy", "--intrinsics": "K.json",
