@@ -290,7 +290,7 @@ def _demote(decision: Decision, failures: Callable[[int], int]) -> Decision:
 APPROACH_DRAWN_M = 0.06  # how far back along the approach a decision frame draws the cup's way
 
 
-def _seen_approach(sp: SuctionPoint | None, obs) -> tuple | None:
+def seen_approach(sp: SuctionPoint | None, obs) -> tuple | None:
     """The suction point's pixel and that of a point back along its approach, for the frame."""
     if sp is None:
         return None
@@ -620,7 +620,7 @@ class Episode:
         if (self.spec.keep_frames and attempt == 0) or not ok:
             rec["frame"] = pack_frame(look.obs.rgb, look.instances, graph, choice.index,
                                       f"attempt {attempt}: {rec['object']} -> {rec['outcome']}",
-                                      _seen_approach(sp, look.obs))
+                                      seen_approach(sp, look.obs))
         return rec
 
     def stops_after(self, look: Look, choice: _Choice, facts: AttemptFacts,

@@ -32,7 +32,7 @@ import numpy as np
 from motion.cups import CUPS, SMALL
 from perception.depth import prepare
 from picker.cup import push_params, suction_params
-from picker.episode import TaskSpec, choose_on, look_at
+from picker.episode import TaskSpec, choose_on, look_at, seen_approach
 from picker.look import Look
 from picker.strategies import STRATEGIES, Decision, decide
 from picker.suction_point import BinGeometry, SuctionPoint
@@ -329,7 +329,6 @@ def decision_record(plan: FramePlan, spec: TaskSpec) -> dict:
 
 def write_plan(plan: FramePlan, spec: TaskSpec, rgb: np.ndarray, out: Path, frame: dict) -> dict:
     """decision.json and decision.png in `out`, each written whole or not at all."""
-    from picker.episode import _seen_approach
     from picker.report import draw_frame, pack_frame
 
     record = {"frame": frame, **decision_record(plan, spec)}
@@ -338,7 +337,7 @@ def write_plan(plan: FramePlan, spec: TaskSpec, rgb: np.ndarray, out: Path, fram
         chosen = plan.look.instances[plan.chosen].name if plan.chosen is not None else "nothing"
         packed = pack_frame(rgb, plan.look.instances, plan.look.graph, plan.chosen,
                             f"{plan.decision.reason}: {chosen}",
-                            _seen_approach(plan.suction, plan.look.obs))
+                            seen_approach(plan.suction, plan.look.obs))
         draw_frame(packed, out / "decision.png")
     else:
         write_bytes_atomic(out / "decision.png", cv2.imencode(".png", rgb[..., ::-1])[1].tobytes())

@@ -136,17 +136,24 @@ def _frame_caption(run: str, a: dict) -> str:
 
 # -- figures over attempts ----------------------------------------------------------------------
 
+def _grouped_bars(ax, series: Mapping[str, list[float]], horizontal: bool = False) -> list:
+    """One bar per run at each position 0, 1, ..., the runs' bars side by side in each group
+    (horizontal: along the y axis); the bars of each run, in the runs' order."""
+    width = 0.8 / max(len(series), 1)
+    draw = ax.barh if horizontal else ax.bar
+    return [draw(np.arange(len(values)) + (k - (len(series) - 1) / 2) * width, values, width,
+                 label=name) for k, (name, values) in enumerate(series.items())]
+
+
 def outcome_figure(runs: Mapping[str, dict], path: Path) -> None:
     """Attempts per outcome, one bar per run in each group."""
     plt = _plt()
     fig, ax = plt.subplots(figsize=(8, 3.6))
-    width = 0.8 / max(len(runs), 1)
-    x = np.arange(len(OUTCOMES))
-    for k, (name, summary) in enumerate(runs.items()):
-        counts = [summary["successes"]] + [summary["failures"][o] for o in OUTCOMES[1:]]
-        bars = ax.bar(x + (k - (len(runs) - 1) / 2) * width, counts, width, label=name)
+    counts = {name: [summary["successes"]] + [summary["failures"][o] for o in OUTCOMES[1:]]
+              for name, summary in runs.items()}
+    for bars in _grouped_bars(ax, counts):
         ax.bar_label(bars, fontsize=7)
-    ax.set_xticks(x, OUTCOMES, rotation=25, fontsize=8)
+    ax.set_xticks(np.arange(len(OUTCOMES)), OUTCOMES, rotation=25, fontsize=8)
     ax.set_ylabel("attempts")
     ax.set_yscale("symlog", linthresh=10)
     ax.legend(fontsize=8)
@@ -209,15 +216,12 @@ def burial_figure(runs: Mapping[str, list[dict]], path: Path) -> None:
     number of objects."""
     plt = _plt()
     fig, ax = plt.subplots(figsize=(6.5, 3.4))
-    width = 0.8 / max(len(runs), 1)
     labels = [f"{lo:.1f}–{min(hi, 1.0):.1f}" for lo, hi in zip(OCCLUSION_BINS[:-1],
                                                              OCCLUSION_BINS[1:])]
-    x = np.arange(len(labels))
-    for k, (name, rows) in enumerate(runs.items()):
-        bars = ax.bar(x + (k - (len(runs) - 1) / 2) * width,
-                      [r["cleared_rate"] or 0.0 for r in rows], width, label=name)
+    rates = {name: [r["cleared_rate"] or 0.0 for r in rows] for name, rows in runs.items()}
+    for bars, rows in zip(_grouped_bars(ax, rates), runs.values()):
         ax.bar_label(bars, [str(r["objects"]) for r in rows], fontsize=7)
-    ax.set_xticks(x, labels, fontsize=8)
+    ax.set_xticks(np.arange(len(labels)), labels, fontsize=8)
     ax.set_xlabel("occluded ratio of the object when its episode began (truth)")
     ax.set_ylabel("objects cleared")
     ax.set_ylim(0, 1.15)
@@ -260,15 +264,11 @@ def by_object_figure(runs: Mapping[str, list[dict]], path: Path) -> None:
     first = next(iter(runs.values()))
     names = [r["object"] for r in first if r["attempts"]]
     fig, ax = plt.subplots(figsize=(6.5, 0.22 * len(names) + 1.2))
-    height = 0.8 / max(len(runs), 1)
-    y = np.arange(len(names))
-    lowest = 1.0
-    for k, (run, rows) in enumerate(runs.items()):
-        rate = {r["object"]: r["success_rate"] for r in rows}
-        values = [rate.get(n) or 0.0 for n in names]
-        lowest = min([lowest, *values])
-        ax.barh(y + (k - (len(runs) - 1) / 2) * height, values, height, label=run)
-    ax.set_yticks(y, names, fontsize=7)
+    rates = {run: {r["object"]: r["success_rate"] for r in rows} for run, rows in runs.items()}
+    values = {run: [rate.get(n) or 0.0 for n in names] for run, rate in rates.items()}
+    lowest = min([1.0, *(v for vs in values.values() for v in vs)])
+    _grouped_bars(ax, values, horizontal=True)
+    ax.set_yticks(np.arange(len(names)), names, fontsize=7)
     ax.invert_yaxis()
     # most objects lie near 1: the axis starts a little below the worst
     ax.set_xlim(max(0.0, min(0.8, lowest - 0.05)), 1.0)
