@@ -18,7 +18,6 @@ from pathlib import Path
 
 import numpy as np
 
-from scenes.catalog import CLASS_NAMES
 from scenes.files import write_bytes_atomic, write_text_atomic
 
 COCO_DIR = "coco"
@@ -64,9 +63,9 @@ def finish_dataset(out: Path) -> dict:
     """The dataset's class names, its COCO file over the piles written so far, and the COCO-amodal
     set of its images; the numbers of piles and frames."""
     from perception.coco import export
-    from scenes.generate import merge_annotations, written_piles
+    from scenes.generate import merge_annotations, write_class_names, written_piles
     out = Path(out)
-    write_text_atomic(out / "class_names.txt", "\n".join(CLASS_NAMES) + "\n")
+    write_class_names(out)
     piles = written_piles(out)
     merged = merge_annotations(out, piles)
     merged["info"] = {"description": "frames observed by the robot's trial runs, exact masks"}

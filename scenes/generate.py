@@ -247,11 +247,16 @@ def _ray_piles(args: argparse.Namespace, todo: list[int], object_ids) -> Iterato
             yield summary
 
 
+def write_class_names(out: Path) -> None:
+    """DIR/class_names.txt: line i names class id i, line 0 the background."""
+    write_bytes_atomic(Path(out) / "class_names.txt", ("\n".join(CLASS_NAMES) + "\n").encode())
+
+
 def run(args: argparse.Namespace) -> dict:
     """Builds the missing piles and the merged annotations; returns the run's summary."""
     out: Path = args.out
     object_ids = args.object_ids
-    write_bytes_atomic(out / "class_names.txt", ("\n".join(CLASS_NAMES) + "\n").encode())
+    write_class_names(out)
     pile_ids = list(range(args.first_pile, args.first_pile + args.piles))
     todo = [p for p in pile_ids if not pile_dir(out, p).is_dir()]
     jobs = [(out, args.seed, p, args.objects, object_ids) for p in todo]
