@@ -53,8 +53,27 @@ def semantic_losses(vis_logits: torch.Tensor, occ_logits: torch.Tensor, targets:
         occ_t.append(occ)
     vis_t, occ_t = torch.stack(vis_t), torch.stack(occ_t)
     loss_vis = F.cross_entropy(vis_logits, vis_t, ignore_index=IGNORE)
-    valid = (occ_t != IGNORE).float()
-    loss_occ = F.binary_cross_entropy_with_logits(
-        occ_logits, occ_t.clamp(min=0).float(), weight=valid, reduction="sum"
-    ) / valid.sum().clamp(min=1)
-    return {"loss_sem_vis": loss_vis, "loss_sem_occ": loss_occ}
+    return {"loss_sem_vis": loss_vis, "loss_sem_occ": occluded_loss(occ_logits, occ_t)}
+
+
+def occluded_loss(logits: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
+    """Sigmoid cross-entropy on the occluded channels (N x C x H x W; target 0, 1 or IGNORE),
+    balanced: in each channel of an image that has occluded pixels, their mean and that of the
+    others weigh half each; the channels without any (most of the classes, in any image) add
+    the mean over their pixels. Averaged over every pixel and channel, as first written, the
+    rare occluded pixels weigh nothing, and the head learned to predict no occlusion at all."""
+    valid = target != IGNORE
+    pos, neg = (target == 1) & valid, (target == 0) & valid
+    bce = F.binary_cross_entropy_with_logits(logits, target.clamp(min=0).float(),
+                                             reduction="none")
+    n_pos, n_neg = pos.sum((2, 3)), neg.sum((2, 3))
+    pos_mean = (bce * pos).sum((2, 3)) / n_pos.clamp(min=1)
+    neg_mean = (bce * neg).sum((2, 3)) / n_neg.clamp(min=1)
+    present = n_pos > 0
+    loss = logits.new_zeros(())
+    if present.any():
+        loss = loss + (0.5 * (pos_mean + neg_mean))[present].mean()
+    absent = ~present & (n_neg > 0)
+    if absent.any():
+        loss = loss + neg_mean[absent].mean()
+    return loss

@@ -21,6 +21,22 @@ def four_frames(tmp_path_factory):
     return root
 
 
+def _occluded_iou(model, root) -> float:
+    """The IoU of the occluded pixels the semantic head predicts with the truth's, pooled over
+    the frames and classes."""
+    from perception.data import semantic_targets
+    from perception.evaluate import predict_frame
+    data = OcclusionDataset(root)
+    inter = union = 0
+    for i in range(len(data)):
+        img, target, _ = data[i]
+        pred = predict_frame(model, img)["sem_occluded"].astype(bool)
+        truth = semantic_targets(target["labels"], target["masks"], len(pred))[1].numpy() == 1
+        inter += int((pred & truth).sum())
+        union += int((pred | truth).sum())
+    return inter / max(union, 1)
+
+
 @pytest.mark.slow
 @pytest.mark.parametrize("sem_lambda", [0.25, 0.0], ids=["joint", "instance-only"])
 def test_overfits_four_frames(four_frames, tmp_path, one_thread, sem_lambda):
@@ -43,6 +59,10 @@ def test_overfits_four_frames(four_frames, tmp_path, one_thread, sem_lambda):
     assert scores["mpq"] >= 0.80, scores
     if sem_lambda:
         assert scores["miou_vis"] >= 0.5, scores
+        # the occluded channels predict occlusion where there is some: 0.77 here, where the
+        # loss averaged over every pixel and channel, the rare occluded ones weighing nothing,
+        # gave 0.29 (and, on the cell's 40 classes, an empty prediction)
+        assert _occluded_iou(model, four_frames) >= 0.6
     else:
         assert np.isnan(scores["miou_vis"])
     # the log holds every loss and the validation figures

@@ -668,3 +668,28 @@ def test_an_rgbd_model_trains_and_evaluates_on_the_depth_of_the_frames(toy_data,
         evaluate_model(model, OcclusionDataset(toy_data))
     assert evaluate_main(["--checkpoint", str(tmp_path / "rgbd" / "last.pt"),
                           "--data", str(toy_data), "--json"]) == 0
+
+
+def test_the_occluded_loss_balances_the_rare_occluded_pixels_by_hand():
+    import math
+
+    import torch
+
+    from perception.model.semantic_head import occluded_loss
+    from perception.model.transform import IGNORE
+    logits = torch.zeros((1, 3, 4, 4), requires_grad=True)
+    target = torch.zeros((1, 3, 4, 4), dtype=torch.long)
+    target[0, 0, 0, :2] = 1  # class 1: 2 occluded pixels of 16
+    target[0, 2] = IGNORE  # class 3: all padding
+    loss = occluded_loss(logits, target)
+    # every pixel's cross-entropy is ln 2 at logit 0: ln 2 for the channel with occlusion
+    # (half its positives' mean, half its negatives'), ln 2 for the one without
+    assert loss.item() == pytest.approx(2 * math.log(2))
+    loss.backward()
+    g = logits.grad[0]
+    # d/dz of the cross-entropy is sigmoid(z) - t = -1/2 or +1/2; weighted 1/2 · 1/2 for each
+    # of the 2 positives, 1/2 · 1/14 for each of the 14 negatives, 1/16 in the other channel
+    assert g[0, 0, 0].item() == pytest.approx(-0.125)
+    assert g[0, 3, 3].item() == pytest.approx(0.5 / 14 * 0.5)
+    assert g[1, 2, 2].item() == pytest.approx(0.5 / 16)
+    assert g[2].abs().max().item() == 0.0
