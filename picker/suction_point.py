@@ -242,123 +242,193 @@ def find_suction_point(depth: np.ndarray, K: np.ndarray, cam_pose: np.ndarray,
     the cup to bear the object's weight there."""
     if mass_kg is not None and params.max_mass_kg is not None and mass_kg > params.max_mass_kg:
         return None  # too heavy for this lip
-    visible = np.asarray(visible, bool)
-    rows_any, cols_any = np.flatnonzero(visible.any(axis=1)), np.flatnonzero(visible.any(axis=0))
-    if rows_any.size == 0:
+    surface = SeenSurface.of(depth, K, cam_pose, visible, params)
+    if surface is None:
         return None
-    # Work in the mask's box only; pixel coordinates are shifted back at the end.
-    r0, c0 = int(rows_any[0]), int(cols_any[0])
-    r1, c1 = int(rows_any[-1]) + 1, int(cols_any[-1]) + 1
-    d = depth[r0:r1, c0:c1]
-    Kc = crop_intrinsics(K, r0, c0)
-    mask = surface_mask(visible[r0:r1, c0:c1], d, params)
-    if not mask.any():
-        return None
-    stride = _grid_stride(mask, d, Kc, params.point_spacing_m, params.max_points)
-    samples, weight = _block_samples(mask, stride)
-    rows, cols = np.nonzero(samples)
-    points = backproject_pixels(d, Kc, cam_pose, rows, cols)
-    keep = largest_cluster(points, params.cluster_tolerance_m, params.cluster_min_points,
-                           weights=weight[rows, cols])
-    if keep.size == 0:
-        return None
-    n_cluster_px = int(weight[rows[keep], cols[keep]].sum())
-    # The cluster's pixels: those of its blocks. Its centroid is taken over a grid three times
-    # finer than the clustering's, since on a curved surface a coarse centroid moves the
-    # nearest surface point a long way.
+    return _PlaceSearch(surface, bin_geometry, params, avoid, mass_kg).run()
+
+
+@dataclass(frozen=True)
+class SeenSurface:
+    """The object's surface as the suction point searches it: the mask's box of the depth image
+    (`d`, its intrinsics `Kc`, at `offset` (row, col) in the image), the pixels of its largest
+    cluster (`member`), the cluster's grid points, and its centroid."""
+
+    depth: np.ndarray  # the whole image, and its intrinsics and camera pose
+    K: np.ndarray
+    cam_pose: np.ndarray
+    d: np.ndarray
+    Kc: np.ndarray
+    offset: tuple[int, int]
+    member: np.ndarray  # (h, w) bool over d
+    grid_points: np.ndarray  # (N, 3) world points of the cluster's grid...
+    grid_px: np.ndarray  # ...and their (row, col) in d
+    points: np.ndarray  # (M, 3) the cluster on the finer grid the centroid is taken over...
+    px: np.ndarray  # ...and their (row, col) in d
+    centroid: np.ndarray
+    fine_stride: int
+    n_cluster_px: int
+
+    @classmethod
+    def of(cls, depth: np.ndarray, K: np.ndarray, cam_pose: np.ndarray, visible: np.ndarray,
+           params: SuctionParams) -> "SeenSurface | None":
+        """The surface seen through `visible`; None when it leaves no cluster of enough points."""
+        visible = np.asarray(visible, bool)
+        rows_any, cols_any = np.flatnonzero(visible.any(axis=1)), np.flatnonzero(visible.any(axis=0))
+        if rows_any.size == 0:
+            return None
+        # Work in the mask's box only; pixel coordinates are shifted back at the end.
+        r0, c0 = int(rows_any[0]), int(cols_any[0])
+        r1, c1 = int(rows_any[-1]) + 1, int(cols_any[-1]) + 1
+        d = depth[r0:r1, c0:c1]
+        Kc = crop_intrinsics(K, r0, c0)
+        mask = surface_mask(visible[r0:r1, c0:c1], d, params)
+        if not mask.any():
+            return None
+        stride = _grid_stride(mask, d, Kc, params.point_spacing_m, params.max_points)
+        samples, weight = _block_samples(mask, stride)
+        rows, cols = np.nonzero(samples)
+        points = backproject_pixels(d, Kc, cam_pose, rows, cols)
+        keep = largest_cluster(points, params.cluster_tolerance_m, params.cluster_min_points,
+                               weights=weight[rows, cols])
+        if keep.size == 0:
+            return None
+        member = _cluster_pixels(mask, stride, rows[keep], cols[keep])
+        fine_stride = max(1, stride // 3)
+        px = _fine_grid(member, fine_stride)
+        pts = backproject_pixels(d, Kc, cam_pose, px[:, 0], px[:, 1])
+        return cls(depth, K, cam_pose, d, Kc, (r0, c0), member, points[keep],
+                   np.stack([rows[keep], cols[keep]], axis=1), pts, px, pts.mean(axis=0),
+                   fine_stride, int(weight[rows[keep], cols[keep]].sum()))
+
+
+def _cluster_pixels(mask: np.ndarray, stride: int, rows: np.ndarray, cols: np.ndarray
+                    ) -> np.ndarray:
+    """The mask's pixels in the stride × stride blocks of the cluster's samples (rows, cols)."""
     blocks = np.zeros((-(-mask.shape[0] // stride), -(-mask.shape[1] // stride)), bool)
-    blocks[rows[keep] // stride, cols[keep] // stride] = True
-    member = mask & blocks.repeat(stride, axis=0).repeat(stride, axis=1)[:mask.shape[0], :mask.shape[1]]
-    fine_stride = max(1, stride // 3)
+    blocks[rows // stride, cols // stride] = True
+    return mask & blocks.repeat(stride, axis=0).repeat(stride, axis=1)[:mask.shape[0],
+                                                                        :mask.shape[1]]
+
+
+def _fine_grid(member: np.ndarray, stride: int) -> np.ndarray:
+    """(row, col) of the member pixels on every `stride`-th row and column (all of them when
+    that grid misses the mask). The centroid is taken over a grid three times finer than the
+    clustering's, since on a curved surface a coarse centroid moves the nearest surface point
+    a long way."""
     fine = np.zeros_like(member)
-    fine[::fine_stride, ::fine_stride] = member[::fine_stride, ::fine_stride]
-    if not fine.any():
-        fine = member
-    px = np.argwhere(fine)
-    pts = backproject_pixels(d, Kc, cam_pose, px[:, 0], px[:, 1])
-    centroid = pts.mean(axis=0)
+    fine[::stride, ::stride] = member[::stride, ::stride]
+    return np.argwhere(fine if fine.any() else member)
 
-    clear = params.cup_radius_m + params.wall_margin_m
-    max_offset = (params.weight_moment_nm / (mass_kg * GRAVITY_M_S2)
-                  if mass_kg and params.weight_moment_nm is not None else None)
 
-    def allowed(world_pts: np.ndarray, crop_px: np.ndarray) -> np.ndarray:
+class _PlaceSearch:
+    """The places on a seen surface tried for the cup, in order: the surface point nearest the
+    centroid, then the cluster's grid points nearest it first, each where the cup stays clear
+    of the walls, bears the object's weight and keeps off the avoided pixel."""
+
+    def __init__(self, surface: SeenSurface, bin_geometry: BinGeometry | None,
+                 params: SuctionParams, avoid: tuple[tuple[int, int], float] | None,
+                 mass_kg: float | None):
+        self.s, self.bin, self.params, self.avoid = surface, bin_geometry, params, avoid
+        self.clear = params.cup_radius_m + params.wall_margin_m
+        self.max_offset = (params.weight_moment_nm / (mass_kg * GRAVITY_M_S2)
+                           if mass_kg and params.weight_moment_nm is not None else None)
+        self._inside_px: np.ndarray | None = None  # the crop's edge distances, once needed
+
+    def run(self) -> SuctionPoint | None:
+        """The first place that seals; else the first judged (quality 0); None when no place
+        is allowed."""
+        nearest = self.nearest()
+        if nearest is None:
+            return None
+        first = None
+        if self.lip_may_fit_at(nearest[1]):
+            first = self.evaluate(*nearest)
+            if first.quality > 0.0:
+                return first
+        # The cup cannot seal there (something in its way, the lip over an edge, too oblique).
+        for point, pixel in self.grid_places()[:self.params.max_positions - 1]:
+            sp = self.evaluate(point, pixel)
+            if sp.quality > 0.0:
+                return sp
+            first = first or sp
+        return first or self.evaluate(*nearest)  # the lip fits nowhere: judged for its record
+
+    def allowed(self, world_pts: np.ndarray, crop_px: np.ndarray) -> np.ndarray:
         """Which places keep the cup clear of the walls, near enough to the centroid for the
         object's weight, and away from the avoided pixel."""
         ok = np.ones(len(world_pts), bool)
-        if bin_geometry is not None:
-            ok &= bin_geometry.clearance_xy(world_pts[:, :2]) >= clear
-        if max_offset is not None:
-            ok &= np.linalg.norm(world_pts[:, :2] - centroid[:2], axis=1) <= max_offset
-        if avoid is not None:
-            (ar, ac), radius_px = avoid
+        if self.bin is not None:
+            ok &= self.bin.clearance_xy(world_pts[:, :2]) >= self.clear
+        if self.max_offset is not None:
+            ok &= np.linalg.norm(world_pts[:, :2] - self.s.centroid[:2], axis=1) <= self.max_offset
+        if self.avoid is not None:
+            (ar, ac), radius_px = self.avoid
+            r0, c0 = self.s.offset
             ok &= (crop_px[:, 0] + r0 - ar) ** 2 + (crop_px[:, 1] + c0 - ac) ** 2 > radius_px ** 2
         return ok
 
-    ok = allowed(pts, px)
-    if not ok.any():
-        return None
-    pts, px = pts[ok], px[ok]
-    k = int(np.argmin(np.linalg.norm(pts - centroid, axis=1)))
-    # Refine on the full-resolution pixels around the point picked.
-    near, near_px = _window_points(d, Kc, cam_pose, member, px[k], fine_stride)
-    ok = allowed(near, near_px)
-    near, near_px = near[ok], near_px[ok]
-    j = int(np.argmin(np.linalg.norm(near - centroid, axis=1)))
+    def nearest(self) -> tuple[np.ndarray, np.ndarray] | None:
+        """The allowed surface point nearest the centroid and its pixel, refined on the
+        full-resolution pixels around the nearest point of the fine grid."""
+        s = self.s
+        ok = self.allowed(s.points, s.px)
+        if not ok.any():
+            return None
+        pts, px = s.points[ok], s.px[ok]
+        k = int(np.argmin(np.linalg.norm(pts - s.centroid, axis=1)))
+        near, near_px = _window_points(s.d, s.Kc, s.cam_pose, s.member, px[k], s.fine_stride)
+        ok = self.allowed(near, near_px)
+        near, near_px = near[ok], near_px[ok]
+        j = int(np.argmin(np.linalg.norm(near - s.centroid, axis=1)))
+        return near[j], near_px[j]
+
+    def grid_places(self) -> list[tuple[np.ndarray, np.ndarray]]:
+        """The cluster's allowed grid points, nearest the centroid first, among those where the
+        lip may fit and a coarse height map finds nothing in the way."""
+        s = self.s
+        ok = self.allowed(s.grid_points, s.grid_px)
+        pts, px = s.grid_points[ok], s.grid_px[ok]
+        fits = self.lip_may_fit(px)
+        pts, px = pts[fits], px[fits]
+        clear = _clear_from_above(s.depth, s.K, s.cam_pose, pts, px + list(s.offset),
+                                  self.params)
+        order = np.argsort(np.linalg.norm(pts - s.centroid, axis=1))
+        return [(pts[g], px[g]) for g in order if clear[g]]
+
+    def evaluate(self, point: np.ndarray, pixel: np.ndarray) -> SuctionPoint:
+        s = self.s
+        return _evaluate(s.depth, s.K, s.cam_pose, s.d, s.Kc, s.member, point, tuple(pixel),
+                         s.offset, self.bin, self.params, s.n_cluster_px)
+
     # How far each pixel lies from the edges of the object's seen surface (the mask's border,
     # and steps in depth such as a box's side faces seen edge-on): the lip's circle can only fit
     # where that is about its radius. Cheap, and only used to order the places tried.
-    def need_px(px: np.ndarray) -> np.ndarray:
+    def need_px(self, px: np.ndarray) -> np.ndarray:
         """The distance from the edges (px) at which the lip's circle may fit at each pixel."""
-        return (LIP_FIT_SLACK * params.lip_radius_m * Kc[0, 0]
+        d = self.s.d
+        return (LIP_FIT_SLACK * self.params.lip_radius_m * self.s.Kc[0, 0]
                 / d[px[:, 0], px[:, 1]].astype(np.float64)).astype(np.float32)
 
-    inside_px: list[np.ndarray] = []  # the whole crop's distances, once the grid needs them
-
-    def lip_may_fit(px: np.ndarray) -> np.ndarray:
+    def lip_may_fit(self, px: np.ndarray) -> np.ndarray:
         """For each (row, col) of px (N×2), whether the lip's circle may fit there."""
-        if not inside_px:
-            inside_px.append(_edge_distance_px(d, member, (0, d.shape[0], 0, d.shape[1])))
-        return inside_px[0][px[:, 0], px[:, 1]] >= need_px(px)
+        if self._inside_px is None:
+            d = self.s.d
+            self._inside_px = _edge_distance_px(d, self.s.member, (0, d.shape[0], 0, d.shape[1]))
+        return self._inside_px[px[:, 0], px[:, 1]] >= self.need_px(px)
 
-    def lip_may_fit_at(pixel: np.ndarray) -> bool:
+    def lip_may_fit_at(self, pixel: np.ndarray) -> bool:
         """lip_may_fit of one pixel, from the distances of a window around it only: the 3×3
         chamfer distance is at least CHAMFER_MIN_STEP per pixel of the larger offset, so edges
         outside a window that wide cannot bring the distance under the need."""
-        need = float(need_px(pixel[None])[0])
+        d = self.s.d
+        need = float(self.need_px(pixel[None])[0])
         half = int(np.ceil(need / CHAMFER_MIN_STEP)) + 1
         r, c = int(pixel[0]), int(pixel[1])
         box = (max(r - half, 0), min(r + half + 1, d.shape[0]),
                max(c - half, 0), min(c + half + 1, d.shape[1]))
-        window = _edge_distance_px(d, member, box)
+        window = _edge_distance_px(d, self.s.member, box)
         return bool(window[r - box[0], c - box[2]] >= np.float32(need))
-
-    first = None
-    if lip_may_fit_at(near_px[j]):
-        first = _evaluate(depth, K, cam_pose, d, Kc, member, near[j], tuple(near_px[j]),
-                          (r0, c0), bin_geometry, params, n_cluster_px)
-        if first.quality > 0.0:
-            return first
-    # The cup cannot seal there (something in its way, the lip over an edge, too oblique): the
-    # next places are the cluster's grid points, nearest to the centroid first, among those
-    # where the lip may fit and a coarse height map finds nothing in the way.
-    grid_pts, grid_px = points[keep], np.stack([rows[keep], cols[keep]], axis=1)
-    ok = allowed(grid_pts, grid_px)
-    grid_pts, grid_px = grid_pts[ok], grid_px[ok]
-    fits = lip_may_fit(grid_px)
-    grid_pts, grid_px = grid_pts[fits], grid_px[fits]
-    clear_grid = _clear_from_above(depth, K, cam_pose, grid_pts, grid_px + [r0, c0], params)
-    order = [g for g in np.argsort(np.linalg.norm(grid_pts - centroid, axis=1)) if clear_grid[g]]
-    for g in order[:params.max_positions - 1]:
-        sp = _evaluate(depth, K, cam_pose, d, Kc, member, grid_pts[g], tuple(grid_px[g]),
-                       (r0, c0), bin_geometry, params, n_cluster_px)
-        if sp.quality > 0.0:
-            return sp
-        first = first or sp
-    if first is None:  # the lip fits nowhere: judge the nearest point, for its record
-        first = _evaluate(depth, K, cam_pose, d, Kc, member, near[j], tuple(near_px[j]),
-                          (r0, c0), bin_geometry, params, n_cluster_px)
-    return first  # no place tried can seal: quality 0
 
 
 def _edge_distance_px(d: np.ndarray, member: np.ndarray, box: tuple[int, int, int, int]
