@@ -125,6 +125,17 @@ class PushRecord:
 
 
 
+@dataclass
+class _Descent:
+    """How a guarded descent ended: where along the descent line, and on what."""
+
+    stage: StageRecord
+    s_stop: float  # along the descent line, m
+    stopped_by: str = "travel"  # "travel" (its whole length), "contact" (the cup's) or "arm"
+    contact_body: int | None = None  # what the cup touched
+    struck_body: int | None = None  # what another part of the arm struck
+
+
 class Arm:
     """The Panda with its suction cup in a pybullet client of the cell.
 
@@ -283,48 +294,77 @@ class Arm:
         return None if plan is None else self.execute(plan)
 
     def execute(self, plan: PickPlan) -> PickRecord:
-        """Run a pick plan in the simulator (it must start where the arm is)."""
+        """Run a pick plan in the simulator (it must start where the arm is): to above the
+        pick, the guarded descent and the seal, the lift, and with the object held, the
+        transfer, the lowering and the release."""
         if np.abs(self.q - plan.q_start).max() > 1e-3:
             raise ValueError("the plan starts elsewhere than the arm is: plan again from here")
-        s = self.settings
-        loaded = s.loaded_line.scaled(s.speed)
         stages: list[StageRecord] = [self._run_stage(plan.to_above_pick)]
-        line = plan.descent_line
         if plan.entry is not None:  # tilted approach: down to the pre-pick point first
             stages.append(self._run_stage(plan.entry))
-        # the descent: vacuum on, fast then at the guard speed, stopping on contact
-        self.gripper.activate(plan.cup)
-        segs = plan.descent
-        contact_body, struck_body, s_stop, stopped_by = None, None, line.length, "travel"
-        descend = StageRecord("descend", 0.0, None, 0.0)
-        for seg in segs:
-            part, hit = self._run(seg, stop_on_contact=True)
-            _merge(descend, part)
-            if hit is not None:
-                t_hit, body, by_cup = hit
-                if by_cup:
-                    contact_body = body
-                else:
-                    struck_body = body
-                s_c, v_c, a_c = seg.s_state(t_hit)
-                brake = LineSegment.stop("descend", line, s_c, v_c, a_c,
-                                         line.s_limits(self.limits, s.brake_line))
-                _merge(descend, self._run_stage(brake))
-                s_stop = min(brake.s_state(brake.duration)[0], line.length)
-                stopped_by = "contact" if by_cup else "arm"
-                break
-        descend.held = self.gripper.grasped
-        stages.append(descend)
-        stages.append(self._run_stage(HoldSegment("seal", line.q(s_stop), s.seal_time)))
+        descent = self._descend(plan)
+        stages.append(descent.stage)
+        stages.append(self._run_stage(HoldSegment("seal", plan.descent_line.q(descent.s_stop),
+                                                  self.settings.seal_time)))
         sealed_body = next((e.body for st in stages for e in st.events if e.kind == "sealed"),
                            None)
+        contact_body = descent.contact_body
         if contact_body is None:  # after the arm's stop, the cup may have touched while braking
             touching = self.gripper.contacts()
             contact_body = sealed_body if sealed_body is not None else (
                 touching[0][0] if touching else None)
-        # lift: back along the descent line (top-down) or straight up (tilted; near the far wall,
-        # turning the tool down on the way), running on into the transfer
         heights = self._body_heights()
+        lift, transfer, lower = self._lift(plan, descent.s_stop)
+        stages.append(lift)
+        after = self._body_heights()
+        lifted = tuple(b for b, z in after.items()
+                       if z - heights.get(b, z) > self.settings.lift_threshold)
+        held_after_lift = self.gripper.grasped
+        released = None
+        if held_after_lift is not None:
+            released = self._place(plan, transfer, lower, stages)
+        self.gripper.release()
+        return PickRecord(
+            stages=stages, contact=contact_body is not None, contact_body=contact_body,
+            stopped_by=descent.stopped_by, struck_body=descent.struck_body,
+            stop_offset_m=float(descent.s_stop - plan.contact_s),
+            sealed=sealed_body is not None, sealed_body=sealed_body,
+            held_after_lift=held_after_lift, lifted=lifted, released=released,
+            motion_time_s=float(sum(st.duration_s for st in stages)),
+            tracking_max_mm=float(max(st.tracking_max_mm for st in stages)))
+
+    def _descend(self, plan: PickPlan) -> "_Descent":
+        """The guarded descent: vacuum on, fast then at the guard speed, braking on the first
+        contact (the cup's, or another part of the arm's)."""
+        line = plan.descent_line
+        self.gripper.activate(plan.cup)
+        out = _Descent(StageRecord("descend", 0.0, None, 0.0), line.length)
+        for seg in plan.descent:
+            part, hit = self._run(seg, stop_on_contact=True)
+            _merge(out.stage, part)
+            if hit is None:
+                continue
+            t_hit, body, by_cup = hit
+            if by_cup:
+                out.contact_body = body
+            else:
+                out.struck_body = body
+            s_c, v_c, a_c = seg.s_state(t_hit)
+            brake = LineSegment.stop("descend", line, s_c, v_c, a_c,
+                                     line.s_limits(self.limits, self.settings.brake_line))
+            _merge(out.stage, self._run_stage(brake))
+            out.s_stop = min(brake.s_state(brake.duration)[0], line.length)
+            out.stopped_by = "contact" if by_cup else "arm"
+            break
+        out.stage.held = self.gripper.grasped
+        return out
+
+    def _lift(self, plan: PickPlan, s_stop: float
+              ) -> tuple[StageRecord, Segment, Segment | None]:
+        """The lift from where the descent stopped: back along the descent line (top-down) or
+        straight up (tilted; near the far wall, turning the tool down on the way), running on
+        into the transfer; with the transfer and the lowering that follow it."""
+        line = plan.descent_line
         lift = StageRecord("lift", 0.0, None, 0.0)
         transfer, lower, turn_up = plan.transfer, plan.lower, None
         if plan.entry_line is None and plan.turn_up is None:
@@ -343,6 +383,7 @@ class Arm:
                                       plan.exit_speed))
                 else:
                     turn_up = plan.turn_up
+        loaded = self.settings.loaded_line.scaled(self.settings.speed)
         for seg_line, s_from, s_to, v_to in lift_segs:
             if abs(s_to - s_from) < 1e-6:
                 continue
@@ -358,33 +399,24 @@ class Arm:
         if turn_up is not None:
             _merge(lift, self._run_stage(turn_up))
         lift.held = self.gripper.grasped
-        stages.append(lift)
-        after = self._body_heights()
-        lifted = tuple(b for b, z in after.items() if z - heights.get(b, z) > s.lift_threshold)
-        held_after_lift = self.gripper.grasped
-        released = None
-        if held_after_lift is not None:
-            stages.append(self._run_stage(transfer))
-            if self.gripper.grasped is not None and lower is not None:
-                stages.append(self._run_stage(lower))
-            released = self.gripper.grasped
-            event = self.gripper.release()
-            stage = self._run_stage(HoldSegment("release", self.q_planned, s.release_time))
-            if event is not None:
-                stage.events.insert(0, event)
-            stages.append(stage)
-            if plan.retreat is not None and self._at_line_end(plan.lower_line):
-                stages.append(self._run_stage(plan.retreat))
-        self.gripper.release()
-        moving = [st.tracking_max_mm for st in stages]
-        return PickRecord(
-            stages=stages, contact=contact_body is not None, contact_body=contact_body,
-            stopped_by=stopped_by, struck_body=struck_body,
-            stop_offset_m=float(s_stop - plan.contact_s),
-            sealed=sealed_body is not None, sealed_body=sealed_body,
-            held_after_lift=held_after_lift, lifted=lifted, released=released,
-            motion_time_s=float(sum(st.duration_s for st in stages)),
-            tracking_max_mm=float(max(moving)))
+        return lift, transfer, lower
+
+    def _place(self, plan: PickPlan, transfer: Segment, lower: Segment | None,
+               stages: list[StageRecord]) -> int | None:
+        """The transfer, the lowering (while the object is still held), the release and the
+        retreat, appended to `stages`; the body held when the vacuum went off."""
+        stages.append(self._run_stage(transfer))
+        if self.gripper.grasped is not None and lower is not None:
+            stages.append(self._run_stage(lower))
+        released = self.gripper.grasped
+        event = self.gripper.release()
+        stage = self._run_stage(HoldSegment("release", self.q_planned, self.settings.release_time))
+        if event is not None:
+            stage.events.insert(0, event)
+        stages.append(stage)
+        if plan.retreat is not None and self._at_line_end(plan.lower_line):
+            stages.append(self._run_stage(plan.retreat))
+        return released
 
     # Stepping ----------------------------------------------------------------------------------
     def _at_line_end(self, line: Line) -> bool:
