@@ -589,15 +589,48 @@ def waited_s(attempt: dict, key: str = "compute_cpu_s") -> float:
 
 def summarize(config: TrialConfig, attempts: list[dict], episodes: list[dict]) -> dict:
     """The figures of a run from its records (every finished episode counts)."""
+    summary = {
+        "task": config.task, "perception": config.perception, "strategy": config.strategy,
+        "faults": config.faults,
+        "seed": config.seed, "seed_set": seed_set(config.seed), "cups": list(config.cups),
+        "n_objects": config.n_objects, "target": config.target,
+        **_outcome_figures(config, attempts, episodes),
+        **_clearing_figures(config, episodes),
+        **_action_figures(attempts, episodes),
+        **_time_figures(attempts, episodes),
+    }
+    if config.task == "target":
+        summary.update(_target_figures(episodes))
+    summary["floors"] = floors(summary)
+    return summary
+
+
+def _outcome_figures(config: TrialConfig, attempts: list[dict], episodes: list[dict]) -> dict:
+    """How the attempts ended, and how many episodes ran to their end."""
     n_att = len(attempts)
     outcomes = [a["outcome"] for a in attempts]
     successes = outcomes.count(Outcome.SUCCESS.value)
-    pushes = [p for e in episodes for p in e.get("pushes", [])]
-    push_s = sum(p.get("motion_s", 0.0) for p in pushes)  # the arm's time spent pushing
-    cycle_s = push_s + sum(a.get("motion_s", 0.0) + waited_s(a, "compute_s") for a in attempts)
-    cpu_cycle_s = push_s + sum(a.get("motion_s", 0.0) + waited_s(a) for a in attempts)
-    plan_ms = [a.get("plan_ms") for a in attempts]
     completed = sum(1 for e in episodes if e.get("completed"))
+    return {
+        "episodes": len(episodes), "episodes_planned": config.episodes,
+        "attempts": n_att, "successes": successes, "success_rate": _rate(successes, n_att),
+        "failures": {o: outcomes.count(o) for o in FAILURES},
+        "double_pick_rate": _rate(outcomes.count(Outcome.DOUBLE_PICK.value), n_att),
+        "collisions": outcomes.count(Outcome.COLLISION.value),
+        # successes whose object came to rest on the heap above the destination's rim
+        "delivered_above_rim": sum(1 for a in attempts if a.get("above_rim")),
+        "tote_swaps": sum(e.get("tote_swaps", 0) for e in episodes),
+        "episodes_completed": completed, "completion_rate": _rate(completed, len(episodes)),
+        "errors": sum(1 for e in episodes if e.get("status") == "error"),
+        "episode_status": {s: sum(1 for e in episodes if e.get("status") == s)
+                           for s in sorted({e.get("status") for e in episodes})},
+    }
+
+
+def _clearing_figures(config: TrialConfig, episodes: list[dict]) -> dict:
+    """How much of the piles stayed in the source bin when the episodes ended: the share of the
+    piles' objects that ended in a destination, the episodes that ended with the source bin
+    empty, and why each of the others stopped."""
     n_objects = sum(e.get("n_objects", 0) for e in episodes)
     n_left = sum(e.get("left_in_source", 0) for e in episodes)
     n_cleared = sum(e.get("cleared", 0) for e in episodes)
@@ -611,31 +644,23 @@ def summarize(config: TrialConfig, attempts: list[dict], episodes: list[dict]) -
                   if e.get("status") == "error" or (
                       not e.get("target_boxed") if config.task == "target"
                       else e.get("left_in_source", 0) > 0)]
-    steep = [a for a in attempts if a.get("steep_cone")]
-    summary = {
-        "task": config.task, "perception": config.perception, "strategy": config.strategy,
-        "faults": config.faults,
-        "seed": config.seed, "seed_set": seed_set(config.seed), "cups": list(config.cups),
-        "n_objects": config.n_objects, "target": config.target,
-        "episodes": len(episodes), "episodes_planned": config.episodes,
-        "attempts": n_att, "successes": successes, "success_rate": _rate(successes, n_att),
-        "failures": {o: outcomes.count(o) for o in FAILURES},
-        "double_pick_rate": _rate(outcomes.count(Outcome.DOUBLE_PICK.value), n_att),
-        # successes whose object came to rest on the heap above the destination's rim
-        "delivered_above_rim": sum(1 for a in attempts if a.get("above_rim")),
-        "tote_swaps": sum(e.get("tote_swaps", 0) for e in episodes),
-        "episodes_completed": completed, "completion_rate": _rate(completed, len(episodes)),
-        # how much of the piles stayed in the source bin when the episodes ended
+    return {
         "objects": n_objects, "objects_left": n_left, "left_rate": _rate(n_left, n_objects),
-        # the share of the piles' objects that ended in a destination, and the episodes that
-        # ended with the source bin empty; why each of the others stopped
         "objects_cleared": n_cleared, "objects_cleared_rate": _rate(n_cleared, n_objects),
         "bins_cleared": bins_cleared, "bins_cleared_rate": _rate(bins_cleared, len(episodes)),
-        "collisions": outcomes.count(Outcome.COLLISION.value),
         "unfinished": unfinished,
         "unfinished_by_status": dict(sorted(Counter(u["status"] for u in unfinished).items())),
-        # pushes made when nothing could be sealed on (not attempts), and those that moved
-        # something; attempts planned on the wider cone of approaches, and their successes
+    }
+
+
+def _action_figures(attempts: list[dict], episodes: list[dict]) -> dict:
+    """Pushes made when nothing could be sealed on (not attempts), and those that moved
+    something; attempts planned on the wider cone of approaches, and their successes; where
+    the suction points lay; candidates dropped because the arm's planner raised instead of
+    answering None."""
+    pushes = [p for e in episodes for p in e.get("pushes", [])]
+    steep = [a for a in attempts if a.get("steep_cone")]
+    return {
         "pushes": len(pushes), "pushes_moved": sum(1 for p in pushes if p.get("moved")),
         "pushed_out_of_bin": sum(len(p.get("left_source", [])) for p in pushes),
         # the suction points that lay on the aimed-at object's true visible mask
@@ -644,28 +669,34 @@ def summarize(config: TrialConfig, attempts: list[dict], episodes: list[dict]) -
             sum(1 for a in attempts if a.get("suction_on_object") is not None)),
         "steep_cone_attempts": len(steep), "steep_cone_successes": sum(
             1 for a in steep if a["outcome"] == Outcome.SUCCESS.value),
-        "errors": sum(1 for e in episodes if e.get("status") == "error"),
-        # candidates dropped because the arm's planner raised instead of answering None
         "motion_plan_errors": sum(e.get("plan_errors", 0) for e in episodes),
-        "episode_status": {s: sum(1 for e in episodes if e.get("status") == s)
-                           for s in sorted({e.get("status") for e in episodes})},
+    }
+
+
+def _time_figures(attempts: list[dict], episodes: list[dict]) -> dict:
+    """The cycle and picks per hour (compute as wall time, and as this process's CPU time,
+    which on a shared machine leaves out the other programs' turns on the cores), the planning
+    times, and where a cycle's time goes."""
+    n_att = len(attempts)
+    successes = sum(1 for a in attempts if a["outcome"] == Outcome.SUCCESS.value)
+    push_s = sum(p.get("motion_s", 0.0) for e in episodes for p in e.get("pushes", []))
+    cycle_s = push_s + sum(a.get("motion_s", 0.0) + waited_s(a, "compute_s") for a in attempts)
+    cpu_cycle_s = push_s + sum(a.get("motion_s", 0.0) + waited_s(a) for a in attempts)
+    plan_ms = [a.get("plan_ms") for a in attempts if a.get("plan_ms") is not None]
+    return {
         "cycle_s": cycle_s,
-        # the same with the compute time counted as this process's CPU time, which on a shared
-        # machine leaves out the other programs' turns on the cores
         "picks_per_hour_cpu": (3600.0 * successes / cpu_cycle_s if cpu_cycle_s > 0 else None),
         "mean_plan_cpu_ms": _mean(a.get("plan_cpu_ms") for a in attempts),
         "mean_cycle_s": cycle_s / n_att if n_att else None,
         "picks_per_hour": 3600.0 * successes / cycle_s if cycle_s > 0 else None,
         "mean_plan_ms": _mean(plan_ms),
-        "p95_plan_ms": (float(np.percentile([p for p in plan_ms if p is not None], 95))
-                        if any(p is not None for p in plan_ms) else None),
+        "p95_plan_ms": float(np.percentile(plan_ms, 95)) if plan_ms else None,
         "mean_perception_ms": _mean(a.get("perception_ms") for a in attempts),
         # plan_ms = decide_ms (filters, graph, decision, suction points) + motion_plan_ms (IK,
         # trajectories and their collision checks, in the arm's planner)
         "mean_decide_ms": _mean(a.get("decide_ms") for a in attempts),
         "mean_motion_plan_ms": _mean(a.get("motion_plan_ms") for a in attempts),
-        # where a cycle's time goes, per attempt: the arm's stages (simulated), its pushes, and
-        # the compute it waited for (CPU time)
+        # per attempt: the arm's stages (simulated), its pushes, and the compute it waited for
         "mean_stage_s": _stage_means(attempts),
         **_bound_ratios(attempts),
         "mean_push_s": push_s / n_att if n_att else None,
@@ -678,17 +709,18 @@ def summarize(config: TrialConfig, attempts: list[dict], episodes: list[dict]) -
                                and not a.get("look_stale")),
         "stale_looks": sum(1 for a in attempts if a.get("look_stale")),
     }
-    if config.task == "target":
-        boxed = [e for e in episodes if e.get("target_boxed")]
-        summary.update({
-            "target_success_rate": _rate(len(boxed), len(episodes)),
-            # Both over the episodes that boxed the target, so that they compare.
-            "mean_picks_to_target": _mean(e.get("picks_to_target") for e in boxed),
-            "mean_min_obstacles": _mean(e.get("min_obstacles") for e in boxed),
-            "mean_min_obstacles_all": _mean(e.get("min_obstacles") for e in episodes),
-        })
-    summary["floors"] = floors(summary)
-    return summary
+
+
+def _target_figures(episodes: list[dict]) -> dict:
+    """The target task's episodes that boxed it, and the picks and obstacles on the way; both
+    over the episodes that boxed the target, so that they compare."""
+    boxed = [e for e in episodes if e.get("target_boxed")]
+    return {
+        "target_success_rate": _rate(len(boxed), len(episodes)),
+        "mean_picks_to_target": _mean(e.get("picks_to_target") for e in boxed),
+        "mean_min_obstacles": _mean(e.get("min_obstacles") for e in boxed),
+        "mean_min_obstacles_all": _mean(e.get("min_obstacles") for e in episodes),
+    }
 
 
 # the stages of a pick in the order the arm runs them (`motion.executor`), then the way home
