@@ -408,6 +408,24 @@ def write_report(runs: Mapping[str, Path], out: Path, title: str | None = None) 
     loaded = {name: load_run(Path(d)) for name, d in runs.items()}
     summaries = {name: json.loads((Path(d) / SUMMARY_FILE).read_text())
                  for name, d in runs.items()}
+    task = next(iter(summaries.values()))["task"]
+    lines = _headline(summaries, title)
+    lines += _unfinished(summaries)
+    lines += _time(summaries)
+    lines += _by_occlusion(loaded, summaries, out)
+    lines += _by_burial(loaded, out)
+    tables = {n: by_object(loaded[n][1], loaded[n][2]) for n in loaded}
+    by_object_figure(tables, out / "by_object.png")
+    lines += _by_object(list(loaded), tables)
+    lines += _decision_frames(runs, loaded, out)
+    path = out / "report.md"
+    write_text_atomic(path, "\n".join(lines))
+    write_text_atomic(out / "report.html", html_page(lines, out, title or f"{task} picking"))
+    return path
+
+
+def _headline(summaries: Mapping[str, dict], title: str | None) -> list[str]:
+    """The title, the runs' settings, the table of figures side by side and the floors."""
     first = next(iter(summaries.values()))
     task = first["task"]
     lines = [f"# {title or f'{task} picking'}", ""]
@@ -436,71 +454,73 @@ def write_report(runs: Mapping[str, Path], out: Path, title: str | None = None) 
                    if small else "Floors (✓ met, ✗ not): ") + "; ".join(
         f"{k} {'≤' if k in AT_MOST else '≥'} "
         f"{_fmt(v['bound'], digits=3)}" for k, v in first["floors"].items() if v["bound"] is not None), ""]
-    lines += _unfinished(summaries)
-    lines += _time(summaries)
+    return lines
 
+
+def _by_occlusion(loaded: Mapping[str, tuple], summaries: Mapping[str, dict], out: Path
+                  ) -> list[str]:
+    """The outcomes' figure, and attempt success by the object's occluded ratio."""
+    names = list(loaded)
     outcome_figure(summaries, out / "outcomes.png")
     success_figure({n: loaded[n][1] for n in names}, out / "success_vs_occlusion.png")
-    lines += ["## Outcomes", "", "![outcomes](outcomes.png)", "",
-              "## Success versus occlusion", "", "![success versus occlusion](success_vs_occlusion.png)", ""]
+    lines = ["## Outcomes", "", "![outcomes](outcomes.png)", "",
+             "## Success versus occlusion", "", "![success versus occlusion](success_vs_occlusion.png)", ""]
     lines += ["| occluded ratio | " + " | ".join(names) + " |", "|---|" + "---|" * len(names)]
     by_bin = {n: success_by_occlusion(loaded[n][1]) for n in names}
     for k, (lo, hi) in enumerate(zip(OCCLUSION_BINS[:-1], OCCLUSION_BINS[1:])):
         cells = [f"{r['successes']}/{r['attempts']}" if (r := by_bin[n][k])["attempts"] else "–"
                  for n in names]
         lines.append(f"| {lo:.1f}–{min(hi, 1.0):.1f} | " + " | ".join(cells) + " |")
-    lines.append("")
-    burial = {n: cleared_by_burial(loaded[n][2]) for n in names}
-    if any(r["objects"] for rows in burial.values() for r in rows):
-        burial_figure(burial, out / "cleared_by_burial.png")
-        lines += ["## Objects cleared by how buried they began", "",
-                  "![objects cleared by burial](cleared_by_burial.png)", "",
-                  "| occluded ratio at the start | " + " | ".join(names) + " |",
-                  "|---|" + "---|" * len(names)]
-        for k, (lo, hi) in enumerate(zip(OCCLUSION_BINS[:-1], OCCLUSION_BINS[1:])):
-            cells = [f"{r['cleared']}/{r['objects']}" if (r := burial[n][k])["objects"] else "–"
-                     for n in names]
-            lines.append(f"| {lo:.1f}–{min(hi, 1.0):.1f} | " + " | ".join(cells) + " |")
-        lines.append("")
-    tables = {n: by_object(loaded[n][1], loaded[n][2]) for n in names}
-    by_object_figure(tables, out / "by_object.png")
-    lines += _by_object(names, tables)
+    return lines + [""]
 
-    frames = []
-    for n in names:
-        run_dir = Path(runs[n])
-        for a in loaded[n][1]:
-            if a.get("frame"):
-                frames.append((n, run_dir, a))
-    # Each run's first decision, and every failure whose frame the run kept: the first few drawn
-    # large, the rest on a contact sheet.
+
+def _by_burial(loaded: Mapping[str, tuple], out: Path) -> list[str]:
+    """The objects cleared by how buried they began (nothing when no episode recorded it)."""
+    names = list(loaded)
+    burial = {n: cleared_by_burial(loaded[n][2]) for n in names}
+    if not any(r["objects"] for rows in burial.values() for r in rows):
+        return []
+    burial_figure(burial, out / "cleared_by_burial.png")
+    lines = ["## Objects cleared by how buried they began", "",
+             "![objects cleared by burial](cleared_by_burial.png)", "",
+             "| occluded ratio at the start | " + " | ".join(names) + " |",
+             "|---|" + "---|" * len(names)]
+    for k, (lo, hi) in enumerate(zip(OCCLUSION_BINS[:-1], OCCLUSION_BINS[1:])):
+        cells = [f"{r['cleared']}/{r['objects']}" if (r := burial[n][k])["objects"] else "–"
+                 for n in names]
+        lines.append(f"| {lo:.1f}–{min(hi, 1.0):.1f} | " + " | ".join(cells) + " |")
+    return lines + [""]
+
+
+def _decision_frames(runs: Mapping[str, Path], loaded: Mapping[str, tuple], out: Path
+                     ) -> list[str]:
+    """Each run's first decision, and every failure whose frame the run kept: the first few
+    drawn large, the rest on a contact sheet."""
     picked, sheets = [], []
-    for n in names:
-        mine = [f for f in frames if f[0] == n]
+    for n in loaded:
+        mine = [(n, Path(runs[n]), a) for a in loaded[n][1] if a.get("frame")]
         failed = [f for f in mine if f[2]["outcome"] != "success"]
         picked += [f for f in mine if f[2]["outcome"] == "success"][:1] + failed[:FRAMES_LARGE]
         if failed[FRAMES_LARGE:]:
             sheets.append((n, failed[FRAMES_LARGE:]))
-    if picked:
-        lines += ["## Decision frames", "",
-                  "Each instance's seen part outlined and its hidden part dashed, with its number "
-                  "and name; an arrow goes from an object to one it hides; the chosen object is "
-                  "outlined thick, its suction point marked ✕ and the cup's approach drawn to "
-                  "it.", ""]
-        for n, run_dir, a in picked:
-            data = dict(np.load(run_dir / a["frame"]))
-            png = f"frame_{n}_ep{a['episode']:04d}_att{a['attempt']:02d}.png"
-            draw_frame(data, out / png)
-            lines += [_frame_caption(n, a), "", f"![{png}]({png})", ""]
-        for n, rest in sheets:
-            png = f"frames_{n}_more_failures.png"
-            contact_sheet([(dict(np.load(run_dir / a["frame"])), _frame_caption(n, a))
-                           for _, run_dir, a in rest], out / png)
-            lines += [f"**{n}**: {len(rest)} more failed attempts", "", f"![{png}]({png})", ""]
-    path = out / "report.md"
-    write_text_atomic(path, "\n".join(lines))
-    write_text_atomic(out / "report.html", html_page(lines, out, title or f"{task} picking"))
-    return path
+    if not picked:
+        return []
+    lines = ["## Decision frames", "",
+             "Each instance's seen part outlined and its hidden part dashed, with its number "
+             "and name; an arrow goes from an object to one it hides; the chosen object is "
+             "outlined thick, its suction point marked ✕ and the cup's approach drawn to "
+             "it.", ""]
+    for n, run_dir, a in picked:
+        data = dict(np.load(run_dir / a["frame"]))
+        png = f"frame_{n}_ep{a['episode']:04d}_att{a['attempt']:02d}.png"
+        draw_frame(data, out / png)
+        lines += [_frame_caption(n, a), "", f"![{png}]({png})", ""]
+    for n, rest in sheets:
+        png = f"frames_{n}_more_failures.png"
+        contact_sheet([(dict(np.load(run_dir / a["frame"])), _frame_caption(n, a))
+                       for _, run_dir, a in rest], out / png)
+        lines += [f"**{n}**: {len(rest)} more failed attempts", "", f"![{png}]({png})", ""]
+    return lines
 
 
 HTML_STYLE = """body{font-family:sans-serif;max-width:72em;margin:2em auto;padding:0 1em;color:#222}
