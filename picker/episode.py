@@ -165,52 +165,10 @@ def choose(decision: Decision, suction_of: Callable[[int], SuctionPoint | None],
     to fail. When nothing here can be planned, the decision's fallback is tried; `unplannable`
     lists the candidates asked for a plan in vain. `label_of(i)` and `pile_top_z` are told
     the arm with each plan."""
-    choice = _Choice()
-
-    def plan_at(i: int, sp: SuctionPoint) -> bool:
-        for approach in variants(i, sp):
-            if choice.tried >= max_plans:
-                return False
-            option = sp if approach is sp.approach else replace(sp, approach=approach)
-            choice.tried += 1
-            t0 = time.perf_counter()
-            plan = arm.plan(option, decision.destination, label=label_of(i),
-                            pile_top_z=pile_top_z)
-            choice.motion_plan_s += time.perf_counter() - t0
-            if plan is not None:
-                choice.index, choice.suction, choice.plan = i, option, plan
-                choice.decision = decision
-                return True
-        return False
-
-    def plan_candidate(i: int, sp: SuctionPoint) -> bool:
-        choice.considered += 1
-        asked = choice.tried
-        if plan_at(i, sp):
-            return True
-        if elsewhere is not None and choice.tried < max_plans:
-            other = elsewhere(i, sp)
-            if other is not None and other.quality > 0.0 and plan_at(i, other):
-                return True
-        if choice.tried > asked:  # not merely past MAX_PLANS
-            choice.unplannable.append(i)
-        return False
-
-    unlikely: list[tuple[int, SuctionPoint]] = []
-    for i in decision.ranked():
-        if choice.index is None:
-            choice.index = i  # named in the record when nothing can be planned
-        sp = suction_of(i)
-        if sp is None or sp.quality <= 0.0:
-            continue
-        if sp.quality < LOW_SEAL_QUALITY:
-            unlikely.append((i, sp))
-            continue
-        if plan_candidate(i, sp):
-            return choice
-    for i, sp in unlikely:
-        if plan_candidate(i, sp):
-            return choice
+    chooser = _Chooser(decision, arm, max_plans, variants, elsewhere, label_of, pile_top_z)
+    choice = chooser.run(suction_of)
+    if choice.plan is not None:
+        return choice
     fallback = decision.next()
     if fallback is not None:
         other = choose(fallback, suction_of, arm, max_plans, variants, elsewhere, label_of,
@@ -223,6 +181,74 @@ def choose(decision: Decision, suction_of: Callable[[int], SuctionPoint | None],
             return other
     choice.decision = decision
     return choice
+
+
+@dataclass
+class _Chooser:
+    """One decision's candidates tried in turn (`choose`), the plans asked for counted in
+    `choice`."""
+
+    decision: Decision
+    arm: Manipulator
+    max_plans: int
+    variants: Callable[[int, SuctionPoint], list[np.ndarray]]
+    elsewhere: Callable[[int, SuctionPoint], SuctionPoint | None] | None
+    label_of: Callable[[int], int | None]
+    pile_top_z: float | None
+    choice: _Choice = field(default_factory=_Choice)
+
+    def run(self, suction_of: Callable[[int], SuctionPoint | None]) -> _Choice:
+        """The choice, planned (`plan` set) or not: the candidates likely to seal first, in the
+        decision's order, then those unlikely to."""
+        unlikely: list[tuple[int, SuctionPoint]] = []
+        for i in self.decision.ranked():
+            if self.choice.index is None:
+                self.choice.index = i  # named in the record when nothing can be planned
+            sp = suction_of(i)
+            if sp is None or sp.quality <= 0.0:
+                continue
+            if sp.quality < LOW_SEAL_QUALITY:
+                unlikely.append((i, sp))
+                continue
+            if self.plan_candidate(i, sp):
+                return self.choice
+        for i, sp in unlikely:
+            if self.plan_candidate(i, sp):
+                return self.choice
+        return self.choice
+
+    def plan_candidate(self, i: int, sp: SuctionPoint) -> bool:
+        """Whether candidate i was planned, at its point or at one elsewhere on it."""
+        choice = self.choice
+        choice.considered += 1
+        asked = choice.tried
+        if self.plan_at(i, sp):
+            return True
+        if self.elsewhere is not None and choice.tried < self.max_plans:
+            other = self.elsewhere(i, sp)
+            if other is not None and other.quality > 0.0 and self.plan_at(i, other):
+                return True
+        if choice.tried > asked:  # not merely past MAX_PLANS
+            choice.unplannable.append(i)
+        return False
+
+    def plan_at(self, i: int, sp: SuctionPoint) -> bool:
+        """Whether the arm planned a pick at `sp` along one of its variants of approach."""
+        choice = self.choice
+        for approach in self.variants(i, sp):
+            if choice.tried >= self.max_plans:
+                return False
+            option = sp if approach is sp.approach else replace(sp, approach=approach)
+            choice.tried += 1
+            t0 = time.perf_counter()
+            plan = self.arm.plan(option, self.decision.destination, label=self.label_of(i),
+                                 pile_top_z=self.pile_top_z)
+            choice.motion_plan_s += time.perf_counter() - t0
+            if plan is not None:
+                choice.index, choice.suction, choice.plan = i, option, plan
+                choice.decision = self.decision
+                return True
+        return False
 
 
 def same_bin(early: np.ndarray, now: np.ndarray, tolerance_m: float = STALE_DEPTH_M,
