@@ -71,41 +71,22 @@ def run_episode(config: TrialConfig, index: int, seed: int, emit: Callable[[dict
     target = target_spec(config.target) if config.target else None
     segmenter = make_segmenter(config.perception, config.checkpoint, config.complete)
     with World(gui=gui) as world:
-        draws = PILE_DRAWS if target is not None and redraw_missing_target else 1
-        for draw in range(draws):
-            pile = world.spawn_pile(rng, config.n_objects,
-                                    object_ids=pile_pool(target, config.pool),
-                                    must_include=target.id if target else None)
-            if target is None or any(o.spec.id == target.id for o in pile):
-                break
+        pile, draws = _draw_pile(world, rng, config, target, redraw_missing_target)
         record = {"objects": [o.spec.name for o in pile], "n_objects": len(pile),
-                  "target": target.name if target else None, "pile_draws": draw + 1}
+                  "target": target.name if target else None, "pile_draws": draws}
         if target is not None and all(o.spec.id != target.id for o in pile):
             return {**record, "status": "target_not_in_scene", "completed": False,
                     "target_boxed": False, "attempts": 0,
                     "detail": f"{target.name} is not in the scene: it fell out of the source bin "
                               f"while the pile was dropped; try another --seed"}
-        from picker.arm import PandaManipulator  # the simulator loads only where an episode runs
         faults = Faults.parse(config.faults)
-        if (faults.mass_scale, faults.friction_scale) != (1.0, 1.0):
-            world.scale_dynamics(faults.mass_scale, faults.friction_scale)
-        arm = PandaManipulator(world, suction=vacuum(faults))
+        arm, view = _faulty_cell(world, faults, seed)
         spec = task_spec(config.strategy, target.id if target else None, config.cups,
                          max_attempts=(ATTEMPTS_PER_OBJECT * len(pile) + 2
                                        if max_attempts is None else max_attempts),
                          keep_frames=index < FRAMES_OF_FIRST_EPISODES,
                          last_resort=config.last_resort, pipelined=config.pipelined)
-        view = (FaultyView(world, faults, np.random.default_rng([seed, FAULT_STREAM]))
-                if faults.camera else world)
-        recording = None
-        if video is not None:
-            from picker.video import EpisodeVideo
-            recording = EpisodeVideo(world, video)
-        frames = None
-        if dataset_dir is not None:
-            from picker.dataset import FrameRecorder
-            frames = FrameRecorder(dataset_dir, index, seed)
-        observers = [o for o in (recording, ShowDecisions(world) if gui else None, frames) if o]
+        recording, frames, observers = _observers(world, video, gui, dataset_dir, index, seed)
         try:
             episode = run_task(view, segmenter, arm, spec, emit,
                                Observers(observers) if observers else None)
@@ -116,6 +97,49 @@ def run_episode(config: TrialConfig, index: int, seed: int, emit: Callable[[dict
             frames.close()
         world.hold_gui(gui_hold_s)
         return {**record, **episode, **({"video": str(video)} if video is not None else {})}
+
+
+def _draw_pile(world, rng: np.random.Generator, config: TrialConfig, target, redraw: bool
+               ) -> tuple[list, int]:
+    """The pile dropped into the source bin, drawn again (up to PILE_DRAWS times, with
+    `redraw`) while the target is not in it; and the number of piles drawn."""
+    draws = PILE_DRAWS if target is not None and redraw else 1
+    for draw in range(draws):
+        pile = world.spawn_pile(rng, config.n_objects,
+                                object_ids=pile_pool(target, config.pool),
+                                must_include=target.id if target else None)
+        if target is None or any(o.spec.id == target.id for o in pile):
+            break
+    return pile, draw + 1
+
+
+def _faulty_cell(world, faults: Faults, seed: int):
+    """The arm, and what the planner sees through (the world's camera, or a faulty one),
+    under `faults`: the objects' masses and friction scaled in the world, the vacuum's force
+    in the arm's cup."""
+    from picker.arm import PandaManipulator  # the simulator loads only where an episode runs
+    if (faults.mass_scale, faults.friction_scale) != (1.0, 1.0):
+        world.scale_dynamics(faults.mass_scale, faults.friction_scale)
+    arm = PandaManipulator(world, suction=vacuum(faults))
+    view = (FaultyView(world, faults, np.random.default_rng([seed, FAULT_STREAM]))
+            if faults.camera else world)
+    return arm, view
+
+
+def _observers(world, video: Path | None, gui: bool, dataset_dir: Path | None, index: int,
+               seed: int) -> tuple:
+    """What watches the episode: its video, the decisions drawn in the GUI, the frames saved
+    as a dataset; the video and the frames (to close), and all of them."""
+    recording = None
+    if video is not None:
+        from picker.video import EpisodeVideo
+        recording = EpisodeVideo(world, video)
+    frames = None
+    if dataset_dir is not None:
+        from picker.dataset import FrameRecorder
+        frames = FrameRecorder(dataset_dir, index, seed)
+    observers = [o for o in (recording, ShowDecisions(world) if gui else None, frames) if o]
+    return recording, frames, observers
 
 
 class ShowDecisions:
