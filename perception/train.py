@@ -106,113 +106,166 @@ def _datasets(cfg: TrainConfig, rgbd: bool):
 def train(cfg: TrainConfig, resume: bool = False, progress: bool = True) -> dict:
     """Run (or resume) training; returns {"best_mpq", "best_iter", "iters"}. Every random choice
     derives from cfg.seed and the iteration number, so a resumed run continues the same sequence."""
-    out = Path(cfg.out)
-    class_names = read_class_names(cfg.root)
-    model_cfg = ModelConfig(**{"n_fg_class": len(class_names) - 1, **cfg.model})
-    if model_cfg.n_fg_class != len(class_names) - 1:
-        raise ValueError(f"model has {model_cfg.n_fg_class} classes, {cfg.data} has "
-                         f"{len(class_names) - 1}")
-    if cfg.val_data is not None and read_class_names(cfg.val_root) != class_names:
-        raise ValueError(f"{cfg.val_data}'s class names differ from {cfg.data}'s")
-    torch.manual_seed(cfg.seed)
-    model = OcclusionSegmentationModel(model_cfg)
-    if cfg.pretrained:
-        load_torchvision_resnet(model, Path(cfg.pretrained))
-        model.backbone.freeze_stem()
-    if cfg.init and not resume:  # a resumed run's weights come from its last.pt
+    return Trainer(cfg, resume).run(progress)
+
+
+class Trainer:
+    """One training run: the model and its optimiser, the data, the run folder's record, and
+    the iterations from where the run stands (`run`)."""
+
+    def __init__(self, cfg: TrainConfig, resume: bool = False):
+        self.cfg, self.resume, self.out = cfg, resume, Path(cfg.out)
+        self.class_names = read_class_names(cfg.root)
+        self.model_cfg = ModelConfig(**{"n_fg_class": len(self.class_names) - 1, **cfg.model})
+        self._check_classes()
+        torch.manual_seed(cfg.seed)
+        self.model = OcclusionSegmentationModel(self.model_cfg)
+        new_weights = self._initial_weights()
+        params = [p for p in self.model.parameters() if p.requires_grad]
+        self.opt = torch.optim.SGD(params, lr=cfg.lr, momentum=cfg.momentum,
+                                   weight_decay=cfg.weight_decay)
+        self.train_set, self.val_set, train_piles, val_piles = _datasets(cfg, self.model_cfg.rgbd)
+        self.start, self.best_mpq, self.best_iter = 0, -1.0, -1
+        self.last, self.log = self.out / "last.pt", self.out / "log.jsonl"
+        self._restore()
+        self._write_record(train_piles, val_piles, new_weights)
+
+    def _check_classes(self) -> None:
+        cfg, names = self.cfg, self.class_names
+        if self.model_cfg.n_fg_class != len(names) - 1:
+            raise ValueError(f"model has {self.model_cfg.n_fg_class} classes, {cfg.data} has "
+                             f"{len(names) - 1}")
+        if cfg.val_data is not None and read_class_names(cfg.val_root) != names:
+            raise ValueError(f"{cfg.val_data}'s class names differ from {cfg.data}'s")
+
+    def _initial_weights(self):
+        """Pretrained backbone weights, and a checkpoint of ours to start from (`init`, not on
+        a resumed run, whose weights come from its last.pt); the weights `init` did not hold."""
+        cfg = self.cfg
+        if cfg.pretrained:
+            load_torchvision_resnet(self.model, Path(cfg.pretrained))
+            self.model.backbone.freeze_stem()
+        if not cfg.init or self.resume:
+            return None
         blob = read_checkpoint(Path(cfg.init))
-        if blob["class_names"] != class_names:
+        if blob["class_names"] != self.class_names:
             raise CheckpointError(f"{cfg.init}: its class names differ from {cfg.data}'s")
-        new_weights = load_init_weights(model, blob, Path(cfg.init))
-    params = [p for p in model.parameters() if p.requires_grad]
-    opt = torch.optim.SGD(params, lr=cfg.lr, momentum=cfg.momentum, weight_decay=cfg.weight_decay)
-    train_set, val_set, train_piles, val_piles = _datasets(cfg, model_cfg.rgbd)
-    start, best_mpq, best_iter = 0, -1.0, -1
-    last = out / "last.pt"
-    if resume:
-        blob = read_checkpoint(last)
-        if blob["model_config"] != model_cfg.to_dict():
-            raise CheckpointError(f"{last}: its model config differs from this run's flags")
-        model.load_state_dict(blob["model"])
-        opt.load_state_dict(blob["optimizer"])
-        start, best_mpq, best_iter = blob["iter"], blob["best_mpq"], blob["best_iter"]
-    elif last.exists():
-        raise FileExistsError(f"{out} already holds a run (last.pt): pass --resume to continue "
-                              f"it, or choose another --out")
-    out.mkdir(parents=True, exist_ok=True)
-    log = out / "log.jsonl"
-    if resume and log.exists():  # drop what was logged after the checkpoint: it is redone
-        kept = [line for line in log.read_text().splitlines()
-                if line.strip() and json.loads(line).get("iter", 0) <= start]
-        write_text_atomic(log, "".join(line + "\n" for line in kept))
-    run_info = {"train_config": json_safe(asdict(cfg)), "train_piles": train_piles,
-                "val_piles": val_piles}
-    if cfg.init and not resume:  # the file may be replaced later (tools.ship): pin it
-        run_info["init_sha256"] = sha256_of(Path(cfg.init))
-        run_info["init_new_weights"] = new_weights
-    config_path = out / "config.json"
-    if not resume:
-        record = {**run_info, "model_config": model_cfg.to_dict()}
-    else:  # a resumed run may change its length or speed settings: keep each in the record
-        record = json.loads(config_path.read_text()) if config_path.exists() else run_info
-        record.setdefault("resumed", []).append(
-            {"iter": start, "train_config": run_info["train_config"]})
-    write_json(config_path, record)
+        return load_init_weights(self.model, blob, Path(cfg.init))
 
-    def checkpoint(path: Path, it: int) -> None:
-        save_checkpoint(path, model, class_names, optimizer=opt.state_dict(), iter=it,
-                        best_mpq=best_mpq, best_iter=best_iter, seed=cfg.seed,
-                        train_config=json_safe(asdict(cfg)))
+    def _restore(self) -> None:
+        """A resumed run's model, optimiser and place from its last.pt; a fresh run refuses a
+        folder that holds one."""
+        if self.resume:
+            blob = read_checkpoint(self.last)
+            if blob["model_config"] != self.model_cfg.to_dict():
+                raise CheckpointError(f"{self.last}: its model config differs from this run's "
+                                      f"flags")
+            self.model.load_state_dict(blob["model"])
+            self.opt.load_state_dict(blob["optimizer"])
+            self.start, self.best_mpq, self.best_iter = (blob["iter"], blob["best_mpq"],
+                                                         blob["best_iter"])
+        elif self.last.exists():
+            raise FileExistsError(f"{self.out} already holds a run (last.pt): pass --resume to "
+                                  f"continue it, or choose another --out")
 
-    model.train()
-    sums, n_sum, t_log = {}, 0, time.time()
-    bar = tqdm(range(start, cfg.iters), initial=start, total=cfg.iters, desc="train",
-               disable=not progress, mininterval=2.0)
-    for it in bar:
+    def _write_record(self, train_piles, val_piles, new_weights) -> None:
+        """The run folder's config.json (a resumed run appends its settings) and its log, cut
+        back to the checkpoint a resumed run starts from (what came after is redone)."""
+        cfg, out = self.cfg, self.out
+        out.mkdir(parents=True, exist_ok=True)
+        if self.resume and self.log.exists():
+            kept = [line for line in self.log.read_text().splitlines()
+                    if line.strip() and json.loads(line).get("iter", 0) <= self.start]
+            write_text_atomic(self.log, "".join(line + "\n" for line in kept))
+        run_info = {"train_config": json_safe(asdict(cfg)), "train_piles": train_piles,
+                    "val_piles": val_piles}
+        if cfg.init and not self.resume:  # the file may be replaced later (tools.ship): pin it
+            run_info["init_sha256"] = sha256_of(Path(cfg.init))
+            run_info["init_new_weights"] = new_weights
+        config_path = out / "config.json"
+        if not self.resume:
+            record = {**run_info, "model_config": self.model_cfg.to_dict()}
+        else:  # a resumed run may change its length or speed settings: keep each in the record
+            record = json.loads(config_path.read_text()) if config_path.exists() else run_info
+            record.setdefault("resumed", []).append(
+                {"iter": self.start, "train_config": run_info["train_config"]})
+        write_json(config_path, record)
+
+    def run(self, progress: bool = True) -> dict:
+        """The iterations left: a step each, the losses logged, validation and checkpoints at
+        their intervals."""
+        cfg = self.cfg
+        self.model.train()
+        self._sums, self._n_sum, self._t_log = {}, 0, time.time()
+        bar = tqdm(range(self.start, cfg.iters), initial=self.start, total=cfg.iters,
+                   desc="train", disable=not progress, mininterval=2.0)
+        for it in bar:
+            lr = self.step(it)
+            done = it + 1
+            if self._n_sum and (done % cfg.log_every == 0 or done == cfg.iters):
+                bar.set_postfix(loss=f"{self._log_losses(done, lr):.3f}")
+            if self.val_set is not None and (done % cfg.eval_every == 0 or done == cfg.iters):
+                self._validate(done)
+            if done % cfg.checkpoint_every == 0 or done == cfg.iters:
+                self.checkpoint(self.last, done)
+        bar.close()
+        if self.val_set is None:  # nothing to select on: the last model is the one to keep
+            self.checkpoint(self.out / "best.pt", cfg.iters)
+        return {"best_mpq": self.best_mpq, "best_iter": self.best_iter, "iters": cfg.iters}
+
+    def step(self, it: int) -> float:
+        """Iteration `it`: its frame, its learning rate, one SGD step on the frame's losses
+        (none on a frame the augmentation left empty, which teaches nothing); the rate."""
+        cfg = self.cfg
         # the epoch tells the augmentation which draw to make for this frame
-        train_set.epoch = it // len(train_set)
-        img, target, _ = train_set[_frame_order(len(train_set), cfg.seed, it)]
+        self.train_set.epoch = it // len(self.train_set)
+        img, target, _ = self.train_set[_frame_order(len(self.train_set), cfg.seed, it)]
         torch.manual_seed(cfg.seed * 1_000_003 + it)  # ROI / anchor sampling of this iteration
         lr = cfg.lr_at(it)
-        for g in opt.param_groups:
+        for g in self.opt.param_groups:
             g["lr"] = lr
-        if len(target["labels"]):  # a frame the augmentation left empty teaches nothing
-            with torch.autocast("cpu", dtype=torch.bfloat16, enabled=cfg.bf16):
-                losses = model([img], [target])
-            losses = {k: v.float() for k, v in losses.items()}
-            loss = model.total_loss(losses)
-            if not torch.isfinite(loss):
-                raise FloatingPointError(
-                    f"iteration {it}: loss is {loss.item()} "
-                    f"({ {k: round(v.item(), 4) for k, v in losses.items()} }); lower --lr")
-            opt.zero_grad(set_to_none=True)
-            loss.backward()
-            opt.step()
-            for k, v in losses.items():
-                sums[k] = sums.get(k, 0.0) + float(v.detach())
-            sums["loss"] = sums.get("loss", 0.0) + float(loss.detach())
-            n_sum += 1
-        done = it + 1
-        if n_sum and (done % cfg.log_every == 0 or done == cfg.iters):
-            rec = {"iter": done, "lr": lr, **{k: v / n_sum for k, v in sums.items()},
-                   "sec_per_iter": (time.time() - t_log) / n_sum}
-            _append_log(log, rec)
-            bar.set_postfix(loss=f"{rec['loss']:.3f}")
-            sums, n_sum, t_log = {}, 0, time.time()
-        if val_set is not None and (done % cfg.eval_every == 0 or done == cfg.iters):
-            # raw detections, as every stage of the shipped model was selected
-            result = evaluate_model(model, val_set, decoding=RAW)
-            mpq = result["mean"]["mpq"]
-            _append_log(log, {"iter": done, "val": result["mean"]})
-            if not math.isnan(mpq) and mpq > best_mpq:
-                best_mpq, best_iter = mpq, done
-                checkpoint(out / "best.pt", done)
-        if done % cfg.checkpoint_every == 0 or done == cfg.iters:
-            checkpoint(last, done)
-    bar.close()
-    if val_set is None:  # nothing to select on: the last model is the one to keep
-        checkpoint(out / "best.pt", cfg.iters)
-    return {"best_mpq": best_mpq, "best_iter": best_iter, "iters": cfg.iters}
+        if not len(target["labels"]):
+            return lr
+        with torch.autocast("cpu", dtype=torch.bfloat16, enabled=cfg.bf16):
+            losses = self.model([img], [target])
+        losses = {k: v.float() for k, v in losses.items()}
+        loss = self.model.total_loss(losses)
+        if not torch.isfinite(loss):
+            raise FloatingPointError(
+                f"iteration {it}: loss is {loss.item()} "
+                f"({ {k: round(v.item(), 4) for k, v in losses.items()} }); lower --lr")
+        self.opt.zero_grad(set_to_none=True)
+        loss.backward()
+        self.opt.step()
+        for k, v in losses.items():
+            self._sums[k] = self._sums.get(k, 0.0) + float(v.detach())
+        self._sums["loss"] = self._sums.get("loss", 0.0) + float(loss.detach())
+        self._n_sum += 1
+        return lr
+
+    def _log_losses(self, done: int, lr: float) -> float:
+        """The mean losses since the last line, logged; the total's mean."""
+        n = self._n_sum
+        rec = {"iter": done, "lr": lr, **{k: v / n for k, v in self._sums.items()},
+               "sec_per_iter": (time.time() - self._t_log) / n}
+        _append_log(self.log, rec)
+        self._sums, self._n_sum, self._t_log = {}, 0, time.time()
+        return rec["loss"]
+
+    def _validate(self, done: int) -> None:
+        """The validation figures logged; best.pt kept when the mPQ is the best yet. Raw
+        detections, as every stage of the shipped model was selected."""
+        result = evaluate_model(self.model, self.val_set, decoding=RAW)
+        mpq = result["mean"]["mpq"]
+        _append_log(self.log, {"iter": done, "val": result["mean"]})
+        if not math.isnan(mpq) and mpq > self.best_mpq:
+            self.best_mpq, self.best_iter = mpq, done
+            self.checkpoint(self.out / "best.pt", done)
+
+    def checkpoint(self, path: Path, it: int) -> None:
+        save_checkpoint(path, self.model, self.class_names, optimizer=self.opt.state_dict(),
+                        iter=it, best_mpq=self.best_mpq, best_iter=self.best_iter,
+                        seed=self.cfg.seed, train_config=json_safe(asdict(self.cfg)))
 
 
 def _model_overrides(items: list[str]) -> dict:
