@@ -294,59 +294,78 @@ class Planner:
                     carry_floor_z: float | None = None) -> PickPlan:
         """The pick along `way`, with the joint limits of everything run while holding at
         `loaded_speed` of the Panda's, its transfer kept above `carry_floor_z`."""
-        s, robot = self.settings, self.robot
-        loaded_limits = JointLimits.of(robot, loaded_speed)
+        s = self.settings
+        loaded_limits = JointLimits.of(self.robot, loaded_speed)
         free = s.free_line.scaled(s.speed)
         loaded = s.loaded_line.scaled(s.speed)
-        p, a, place, q_start, d_pre = way.p, way.a, way.place, way.q_start, way.d_pre
-        descent, guard_s, entry_line = way.descent, way.guard_s, way.entry_line
-        q_above, q_place_above, lower_line = way.q_above, way.q_place_above, way.lower_line
-        first = entry_line or descent  # the line the approach runs into, and the lift leaves by
+        entry_line, lower_line = way.entry_line, way.lower_line
+        first = entry_line or way.descent  # the line the approach runs into, and the lift leaves by
         s_above = first.length if entry_line is not None else 0.0
         heading = 1.0 if entry_line is not None else -1.0  # ṡ's sign when leaving upwards
-        run_in = guard_s if entry_line is None else first.length
+        run_in = way.guard_s if entry_line is None else first.length
         entry_speed = pass_speed(first.s_limits(self.limits, free), run_in)
-        run_out = max(guard_s - s.guard_distance, 0.0) if entry_line is None else first.length
+        run_out = max(way.guard_s - s.guard_distance, 0.0) if entry_line is None else first.length
         exit_speed = pass_speed(first.s_limits(loaded_limits, loaded), run_out)
-        lower_speed = 0.0
-        if lower_line is not None:
-            lower_speed = pass_speed(lower_line.s_limits(loaded_limits, loaded),
-                                     lower_line.length)
+        lower_speed = self._lower_pass_speed(lower_line, loaded_limits)
         to_above, _, stopped = self._joint_segment(
-            "approach", (q_start, 0.0), (first, s_above, -heading * entry_speed), self.limits)
+            "approach", (way.q_start, 0.0), (first, s_above, -heading * entry_speed), self.limits)
         entry_speed = 0.0 if stopped else entry_speed
         transfer = None
         if not way.turn:
             transfer, stopped_out, stopped_in = self._joint_segment(
                 "transfer", (first, s_above, heading * exit_speed), (lower_line, 0.0, lower_speed)
-                if lower_line is not None else (q_place_above, 0.0), loaded_limits,
+                if lower_line is not None else (way.q_place_above, 0.0), loaded_limits,
                 carry_floor_z)
             exit_speed = 0.0 if stopped_out else exit_speed
             lower_speed = 0.0 if stopped_in else lower_speed
-        # the transfer for a lift too short to reach exit_speed: from rest
-        lower_speed_after_rest = 0.0
-        if lower_line is not None:
-            lower_speed_after_rest = pass_speed(lower_line.s_limits(loaded_limits, loaded),
-                                                lower_line.length)
-            end = (lower_line, 0.0, lower_speed_after_rest)
-        else:
-            end = (q_place_above, 0.0)
-        from_rest, _, rest_in = self._joint_segment("transfer", (q_above, 0.0), end,
-                                                    loaded_limits, carry_floor_z)
-        if rest_in:
-            lower_speed_after_rest = 0.0
+        from_rest, lower_speed_after_rest = self._transfer_from_rest(way, loaded_limits,
+                                                                     carry_floor_z)
         turn_up = None
         if way.turn:  # the lift turns the tool down in joint space; the transfer starts at rest
-            turn_up, _, _ = self._joint_segment("lift", (descent.q(0.0), 0.0), (q_above, 0.0),
-                                                loaded_limits)
+            turn_up, _, _ = self._joint_segment("lift", (way.descent.q(0.0), 0.0),
+                                                (way.q_above, 0.0), loaded_limits)
             transfer, exit_speed, lower_speed = from_rest, 0.0, lower_speed_after_rest
-        # every timed part that does not depend on where the cup touches
-        entry = None
-        v_in = entry_speed
-        if entry_line is not None:
-            entry = LineSegment.plan("descend", entry_line, entry_line.length, 0.0,
-                                     entry_line.s_limits(self.limits, free), v_from=-entry_speed)
+        entry, timed = self._descent_segments(way, entry_speed)
+        lower, lower_from_rest, retreat = self._lowering(lower_line, loaded_limits, lower_speed,
+                                                         lower_speed_after_rest)
+        return PickPlan(way.p, way.a, way.place, way.q_start, to_above, entry_line, way.descent,
+                        way.d_pre, way.guard_s, entry_speed, exit_speed, transfer, lower_line,
+                        lower_speed, entry, timed, lower, from_rest, lower_from_rest, retreat,
+                        turn_up, 0.0, loaded_limits, loaded_speed, transfer_z=way.transfer_z,
+                        carry_floor_z=carry_floor_z)
+
+    def _lower_pass_speed(self, lower_line: Line | None, loaded_limits: JointLimits) -> float:
+        """The speed the transfer may hand over to the lowering line at (0 without one)."""
+        if lower_line is None:
+            return 0.0
+        loaded = self.settings.loaded_line.scaled(self.settings.speed)
+        return pass_speed(lower_line.s_limits(loaded_limits, loaded), lower_line.length)
+
+    def _transfer_from_rest(self, way: _PickWay, loaded_limits: JointLimits,
+                            carry_floor_z: float | None) -> tuple[JointSegment, float]:
+        """The transfer for a lift too short to reach its exit speed, from rest above the
+        pick; and the speed it hands over to the lowering at."""
+        lower_speed = self._lower_pass_speed(way.lower_line, loaded_limits)
+        end = ((way.lower_line, 0.0, lower_speed) if way.lower_line is not None
+               else (way.q_place_above, 0.0))
+        from_rest, _, rest_in = self._joint_segment("transfer", (way.q_above, 0.0), end,
+                                                    loaded_limits, carry_floor_z)
+        return from_rest, 0.0 if rest_in else lower_speed
+
+    def _descent_segments(self, way: _PickWay, entry_speed: float
+                          ) -> tuple[LineSegment | None, list[LineSegment]]:
+        """The timed descent, which does not depend on where the cup touches: the tilted
+        approach's run down to the pre-pick point (None top-down), then the fast part and the
+        part at the guard speed."""
+        s = self.settings
+        free = s.free_line.scaled(s.speed)
+        entry, v_in = None, entry_speed
+        if way.entry_line is not None:
+            entry = LineSegment.plan("descend", way.entry_line, way.entry_line.length, 0.0,
+                                     way.entry_line.s_limits(self.limits, free),
+                                     v_from=-entry_speed)
             v_in = 0.0
+        descent, guard_s = way.descent, way.guard_s
         fast = descent.s_limits(self.limits, free)
         guard = min(s.guard_speed, fast[0])
         timed = []
@@ -355,20 +374,23 @@ class Planner:
                                           v_to=guard))
         timed.append(LineSegment.plan("descend", descent, guard_s, descent.length,
                                       (guard, fast[1], fast[2]), v_from=guard if timed else v_in))
-        lower = lower_from_rest = retreat = None
-        if lower_line is not None:
-            lim = lower_line.s_limits(loaded_limits, loaded)
-            lower = LineSegment.plan("lower", lower_line, 0.0, lower_line.length, lim,
-                                     v_from=lower_speed)
-            lower_from_rest = LineSegment.plan("lower", lower_line, 0.0, lower_line.length, lim,
-                                               v_from=lower_speed_after_rest)
-            retreat = LineSegment.plan("retreat", lower_line, lower_line.length, 0.0,
-                                       lower_line.s_limits(self.limits, free))
-        return PickPlan(p, a, place, q_start, to_above, entry_line, descent, d_pre, guard_s,
-                        entry_speed, exit_speed, transfer, lower_line, lower_speed, entry, timed,
-                        lower, from_rest, lower_from_rest, retreat, turn_up, 0.0,
-                        loaded_limits, loaded_speed, transfer_z=way.transfer_z,
-                        carry_floor_z=carry_floor_z)
+        return entry, timed
+
+    def _lowering(self, lower_line: Line | None, loaded_limits: JointLimits, lower_speed: float,
+                  lower_speed_after_rest: float) -> tuple:
+        """The lowering into the destination (after a transfer at speed, and after one from
+        rest) and the retreat back up its line; all None without a lowering line."""
+        if lower_line is None:
+            return None, None, None
+        s = self.settings
+        lim = lower_line.s_limits(loaded_limits, s.loaded_line.scaled(s.speed))
+        lower = LineSegment.plan("lower", lower_line, 0.0, lower_line.length, lim,
+                                 v_from=lower_speed)
+        lower_from_rest = LineSegment.plan("lower", lower_line, 0.0, lower_line.length, lim,
+                                           v_from=lower_speed_after_rest)
+        retreat = LineSegment.plan("retreat", lower_line, lower_line.length, 0.0,
+                                   lower_line.s_limits(self.limits, s.free_line.scaled(s.speed)))
+        return lower, lower_from_rest, retreat
 
     def _joint_segment(self, name: str, start: tuple, end: tuple, limits: JointLimits,
                        tip_above: float | None = None) -> tuple[JointSegment, bool, bool]:
