@@ -253,6 +253,13 @@ def target_picking(instances: Sequence[Instance], graph: OcclusionGraph, target_
         # Hidden, but by nothing that was detected (a missed object, or the bin's wall):
         # the target itself is the only thing to try.
         return Decision((target,), CARDBOARD_BOX, "target_occluded_by_nothing_seen", target)
+    return _obstacles_first(instances, graph, target, obstacles, quality)
+
+
+def _obstacles_first(instances: Sequence[Instance], graph: OcclusionGraph, target: int,
+                     obstacles: set[int], quality: Quality) -> Decision:
+    """The obstacles of a hidden target, removed into the destination bin before it, and the
+    fallbacks when none of them can be picked."""
     seq = graph.removal_sequence(target)
     # Every obstacle nothing else lies on may go first; the removal sequence's head leads, the
     # others follow when it cannot be picked. Should none of those be pickable, a fully visible
