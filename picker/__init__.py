@@ -9,6 +9,7 @@ Public modules (imported on demand, not by the package):
 - `strategies`: the decisions (`support`, `occlusion` (the paper's rule), `naive`; target picking);
 - `suction_point`, `push`, `filters`, `contacts`: where the cup goes, pushes and drags, the
   original robot's filters;
+- `extrinsics`: the camera's pose checked against the cell's fixed surfaces (`FixedSurfaces`);
 - `outcomes`: an attempt's outcome, from the simulator's truth;
 - `arm`: `PandaManipulator`, the motion package's arm behind the loop's `Manipulator` protocol;
 - `simulated`: one episode of a trial run in the simulated cell (`run_episode`);
@@ -16,5 +17,5 @@ Public modules (imported on demand, not by the package):
   plan-time benchmarks.
 """
 __all__ = ["episode", "look", "occlusion", "support", "strategies", "suction_point", "push",
-           "filters", "contacts", "outcomes", "arm", "simulated", "trials", "report", "singles",
+           "filters", "contacts", "extrinsics", "outcomes", "arm", "simulated", "trials", "report", "singles",
            "benchmark"]

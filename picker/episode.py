@@ -16,6 +16,7 @@ import numpy as np
 
 from perception.depth import prepare
 from perception.types import Segmenter
+from picker.extrinsics import FixedSurfaces, correction_size
 from picker.filters import filter_instances
 from picker.look import Look
 from picker.occlusion import OcclusionGraph
@@ -123,6 +124,9 @@ class TaskSpec:
     # The cup's inner lip, tried on an object where the outer one cannot seal (a face narrower
     # than the cup); None: the outer lip only.
     inner_suction: SuctionParams | None = None
+    # Check the camera's pose against the cell's fixed surfaces on every frame, and correct it
+    # when they show it off (`picker.extrinsics`); a calibrated camera is used as it is.
+    check_extrinsics: bool = True
 
     def inner_of(self, params: SuctionParams) -> SuctionParams | None:
         """The inner lip's search for the cone of `params` (the usual one only)."""
@@ -372,6 +376,7 @@ class Episode:
                                                                       spec, emit)
         self.observer = observer
         self.bin_geo = BinGeometry.from_container(world.layout.source_bin)
+        self.fixed = FixedSurfaces.of(world.layout) if spec.check_extrinsics else None
         self.target = spec.target_label
         self.pile_ids = [o.instance_id for o in world.objects]
         self.target_id = next((o.instance_id for o in world.objects
@@ -438,6 +443,13 @@ class Episode:
         # also counts the other programs' turns on the cores.
         self._clock = (time.perf_counter(), time.process_time())
         obs.depth = prepare(obs.depth)  # a camera's holes and noise: none in the simulator's
+        if self.fixed is not None:
+            believed = obs.cam_pose
+            obs.cam_pose = self.fixed.corrected(obs.depth, obs.K, believed)
+            if obs.cam_pose is not believed and "camera_correction" not in self.record:
+                # the first correction made: how far the pose was off (mm at the bin, degrees)
+                self.record["camera_correction"] = correction_size(
+                    obs.cam_pose @ np.linalg.inv(believed), self.fixed.center)
         detected = self.segmenter.segment(obs)
         self._clock += (time.perf_counter(), time.process_time())
         look = look_at(obs, detected, self.spec, self.bin_geo, self.unsealed_at)

@@ -7,7 +7,7 @@ import pytest
 PLANNER_MODULES = ["perception.types", "perception.oracle", "perception.segmenter",
                    "picker.occlusion", "picker.support", "picker.strategies",
                    "picker.suction_point", "picker.filters", "picker.push", "picker.look",
-                   "picker.episode", "picker.cup", "picker.plan", "scenes.observation",
+                   "picker.episode", "picker.cup", "picker.plan", "picker.extrinsics", "scenes.observation",
                    "scenes.catalog", "scenes.masks",
                    # the arm's kinematics, collision checks and trajectories: planning only
                    "motion.robot", "motion.ik", "motion.collision", "motion.trajectory",
