@@ -447,9 +447,10 @@ class Episode:
             believed = obs.cam_pose
             obs.cam_pose = self.fixed.corrected(obs.depth, obs.K, believed)
             if obs.cam_pose is not believed and "camera_correction" not in self.record:
-                # the first correction made: how far the pose was off (mm at the bin, degrees)
+                # the first correction made: how far the pose was off (mm at the bin's
+                # corners, degrees)
                 self.record["camera_correction"] = correction_size(
-                    obs.cam_pose @ np.linalg.inv(believed), self.fixed.center)
+                    obs.cam_pose @ np.linalg.inv(believed), self.fixed.corners)
         detected = self.segmenter.segment(obs)
         self._clock += (time.perf_counter(), time.process_time())
         look = look_at(obs, detected, self.spec, self.bin_geo, self.unsealed_at)

@@ -10,8 +10,8 @@ points farthest from their plane left out, corrects the pose.
     fixed = FixedSurfaces.of(layout)       # from the cell's layout, once
     cam_pose = fixed.corrected(depth, K, cam_pose)
 
-A correction smaller than MIN_SHIFT_M and MIN_TURN_DEG is not applied: a calibrated camera
-is used as it is.
+A correction that moves no corner of the bin by MIN_MOVE_M is not applied: a calibrated
+camera, or one whose error is within the noise of the fit, is used as it is.
 """
 from __future__ import annotations
 
@@ -32,8 +32,7 @@ INSET_M = 0.015  # each surface's region, kept this far from its edges and corne
 PIXEL_STEP = 4  # every 4th row and column of the image
 MIN_POINTS = 200  # per surface, for it to count
 MIN_CONDITION = 1e-6  # the least ratio of the normal equations' eigenvalues that fixes a motion
-MIN_SHIFT_M = 0.001  # the least correction applied: 1 mm anywhere in the bin...
-MIN_TURN_DEG = 0.1  # ...or 0.1 degree
+MIN_MOVE_M = 0.002  # the least correction applied: one that moves a corner of the bin 2 mm
 
 
 @dataclass(frozen=True)
@@ -59,13 +58,17 @@ class Plane:
 class FixedSurfaces:
     planes: tuple[Plane, ...]
     center: np.ndarray  # the correction turns about this point (the bin's floor centre)
+    corners: np.ndarray  # (8, 3) the bin's inner corners at its floor and at its rim
 
     @classmethod
     def of(cls, layout: CellLayout) -> "FixedSurfaces":
         """The table top around the source bin, the bin's floor and its four inner wall faces."""
         box = layout.source_bin
         planes = [_table(layout, box), _floor(box)] + _walls(box)
-        return cls(tuple(planes), np.array([*box.center_xy, box.floor_z]))
+        lo, hi = box.inner_bounds()
+        corners = np.array([[x, y, z] for x in (lo[0], hi[0]) for y in (lo[1], hi[1])
+                            for z in (box.floor_z, box.rim_z)])
+        return cls(tuple(planes), np.array([*box.center_xy, box.floor_z]), corners)
 
     def correction(self, depth: np.ndarray, K: np.ndarray, cam_pose: np.ndarray
                    ) -> np.ndarray | None:
@@ -127,26 +130,19 @@ class FixedSurfaces:
 
     def corrected(self, depth: np.ndarray, K: np.ndarray, cam_pose: np.ndarray) -> np.ndarray:
         """`cam_pose` corrected by the fixed surfaces seen, when the correction is at least
-        MIN_SHIFT_M (at the bin) or MIN_TURN_DEG; `cam_pose` itself otherwise."""
+        MIN_MOVE_M at a corner of the bin; `cam_pose` itself otherwise."""
         T = self.correction(depth, K, cam_pose)
-        if T is None or not significant(T, self.center):
+        if T is None or correction_size(T, self.corners)[0] < 1e3 * MIN_MOVE_M:
             return cam_pose
         return T @ cam_pose
 
 
-def correction_size(T: np.ndarray, center: np.ndarray) -> tuple[float, float]:
-    """How far the rigid motion T moves the point `center` (mm), and by how much it turns
-    (degrees)."""
-    shift = np.linalg.norm(T[:3, :3] @ center + T[:3, 3] - center)
+def correction_size(T: np.ndarray, points: np.ndarray) -> tuple[float, float]:
+    """How far the rigid motion T moves the farthest moved of `points` (N×3; mm), and by how
+    much it turns (degrees)."""
+    moved = np.linalg.norm(points @ T[:3, :3].T + T[:3, 3] - points, axis=1).max()
     turn = math.degrees(math.acos(np.clip((np.trace(T[:3, :3]) - 1.0) / 2.0, -1.0, 1.0)))
-    return round(1e3 * float(shift), 2), round(turn, 3)
-
-
-def significant(T: np.ndarray, center: np.ndarray) -> bool:
-    """Whether the rigid motion T moves the point `center` by MIN_SHIFT_M or more, or turns
-    by MIN_TURN_DEG or more."""
-    shift_mm, turn_deg = correction_size(T, center)
-    return bool(shift_mm >= 1e3 * MIN_SHIFT_M or turn_deg >= MIN_TURN_DEG)
+    return round(1e3 * float(moved), 2), round(turn, 3)
 
 
 def _rigid(omega: np.ndarray, t: np.ndarray, center: np.ndarray) -> np.ndarray:

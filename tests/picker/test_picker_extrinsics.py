@@ -50,7 +50,8 @@ def test_a_known_rigid_error_is_undone(fixed):
     assert T is not None
     # T undoes W: each point comes back to where it is, to a hundredth of a millimetre
     assert np.abs(_apply(T @ W, truth) - truth).max() < 1e-5
-    assert correction_size(T @ W, fixed.center) == (0.0, 0.0)
+    assert correction_size(T @ W, fixed.corners) == (0.0, 0.0)
+    assert correction_size(W, fixed.corners)[0] > 5.0
 
 
 def test_clutter_near_the_surfaces_is_left_out(fixed):
