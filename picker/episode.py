@@ -218,7 +218,7 @@ class _Chooser:
                 return self.choice
         for i, sp in unlikely:
             if self.plan_candidate(i, sp):
-                return self.choice
+                break
         return self.choice
 
     def plan_candidate(self, i: int, sp: SuctionPoint) -> bool:
