@@ -21,7 +21,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from scenes.observation import backproject_pixels
+from scenes.observation import backproject_pixels, rotation_about
 
 if TYPE_CHECKING:  # scenes.cell loads the simulator; the planner only reads a layout's numbers
     from scenes.cell import CellLayout, Container
@@ -148,11 +148,7 @@ def correction_size(T: np.ndarray, points: np.ndarray) -> tuple[float, float]:
 def _rigid(omega: np.ndarray, t: np.ndarray, center: np.ndarray) -> np.ndarray:
     """p ↦ R(p − c) + c + t, R the rotation by the vector `omega` (rad)."""
     angle = float(np.linalg.norm(omega))
-    R = np.eye(3)
-    if angle > 0:
-        k = omega / angle
-        Kx = np.array([[0, -k[2], k[1]], [k[2], 0, -k[0]], [-k[1], k[0], 0]])
-        R = np.eye(3) + math.sin(angle) * Kx + (1 - math.cos(angle)) * (Kx @ Kx)
+    R = rotation_about(omega / angle, angle) if angle > 0 else np.eye(3)
     T = np.eye(4)
     T[:3, :3] = R
     T[:3, 3] = center + t - R @ center

@@ -14,6 +14,8 @@ from dataclasses import dataclass, fields, replace
 
 import numpy as np
 
+from scenes.observation import rotation_about
+
 # name -> (what it is, its neutral value, its valid range)
 FAULTS: dict[str, tuple[str, float, tuple[float, float]]] = {
     "depth_noise": ("m, standard deviation of Gaussian noise on every depth pixel", 0.0,
@@ -118,10 +120,7 @@ def calibration_error(faults: Faults, rng: np.random.Generator) -> np.ndarray:
     a random axis: the camera's true pose is the believed one times this."""
     T = np.eye(4)
     if faults.extrinsics_deg > 0:
-        axis = _unit(rng.normal(size=3))
-        a = np.radians(faults.extrinsics_deg)
-        k = np.array([[0, -axis[2], axis[1]], [axis[2], 0, -axis[0]], [-axis[1], axis[0], 0]])
-        T[:3, :3] = np.eye(3) + np.sin(a) * k + (1 - np.cos(a)) * (k @ k)
+        T[:3, :3] = rotation_about(_unit(rng.normal(size=3)), np.radians(faults.extrinsics_deg))
     if faults.extrinsics_mm > 0:
         T[:3, 3] = _unit(rng.normal(size=3)) * faults.extrinsics_mm / 1000.0
     return T

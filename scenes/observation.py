@@ -44,6 +44,13 @@ class Observation:
     truth: list[ObjectTruth] = field(default_factory=list)
 
 
+def rotation_about(axis: np.ndarray, angle_rad: float) -> np.ndarray:
+    """The 3×3 rotation by `angle_rad` about the unit vector `axis` (Rodrigues' formula): how a
+    camera's pose is turned off its calibration, and turned back."""
+    k = np.array([[0.0, -axis[2], axis[1]], [axis[2], 0.0, -axis[0]], [-axis[1], axis[0], 0.0]])
+    return np.eye(3) + np.sin(angle_rad) * k + (1 - np.cos(angle_rad)) * (k @ k)
+
+
 def backproject(depth: np.ndarray, K: np.ndarray, cam_pose: np.ndarray,
                 mask: np.ndarray | None = None) -> np.ndarray:
     """World points (N×3) of the pixels of `mask` (all pixels when None)."""

@@ -4,7 +4,7 @@ import pybullet as pb
 import pytest
 
 from scenes.camera import Camera, depth_from_zbuffer, intrinsics
-from scenes.observation import backproject, backproject_pixels
+from scenes.observation import backproject, backproject_pixels, rotation_about
 from scenes.cell import Cell
 
 
@@ -69,3 +69,26 @@ def test_backprojecting_pixels_by_index_gives_the_masks_points():
                            np.array([r]), np.array([c]))[0]
     off = np.array([(c - cam.K[0, 2]) / cam.K[0, 0], (r - cam.K[1, 2]) / cam.K[1, 1], 1.0])
     assert np.allclose(p, cam.pose[:3, :3] @ off + cam.pose[:3, 3])
+
+
+def test_rotation_about_an_axis_by_hand_and_by_its_series():
+    # a quarter turn about z takes x to y and y to -x
+    R = rotation_about(np.array([0.0, 0.0, 1.0]), np.pi / 2)
+    np.testing.assert_allclose(R @ [1.0, 0.0, 0.0], [0.0, 1.0, 0.0], atol=1e-12)
+    np.testing.assert_allclose(R @ [0.0, 1.0, 0.0], [-1.0, 0.0, 0.0], atol=1e-12)
+    # any axis and angle: the exponential of the skew matrix, summed as a series
+    rng = np.random.default_rng(3)
+    for _ in range(5):
+        axis = rng.normal(size=3)
+        axis /= np.linalg.norm(axis)
+        angle = rng.uniform(-np.pi, np.pi)
+        k = angle * np.array([[0, -axis[2], axis[1]], [axis[2], 0, -axis[0]],
+                              [-axis[1], axis[0], 0]])
+        series, term = np.eye(3), np.eye(3)
+        for n in range(1, 40):
+            term = term @ k / n
+            series = series + term
+        R = rotation_about(axis, angle)
+        np.testing.assert_allclose(R, series, atol=1e-12)
+        np.testing.assert_allclose(R @ R.T, np.eye(3), atol=1e-12)
+        np.testing.assert_allclose(R @ axis, axis, atol=1e-12)  # the axis stays put
