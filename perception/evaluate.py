@@ -165,7 +165,7 @@ def _mirrors(text: str) -> tuple[str, ...]:
     return names
 
 
-def main(argv=None) -> int:
+def _parser() -> Parser:
     p = Parser(prog="python -m perception.evaluate",
                description=__doc__.split("\n")[2])
     p.add_argument("--checkpoint", type=Path, default=SHIPPED_CHECKPOINT,
@@ -194,25 +194,50 @@ def main(argv=None) -> int:
                    help="complete the kept masks from the objects' models fitted to the depth "
                         "image (perception.completion), as the robot's segmenter does")
     p.add_argument("--threads", type=int, default=None, help="torch CPU threads")
+    return p
+
+
+def _load(args):
+    """The model, its class names and the dataset; ValueError (or the loaders' own errors)
+    when they cannot be read or do not go together."""
+    model, class_names, _ = load_model(args.checkpoint)
+    root = dataset_root(args.coco or args.data, args.images)
+    data_names = read_class_names(root)
+    dataset = OcclusionDataset(root, piles=args.piles, rgbd=model.config.rgbd)
+    if data_names != class_names:
+        raise ValueError(f"the class names of {args.coco or args.data} differ from the "
+                         f"checkpoint's {len(class_names)}")
+    return model, class_names, dataset
+
+
+def _print(result: dict, args) -> None:
+    if args.json:
+        print(json.dumps(json_safe(result)))
+        return
+    print(_table(result))
+    how = ("the raw detections" if args.raw else
+           "the detections the robot keeps, masks completed from the fitted object models"
+           if args.complete else
+           "the detections the robot keeps, occluded regions under "
+           f"{100 * SCORED.min_occluded_fraction:g}% dropped")
+    print(f"{result['n_frames']} frames, {len(result['piles'])} piles, {how}; figures in "
+          f"%, mean over piles")
+
+
+def main(argv=None) -> int:
+    p = _parser()
     args = p.parse_args(argv)
     check_dataset_args(p, args)
     if args.complete and args.raw:
         p.error("--complete applies to the detections the robot keeps, not to --raw")
+    if args.proposals is not None and args.proposals < 1:
+        p.error("--proposals must be >= 1")
     apply_threads(p, args.threads)
     try:
-        model, class_names, _ = load_model(args.checkpoint)
-        root = dataset_root(args.coco or args.data, args.images)
-        data_names = read_class_names(root)
-        dataset = OcclusionDataset(root, piles=args.piles, rgbd=model.config.rgbd)
+        model, class_names, dataset = _load(args)
     except (CheckpointError, FileNotFoundError, ValueError) as e:
         print(f"perception.evaluate: error: {e}", file=sys.stderr)
         return 2
-    if data_names != class_names:
-        print(f"perception.evaluate: error: the class names of {args.coco or args.data} differ "
-              f"from the checkpoint's {len(class_names)}", file=sys.stderr)
-        return 2
-    if args.proposals is not None and args.proposals < 1:
-        p.error("--proposals must be >= 1")
     mirrors = tuple(dict.fromkeys(args.mirrors + (("h",) if args.flip_masks else ())))
     model.set_inference(score_thresh=args.score_thresh, proposals=args.proposals,
                         mask_mirrors=mirrors)
@@ -234,17 +259,7 @@ def main(argv=None) -> int:
                            "score_thresh": model.roi_heads.score_thresh,
                            "nms_thresh": model.roi_heads.nms_thresh,
                            "max_detections": model.roi_heads.max_detections}
-    if args.json:
-        print(json.dumps(json_safe(result)))
-    else:
-        print(_table(result))
-        how = ("the raw detections" if args.raw else
-               "the detections the robot keeps, masks completed from the fitted object models"
-               if args.complete else
-               "the detections the robot keeps, occluded regions under "
-               f"{100 * SCORED.min_occluded_fraction:g}% dropped")
-        print(f"{result['n_frames']} frames, {len(result['piles'])} piles, {how}; figures in "
-              f"%, mean over piles")
+    _print(result, args)
     return 0
 
 
