@@ -291,7 +291,7 @@ def native_bf16() -> bool:
     return bool(torch.cpu._is_avx512_bf16_supported() or torch.cpu._is_amx_tile_supported())
 
 
-def main(argv=None) -> int:
+def _parser() -> Parser:
     p = Parser(prog="python -m perception.train",
                description="Train the occlusion segmentation model.")
     add_dataset_args(p)
@@ -326,7 +326,10 @@ def main(argv=None) -> int:
     p.add_argument("--resume", action="store_true", help="continue RUN/last.pt")
     p.add_argument("--bf16", action="store_true",
                    help="bfloat16 autocast: faster on CPUs with AMX or AVX512-BF16")
-    args = p.parse_args(argv)
+    return p
+
+
+def _check(p: Parser, args) -> None:
     check_dataset_args(p, args)
     for name in ("iters", "eval_every", "checkpoint_every"):
         if getattr(args, name) < 1:
@@ -337,24 +340,35 @@ def main(argv=None) -> int:
     if args.bf16 and not native_bf16():
         print("perception.train: warning: this CPU has no native bfloat16 (AMX or AVX512-BF16); "
               "--bf16 runs many times slower than float32 here (leave it out)", file=sys.stderr)
+
+
+def _config(args) -> TrainConfig:
+    """The run's settings from the command line, the model's checked early (ValueError)."""
+    overrides = _model_overrides(args.overrides)
+    model = {"depth": args.backbone, "width": args.width, "norm": args.norm,
+             "sem_lambda": 0.0 if args.instance_only else args.lam, **overrides}
     try:
-        overrides = _model_overrides(args.overrides)
-        model = {"depth": args.backbone, "width": args.width, "norm": args.norm,
-                 "sem_lambda": 0.0 if args.instance_only else args.lam, **overrides}
-        try:
-            ModelConfig(**{"n_fg_class": 1, **model})  # validates the fields early
-        except TypeError as e:
-            raise ValueError(f"bad model setting: {e}") from e
-        cfg = TrainConfig(data=str(args.coco or args.data), out=str(args.out),
-                          images=str(args.images) if args.images else None,
-                          val_data=str(args.val_data) if args.val_data else None,
-                          val_fraction=args.val_fraction, iters=args.iters, lr=args.lr,
-                          warmup_iters=args.warmup, augment=not args.no_aug,
-                          eval_every=args.eval_every, checkpoint_every=args.checkpoint_every,
-                          val_max_frames=args.val_max_frames,
-                          pretrained=str(args.pretrained) if args.pretrained else None,
-                          init=str(args.init) if args.init else None,
-                          seed=args.seed, bf16=args.bf16, model=model)
+        ModelConfig(**{"n_fg_class": 1, **model})  # validates the fields early
+    except TypeError as e:
+        raise ValueError(f"bad model setting: {e}") from e
+    return TrainConfig(data=str(args.coco or args.data), out=str(args.out),
+                       images=str(args.images) if args.images else None,
+                       val_data=str(args.val_data) if args.val_data else None,
+                       val_fraction=args.val_fraction, iters=args.iters, lr=args.lr,
+                       warmup_iters=args.warmup, augment=not args.no_aug,
+                       eval_every=args.eval_every, checkpoint_every=args.checkpoint_every,
+                       val_max_frames=args.val_max_frames,
+                       pretrained=str(args.pretrained) if args.pretrained else None,
+                       init=str(args.init) if args.init else None,
+                       seed=args.seed, bf16=args.bf16, model=model)
+
+
+def main(argv=None) -> int:
+    p = _parser()
+    args = p.parse_args(argv)
+    _check(p, args)
+    try:
+        cfg = _config(args)
         for root in filter(None, (cfg.root, cfg.val_root)):
             read_class_names(root)  # a dataset there, before the run folder is made
             list_frames(root)
@@ -370,7 +384,6 @@ def main(argv=None) -> int:
         return 1
     print(json.dumps(json_safe(result)))
     return 0
-
 
 if __name__ == "__main__":
     raise SystemExit(main())
