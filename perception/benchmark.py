@@ -87,7 +87,7 @@ def bench_train(config: ModelConfig, frames: list[dict], iters: int) -> dict:
             "train_s_per_iter_median": statistics.median(times), "train_iters": len(times)}
 
 
-def main(argv=None) -> int:
+def _parser() -> Parser:
     p = Parser(prog="python -m perception.benchmark",
                description=__doc__.split("\n")[2])
     p.add_argument("--checkpoint", type=Path, help="a trained model (default: untrained default)")
@@ -109,7 +109,10 @@ def main(argv=None) -> int:
                         "the default with --data (toy frames carry no camera to complete from)")
     p.add_argument("--proposals", type=int, default=None,
                    help="RPN proposals per frame (default: the robot's)")
-    args = p.parse_args(argv)
+    return p
+
+
+def _check(p: Parser, args) -> None:
     if args.threads < 1 or args.frames < 1 or args.repeats < 1 or args.train_iters < 0:
         p.error("--threads, --frames and --repeats must be >= 1, --train-iters >= 0")
     if args.complete and args.data is None:
@@ -118,59 +121,79 @@ def main(argv=None) -> int:
         args.complete = ROBOT_COMPLETES and args.data is not None
     if args.proposals is not None and args.proposals < 1:
         p.error("--proposals must be >= 1")
-    torch.set_num_threads(args.threads)
-    try:
-        frames = _frames(args.data, args.frames, args.seed)
-        with tempfile.TemporaryDirectory() as tmp:
-            ckpt = args.checkpoint
-            if ckpt is None:
-                torch.manual_seed(args.seed)
-                model = OcclusionSegmentationModel(ModelConfig(**_model_overrides(args.overrides)))
-                ckpt = Path(tmp) / "untrained.pt"
-                save_checkpoint(ckpt, model, ["__background__"] +
-                                [f"class_{i}" for i in range(1, 41)])
-            options = {"mask_mirrors": ()} if args.no_mirrors else {}
-            if args.proposals is not None:
-                options["proposals"] = args.proposals
-            seg = LearnedSegmenter(ckpt, complete=args.complete, **options)
-            if args.checkpoint is None:
-                seg.model.set_inference(score_thresh=0.0, max_detections=args.detections)
-                seg.min_visible_ratio = -1.0  # keep every detection through the filters
-            result = {"model_config": seg.model.config.to_dict(), "threads": args.threads,
-                      "frame_size": list(frames[0]["img"].shape[:2]),
-                      "checkpoint": str(args.checkpoint) if args.checkpoint else None,
-                      "mask_mirrors": list(seg.model.mask_mirrors), "complete": seg.complete,
-                      "proposals": seg.model.rpn.post_nms_test,
-                      "cpu": platform.processor() or platform.machine(), "seed": args.seed}
-            result.update(bench_segment(seg, frames, args.repeats))
-            if args.train_iters:
-                result.update(bench_train(seg.model.config, frames, args.train_iters))
-    except (CheckpointError, FileNotFoundError, ValueError) as e:
-        print(f"perception.benchmark: error: {e}", file=sys.stderr)
-        return 2
+
+
+def _segmenter(args, tmp: str) -> LearnedSegmenter:
+    """The segmenter benchmarked: the checkpoint's, or an untrained model saved into `tmp`
+    that keeps every detection, `args.detections` per frame."""
+    ckpt = args.checkpoint
+    if ckpt is None:
+        torch.manual_seed(args.seed)
+        model = OcclusionSegmentationModel(ModelConfig(**_model_overrides(args.overrides)))
+        ckpt = Path(tmp) / "untrained.pt"
+        save_checkpoint(ckpt, model, ["__background__"] + [f"class_{i}" for i in range(1, 41)])
+    options = {"mask_mirrors": ()} if args.no_mirrors else {}
+    if args.proposals is not None:
+        options["proposals"] = args.proposals
+    seg = LearnedSegmenter(ckpt, complete=args.complete, **options)
+    if args.checkpoint is None:
+        seg.model.set_inference(score_thresh=0.0, max_detections=args.detections)
+        seg.min_visible_ratio = -1.0  # keep every detection through the filters
+    return seg
+
+
+def _run(args) -> dict:
+    frames = _frames(args.data, args.frames, args.seed)
+    with tempfile.TemporaryDirectory() as tmp:
+        seg = _segmenter(args, tmp)
+        result = {"model_config": seg.model.config.to_dict(), "threads": args.threads,
+                  "frame_size": list(frames[0]["img"].shape[:2]),
+                  "checkpoint": str(args.checkpoint) if args.checkpoint else None,
+                  "mask_mirrors": list(seg.model.mask_mirrors), "complete": seg.complete,
+                  "proposals": seg.model.rpn.post_nms_test,
+                  "cpu": platform.processor() or platform.machine(), "seed": args.seed}
+        result.update(bench_segment(seg, frames, args.repeats))
+        if args.train_iters:
+            result.update(bench_train(seg.model.config, frames, args.train_iters))
     result["load_average_1min"] = os.getloadavg()[0]  # other work on the machine slows it
     result["latency_floor_ms"] = LATENCY_FLOOR_MS
     result["latency_ok"] = result["segment_ms_mean"] < LATENCY_FLOOR_MS
+    return result
+
+
+def _print(result: dict, args) -> None:
+    c = result["model_config"]
+    masks = (f"averaged with mirrors {','.join(result['mask_mirrors'])} (the robot's)"
+             if result["mask_mirrors"] else "not mirrored")
+    print(f"model: ResNet-{c['depth']} C4, width {c['width']}, input {c['min_size']}x"
+          f"{c['max_size']}, {args.threads} threads, load average "
+          f"{result['load_average_1min']:.1f}; masks {masks}"
+          f"{', completed from the fitted models' if result['complete'] else ''}")
+    print(f"segment: {result['segment_ms_mean']:.1f} ms mean, "
+          f"{result['segment_ms_median']:.1f} median, {result['segment_ms_max']:.1f} max per "
+          f"{result['frame_size'][1]}x{result['frame_size'][0]} frame "
+          f"({result['instances_mean']:.1f} instances; floor {LATENCY_FLOOR_MS:.0f} ms: "
+          f"{'ok' if result['latency_ok'] else 'TOO SLOW'})")
+    if args.train_iters:
+        print(f"train: {result['train_s_per_iter_mean']:.3f} s per iteration mean, "
+              f"{result['train_s_per_iter_median']:.3f} median")
+
+
+def main(argv=None) -> int:
+    p = _parser()
+    args = p.parse_args(argv)
+    _check(p, args)
+    torch.set_num_threads(args.threads)
+    try:
+        result = _run(args)
+    except (CheckpointError, FileNotFoundError, ValueError) as e:
+        print(f"perception.benchmark: error: {e}", file=sys.stderr)
+        return 2
     if args.json:
         print(json.dumps(result))
     else:
-        c = result["model_config"]
-        masks = (f"averaged with mirrors {','.join(result['mask_mirrors'])} (the robot's)"
-                 if result["mask_mirrors"] else "not mirrored")
-        print(f"model: ResNet-{c['depth']} C4, width {c['width']}, input {c['min_size']}x"
-              f"{c['max_size']}, {args.threads} threads, load average "
-              f"{result['load_average_1min']:.1f}; masks {masks}"
-              f"{', completed from the fitted models' if result['complete'] else ''}")
-        print(f"segment: {result['segment_ms_mean']:.1f} ms mean, "
-              f"{result['segment_ms_median']:.1f} median, {result['segment_ms_max']:.1f} max per "
-              f"{result['frame_size'][1]}x{result['frame_size'][0]} frame "
-              f"({result['instances_mean']:.1f} instances; floor {LATENCY_FLOOR_MS:.0f} ms: "
-              f"{'ok' if result['latency_ok'] else 'TOO SLOW'})")
-        if args.train_iters:
-            print(f"train: {result['train_s_per_iter_mean']:.3f} s per iteration mean, "
-                  f"{result['train_s_per_iter_median']:.3f} median")
+        _print(result, args)
     return 0
-
 
 if __name__ == "__main__":
     raise SystemExit(main())
