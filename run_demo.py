@@ -220,7 +220,8 @@ def _check_video_path(path: Path) -> None:
     path.parent.mkdir(parents=True, exist_ok=True)
 
 
-def stats(args) -> int:
+def _stats_configs(args) -> dict[str, TrialConfig]:
+    """One run's settings per strategy named, the command line checked (UsageError)."""
     task = args.task
     if task not in TASKS:
         raise UsageError(f"unknown task {task!r}; valid: {', '.join(TASKS)}")
@@ -247,48 +248,67 @@ def stats(args) -> int:
     if args.save_dataset is not None and (args.save_dataset.exists()
                                           and not args.save_dataset.is_dir()):
         raise UsageError(f"--save-dataset {args.save_dataset} is not a folder")
-    out = args.out or Path("runs") / f"stats-{task}"
-    for strategy, config in configs.items():
-        check_run_dir(config, out / strategy if len(configs) > 1 else out, args.resume)
-    _check_perception(next(iter(configs.values())))
+    return configs
+
+
+def _episode_fn(args, run_dir: Path, frames_dir: Path | None):
+    """The episode function of a run: with videos of its first episodes and the frames saved
+    as a dataset, when asked for."""
     from picker.simulated import run_episode
+    options = {}
+    if args.video_episodes:
+        (run_dir / "videos").mkdir(parents=True, exist_ok=True)
+        options.update(video_dir=run_dir / "videos", video_episodes=args.video_episodes)
+    if frames_dir is not None:
+        frames_dir.mkdir(parents=True, exist_ok=True)
+        options.update(dataset_dir=frames_dir)
+    return functools.partial(run_episode, **options) if options else run_episode
+
+
+def _run_strategy(args, strategy: str, config: TrialConfig, run_dir: Path,
+                  frames_dir: Path | None) -> dict:
+    """One strategy's run, its dataset finished and its report written; its summary."""
     from picker.report import write_report
-    runs, summaries = {}, {}
+    done = [0]
+
+    def progress(ep):
+        done[0] += 1
+        if not args.json:
+            print(f"[{strategy}] episode {ep['episode']} {ep['status']} "
+                  f"({done[0]} this run)", flush=True)
+
+    summary = run_trials(config, run_dir, _episode_fn(args, run_dir, frames_dir),
+                         workers=args.workers, resume=args.resume, on_episode=progress,
+                         backend=args.backend, address=args.address)
+    if frames_dir is not None:
+        from picker.dataset import finish_dataset
+        saved = finish_dataset(frames_dir)
+        if not args.json:
+            print(f"[{strategy}] dataset: {saved['frames']} frames of {saved['piles']} piles "
+                  f"in {frames_dir}")
+    write_report({strategy: run_dir}, run_dir)
+    return summary
+
+
+def stats(args) -> int:
+    configs = _stats_configs(args)
+    strategies = list(configs)
+    several = len(strategies) > 1
+    out = args.out or Path("runs") / f"stats-{args.task}"
+    runs = {s: out / s if several else out for s in strategies}
     for strategy, config in configs.items():
-        run_dir = out / strategy if len(strategies) > 1 else out
-        done = [0]
-
-        def progress(ep, strategy=strategy):
-            done[0] += 1
-            if not args.json:
-                print(f"[{strategy}] episode {ep['episode']} {ep['status']} "
-                      f"({done[0]} this run)", flush=True)
-
-        options = {}
-        if args.video_episodes:
-            (run_dir / "videos").mkdir(parents=True, exist_ok=True)
-            options.update(video_dir=run_dir / "videos", video_episodes=args.video_episodes)
-        frames_dir = None
-        if args.save_dataset is not None:
-            frames_dir = args.save_dataset / strategy if len(strategies) > 1 else args.save_dataset
-            frames_dir.mkdir(parents=True, exist_ok=True)
-            options.update(dataset_dir=frames_dir)
-        episode_fn = functools.partial(run_episode, **options) if options else run_episode
-        summaries[strategy] = run_trials(config, run_dir, episode_fn, workers=args.workers,
-                                         resume=args.resume, on_episode=progress,
-                                         backend=args.backend, address=args.address)
-        runs[strategy] = run_dir
-        if frames_dir is not None:
-            from picker.dataset import finish_dataset
-            saved = finish_dataset(frames_dir)
-            if not args.json:
-                print(f"[{strategy}] dataset: {saved['frames']} frames of {saved['piles']} piles "
-                      f"in {frames_dir}")
-        write_report({strategy: run_dir}, run_dir)
-    if len(strategies) > 1:
-        write_report(runs, out, title=f"{task} picking: " + " versus ".join(strategies))
+        check_run_dir(config, runs[strategy], args.resume)
+    _check_perception(next(iter(configs.values())))
+    summaries = {}
+    for strategy, config in configs.items():
+        frames_dir = (None if args.save_dataset is None else
+                      args.save_dataset / strategy if several else args.save_dataset)
+        summaries[strategy] = _run_strategy(args, strategy, config, runs[strategy], frames_dir)
+    if several:
+        from picker.report import write_report
+        write_report(runs, out, title=f"{args.task} picking: " + " versus ".join(strategies))
     if args.json:
-        print(json.dumps(summaries if len(strategies) > 1 else summaries[strategies[0]]))
+        print(json.dumps(summaries if several else summaries[strategies[0]]))
     else:
         for strategy, s in summaries.items():
             print(f"== {strategy} ({runs[strategy]})")
