@@ -40,57 +40,68 @@ def build_parser() -> argparse.ArgumentParser:
     parser = _Parser(prog="run_demo.py", description=__doc__.split("\n\n")[0])
     sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser,
                                 metavar="{random,target,stats}")
-
-    def common(p, many_strategies=False):
-        p.add_argument("--seed", type=int, default=0, help="seed of the piles (default 0)")
-        p.add_argument("--objects", type=int, default=DEFAULT_N_OBJECTS,
-                       help=f"objects per pile (default {DEFAULT_N_OBJECTS})")
-        p.add_argument("--perception", default="learned",
-                       help="learned (the shipped model, or --checkpoint's) | oracle (the "
-                            "simulator's truth of what the camera sees); default learned")
-        p.add_argument("--checkpoint", default=None,
-                       help="another trained model for --perception learned (perception.train's "
-                            "RUN/best.pt; default: the model shipped in the package)")
-        p.add_argument("--complete", action=argparse.BooleanOptionalAction, default=None,
-                       help="--perception learned: the model's masks completed from the objects' "
-                            "models fitted to the depth image, the default (test mPQ 68.3); "
-                            "--no-complete: the masks as the network draws them")
-        p.add_argument("--strategy", default="support",
-                       help="support (what rests on what) | occlusion (the paper's 10%% rule) | "
-                            "naive" + (", or several: support,occlusion,naive" if many_strategies
-                                       else "") + " (default support)")
-        p.add_argument("--cups", default="large,small",
-                       help="the cup's lips the planner may choose between per pick: large (the "
-                            "outer lip), small (the inner lip, for faces narrower than the cup); "
-                            "default large,small")
-        p.add_argument("--out", type=Path, default=None, help="folder for the records")
-        p.add_argument("--faults", default="none", metavar="NAME=VALUE,...",
-                       help="faults of the cell the planner is not told of: depth_noise (m), "
-                            "depth_holes (share of pixels), extrinsics_mm, extrinsics_deg, "
-                            "mass_scale, friction_scale, vacuum_scale (default none)")
-        p.add_argument("--pipeline", action=argparse.BooleanOptionalAction, default=True,
-                       help="look at the bin while the arm carries the last pick away, from a "
-                            "frame taken once it has left the camera's view, so that the arm "
-                            "waits only for the compute that outlasts its motion (the default); "
-                            "--no-pipeline: look once the arm is back")
-        p.add_argument("--last-resort", action="store_true",
-                       help="random picking lifts an object from under those it cannot pick or "
-                            "push over, rather than give the bin up: fewer objects left behind, "
-                            "more double picks")
-
     for name, text in (("random", "clear a pile into the destination bin"),
                        ("target", "dig out one object and put it into the cardboard box")):
-        p = sub.add_parser(name, help=text)
-        if name == "target":
-            p.add_argument("--object", required=True, help="the target, e.g. green_book")
-        common(p)
-        p.add_argument("--gui", action="store_true",
-                       help="open the pybullet window (needs a display), each decision drawn in "
-                            "it; it stays open after the episode until closed")
-        p.add_argument("--gui-hold", type=float, default=None, metavar="SECONDS",
-                       help="with --gui: close the window this long after the episode")
-        p.add_argument("--video", type=Path, default=None, metavar="FILE.mp4",
-                       help="record the episode, headless, from beside the cell")
+        _add_demo_parser(sub, name, text)
+    _add_stats_parser(sub)
+    return parser
+
+
+def _add_pick_options(p, many_strategies: bool = False) -> None:
+    """The options of every command that picks: the piles, the perception, the strategy, the
+    cell."""
+    p.add_argument("--seed", type=int, default=0, help="seed of the piles (default 0)")
+    p.add_argument("--objects", type=int, default=DEFAULT_N_OBJECTS,
+                   help=f"objects per pile (default {DEFAULT_N_OBJECTS})")
+    p.add_argument("--perception", default="learned",
+                   help="learned (the shipped model, or --checkpoint's) | oracle (the "
+                        "simulator's truth of what the camera sees); default learned")
+    p.add_argument("--checkpoint", default=None,
+                   help="another trained model for --perception learned (perception.train's "
+                        "RUN/best.pt; default: the model shipped in the package)")
+    p.add_argument("--complete", action=argparse.BooleanOptionalAction, default=None,
+                   help="--perception learned: the model's masks completed from the objects' "
+                        "models fitted to the depth image, the default (test mPQ 68.3); "
+                        "--no-complete: the masks as the network draws them")
+    p.add_argument("--strategy", default="support",
+                   help="support (what rests on what) | occlusion (the paper's 10%% rule) | "
+                        "naive" + (", or several: support,occlusion,naive" if many_strategies
+                                   else "") + " (default support)")
+    p.add_argument("--cups", default="large,small",
+                   help="the cup's lips the planner may choose between per pick: large (the "
+                        "outer lip), small (the inner lip, for faces narrower than the cup); "
+                        "default large,small")
+    p.add_argument("--out", type=Path, default=None, help="folder for the records")
+    p.add_argument("--faults", default="none", metavar="NAME=VALUE,...",
+                   help="faults of the cell the planner is not told of: depth_noise (m), "
+                        "depth_holes (share of pixels), extrinsics_mm, extrinsics_deg, "
+                        "mass_scale, friction_scale, vacuum_scale (default none)")
+    p.add_argument("--pipeline", action=argparse.BooleanOptionalAction, default=True,
+                   help="look at the bin while the arm carries the last pick away, from a "
+                        "frame taken once it has left the camera's view, so that the arm "
+                        "waits only for the compute that outlasts its motion (the default); "
+                        "--no-pipeline: look once the arm is back")
+    p.add_argument("--last-resort", action="store_true",
+                   help="random picking lifts an object from under those it cannot pick or "
+                        "push over, rather than give the bin up: fewer objects left behind, "
+                        "more double picks")
+
+
+def _add_demo_parser(sub, name: str, text: str) -> None:
+    p = sub.add_parser(name, help=text)
+    if name == "target":
+        p.add_argument("--object", required=True, help="the target, e.g. green_book")
+    _add_pick_options(p)
+    p.add_argument("--gui", action="store_true",
+                   help="open the pybullet window (needs a display), each decision drawn in "
+                        "it; it stays open after the episode until closed")
+    p.add_argument("--gui-hold", type=float, default=None, metavar="SECONDS",
+                   help="with --gui: close the window this long after the episode")
+    p.add_argument("--video", type=Path, default=None, metavar="FILE.mp4",
+                   help="record the episode, headless, from beside the cell")
+
+
+def _add_stats_parser(sub) -> None:
     p = sub.add_parser("stats", help="headless trials with statistics and a report")
     p.add_argument("--task", required=True, help="random | target")
     p.add_argument("--object", default=None, help="the target of the target task")
@@ -108,8 +119,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--save-dataset", type=Path, metavar="DIR",
                    help="save every frame the robot acts on, with its exact masks, as a dataset "
                         "(npz piles and COCO-amodal) to fine-tune the segmenter on")
-    common(p, many_strategies=True)
-    return parser
+    _add_pick_options(p, many_strategies=True)
 
 
 def _names(text: str) -> tuple[str, ...]:
