@@ -162,7 +162,8 @@ def _print_summary(s: dict) -> None:
               f"({pct(s['objects_cleared_rate'])}); bins cleared {s['bins_cleared']}/"
               f"{s['episodes']} ({pct(s['bins_cleared_rate'])}); {s['seed_set']} seeds; "
               f"picks per hour with compute as CPU time {s['picks_per_hour_cpu'] or 0:.0f}")
-        print(f"objects left in the source bin {s['objects_left']}/{s['objects']}; pushes "
+        print(f"objects left in the source bin {s['objects_left']}/{s['objects']}, lost outside "
+              f"every container {s.get('objects_lost', 0)}; pushes "
               f"{s['pushes']} ({s['pushes_moved']} moved something); attempts on the wider cone "
               f"{s['steep_cone_attempts']} ({s['steep_cone_successes']} successes)")
     if s["task"] == "target":

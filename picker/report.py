@@ -332,6 +332,7 @@ TABLE_ROWS = (  # (label, summary key, as percentage, digits)
     ("bins cleared (source bin empty)", "bins_cleared_rate", True, 1),
     ("episodes completed", "completion_rate", True, 1),
     ("objects left in the source bin", "left_rate", True, 1),
+    ("objects lost (outside every container)", "lost_rate", True, 1),
     ("pushes", "pushes", False, 0),
     ("attempts on the wider cone", "steep_cone_attempts", False, 0),
     ("suction points on the object (truth)", "suction_on_object_rate", True, 1),

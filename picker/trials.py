@@ -629,11 +629,14 @@ def _outcome_figures(config: TrialConfig, attempts: list[dict], episodes: list[d
 
 def _clearing_figures(config: TrialConfig, episodes: list[dict]) -> dict:
     """How much of the piles stayed in the source bin when the episodes ended: the share of the
-    piles' objects that ended in a destination, the episodes that ended with the source bin
-    empty, and why each of the others stopped."""
+    piles' objects that ended in a destination, and outside every container; the episodes that
+    ended with the source bin empty, and why each of the others stopped."""
     n_objects = sum(e.get("n_objects", 0) for e in episodes)
     n_left = sum(e.get("left_in_source", 0) for e in episodes)
     n_cleared = sum(e.get("cleared", 0) for e in episodes)
+    # objects that ended outside every container: dropped on the way, or brought along by a
+    # double pick and fallen off it (old records without `ended_in` count none)
+    n_lost = sum(1 for e in episodes for where in e.get("ended_in", []) if where is None)
     # a bin is cleared when its episode ends with nothing in it (an error is never a clear bin)
     bins_cleared = sum(1 for e in episodes if e.get("status") != "error"
                        and "left_in_source" in e and e["left_in_source"] == 0)
@@ -647,6 +650,7 @@ def _clearing_figures(config: TrialConfig, episodes: list[dict]) -> dict:
     return {
         "objects": n_objects, "objects_left": n_left, "left_rate": _rate(n_left, n_objects),
         "objects_cleared": n_cleared, "objects_cleared_rate": _rate(n_cleared, n_objects),
+        "objects_lost": n_lost, "lost_rate": _rate(n_lost, n_objects),
         "bins_cleared": bins_cleared, "bins_cleared_rate": _rate(bins_cleared, len(episodes)),
         "unfinished": unfinished,
         "unfinished_by_status": dict(sorted(Counter(u["status"] for u in unfinished).items())),

@@ -218,11 +218,13 @@ def test_summary_counts_cleared_objects_and_bins_and_says_why_bins_stopped():
                 {"episode": 1, "status": "nothing_pickable", "n_objects": 8, "left_in_source": 2,
                  "cleared": 6, "left_objects": ["expo_eraser", "crayons"]},
                 {"episode": 2, "status": "incomplete", "n_objects": 8, "left_in_source": 0,
-                 "cleared": 7, "left_objects": []}]  # one object fell outside every container
+                 "cleared": 7, "left_objects": [],  # one object fell outside every container
+                 "ended_in": ["destination_bin"] * 3 + [None] + ["destination_bin"] * 4}]
     s = summarize(cfg, attempts, episodes)
     assert s["seed_set"] == "reporting" and s["cups"] == ["large", "small"]
     assert (s["objects_cleared"], s["objects"]) == (21, 24)
     assert s["objects_cleared_rate"] == pytest.approx(21 / 24)
+    assert (s["objects_lost"], s["lost_rate"]) == (1, pytest.approx(1 / 24))
     assert (s["bins_cleared"], s["bins_cleared_rate"]) == (2, pytest.approx(2 / 3))
     assert s["collisions"] == 1
     assert s["unfinished"] == [{"episode": 1, "status": "nothing_pickable",
