@@ -507,58 +507,82 @@ def _run_locked(config: TrialConfig, out: Path, episode_fn: EpisodeFn, workers: 
 
 def _run_parallel(config: TrialConfig, episode_fn: EpisodeFn, todo: list[int], workers: int,
                   attempt: Callable[[dict], None], episode: Callable[[dict], None]) -> None:
+    """The episodes `todo` run by `workers` processes (`_EpisodePool`), their records passed to
+    `attempt` and `episode` as they come."""
+    pool = _EpisodePool(config, episode_fn, todo, attempt, episode)
+    try:
+        pool.run(workers)
+    finally:
+        pool.close()
+
+
+class _EpisodePool:
     """Each worker gets one episode at a time from the main process, which therefore always
     knows what a worker was doing: one that dies (a crash inside the simulator) has its episode
     recorded as an error and is replaced."""
-    ctx = mp.get_context("spawn")  # no fork: the simulator and OpenMP threads do not survive it
-    results = ctx.Queue()
-    slots: list[tuple] = []  # (process, its task queue)
 
-    def start(slot: int):
-        tasks = ctx.Queue()
-        p = ctx.Process(target=_worker, args=(slot, config, episode_fn, tasks, results),
-                        daemon=True)
+    def __init__(self, config: TrialConfig, episode_fn: EpisodeFn, todo: list[int],
+                 attempt: Callable[[dict], None], episode: Callable[[dict], None]):
+        self.config, self.episode_fn = config, episode_fn
+        self.attempt, self.episode = attempt, episode
+        # no fork: the simulator and OpenMP threads do not survive it
+        self.ctx = mp.get_context("spawn")
+        self.results = self.ctx.Queue()
+        self.slots: list[tuple] = []  # (process, its task queue)
+        self.pending = list(reversed(todo))  # popped from the end: lowest index first
+        self.assigned: dict[int, int] = {}  # slot -> episode index
+
+    def run(self, workers: int) -> None:
+        for slot in range(workers):
+            self.slots.append(self.start(slot))
+            self.assign(slot)
+        while self.assigned:
+            try:
+                message = self.results.get(timeout=1.0)
+            except queue.Empty:
+                self.replace_the_dead()
+                continue
+            self.take(*message)
+
+    def start(self, slot: int) -> tuple:
+        tasks = self.ctx.Queue()
+        p = self.ctx.Process(target=_worker, args=(slot, self.config, self.episode_fn, tasks,
+                                                   self.results), daemon=True)
         p.start()
         return p, tasks
 
-    pending = list(reversed(todo))  # popped from the end: lowest index first
-    assigned: dict[int, int] = {}  # slot -> episode index
+    def assign(self, slot: int) -> None:
+        if self.pending:
+            self.assigned[slot] = self.pending.pop()
+            self.slots[slot][1].put(self.assigned[slot])
 
-    def assign(slot: int) -> None:
-        if pending:
-            assigned[slot] = pending.pop()
-            slots[slot][1].put(assigned[slot])
-
-    for slot in range(workers):
-        slots.append(start(slot))
-        assign(slot)
-    try:
-        while assigned:
-            try:
-                kind, slot, index, payload = results.get(timeout=1.0)
-            except queue.Empty:
-                for slot, (p, _) in enumerate(slots):
-                    if p.exitcode is None or slot not in assigned:
-                        continue
-                    index = assigned.pop(slot)
-                    episode({"episode": index, "seed": episode_seed(config.seed, index),
-                             "status": "error",
-                             "traceback": f"worker process died with exit code {p.exitcode}"})
-                    slots[slot] = start(slot)
-                    assign(slot)
+    def replace_the_dead(self) -> None:
+        """A worker that died with an episode: the episode an error, a new worker in its slot."""
+        for slot, (p, _) in enumerate(self.slots):
+            if p.exitcode is None or slot not in self.assigned:
                 continue
-            if assigned.get(slot) != index:
-                continue  # a record of an episode already written off
-            if kind == "attempt":
-                attempt(payload)
-            else:
-                del assigned[slot]
-                episode(payload)
-                assign(slot)
-    finally:
-        for p, tasks in slots:
+            index = self.assigned.pop(slot)
+            self.episode({"episode": index, "seed": episode_seed(self.config.seed, index),
+                          "status": "error",
+                          "traceback": f"worker process died with exit code {p.exitcode}"})
+            self.slots[slot] = self.start(slot)
+            self.assign(slot)
+
+    def take(self, kind: str, slot: int, index: int, payload: dict) -> None:
+        """A worker's record: an attempt streamed, or its episode's end (then the next)."""
+        if self.assigned.get(slot) != index:
+            return  # a record of an episode already written off
+        if kind == "attempt":
+            self.attempt(payload)
+        else:
+            del self.assigned[slot]
+            self.episode(payload)
+            self.assign(slot)
+
+    def close(self) -> None:
+        for p, tasks in self.slots:
             tasks.put(None)
-        for p, _ in slots:
+        for p, _ in self.slots:
             p.join(timeout=5)
             if p.is_alive():
                 p.terminate()
