@@ -69,36 +69,14 @@ class DlsSolver:
                 iterations: int) -> tuple[np.ndarray, bool, int]:
         """Newton steps from q. Returns (q, converged, iterations used)."""
         s = self.settings
-        model, data, fid = self.model, self.data, self.frame_id
         lo, hi = self.q_min, self.q_max
         tol_p2, tol_r2 = s.converge_position_m ** 2, s.converge_angle_rad ** 2
         tol2 = tol_p2 + tol_r2
-        rows = 5 if free_yaw else 6
-        eye = self._eye5 if free_yaw else self._eye6
         max_step2 = s.max_step_rad ** 2
-        e = np.empty(rows)
+        e = np.empty(5 if free_yaw else 6)
         history: list[float] = []
         for it in range(iterations):
-            J6 = pin.computeFrameJacobian(model, data, q, fid, _LWA)
-            M = data.oMf[fid]
-            R = M.rotation
-            e[:3] = p_t - M.translation
-            if free_yaw:
-                # tilt error: the rotation taking the current z axis onto the target's, expressed
-                # in the current x and y axes (the yaw row is dropped).
-                z, z_t = R[:, 2], R_t[:, 2]
-                axis = np.array([z[1] * z_t[2] - z[2] * z_t[1], z[2] * z_t[0] - z[0] * z_t[2],
-                                 z[0] * z_t[1] - z[1] * z_t[0]])  # z × z_t; np.cross is slow
-                sin_a = np.sqrt(axis @ axis)
-                angle = np.arctan2(sin_a, z @ z_t)
-                w = axis * (angle / sin_a) if sin_a > 1e-12 else (
-                    np.zeros(3) if angle < 1.0 else R[:, 0] * angle)
-                B = R[:, :2]
-                e[3:] = B.T @ w
-                J = np.vstack((J6[:3], B.T @ J6[3:]))
-            else:
-                e[3:] = R @ pin.log3(R.T @ R_t)
-                J = J6
+            J = self._error(q, p_t, R_t, free_yaw, e)
             e2 = e.dot(e)
             if e2 < tol2:
                 ep2 = e[:3].dot(e[:3])
@@ -108,27 +86,59 @@ class DlsSolver:
             history.append(e2)
             if it >= s.stall_window and e2 > s.stall_ratio * history[it - s.stall_window]:
                 return q, False, it
-            A = J.dot(J.T)
-            A += (s.damping * e2 + s.damping_floor) * eye
-            dq = J.T.dot(eigenpy.LLT(A).solve(e))
-            q_new = q + dq
-            q_lim = np.minimum(np.maximum(q_new, lo), hi)
-            clipped = q_lim - q_new
-            if clipped.dot(clipped) > 0.0:
-                # active set: pin the joints at their limits, solve again with the others
-                out = clipped != 0.0
-                step_out = q_lim[out] - q[out]
-                Jf = J.copy()
-                Jf[:, out] = 0.0
-                A = Jf.dot(Jf.T)
-                A += (s.damping * e2 + s.damping_floor) * eye
-                dq = Jf.T.dot(eigenpy.LLT(A).solve(e - J[:, out].dot(step_out)))
-                dq[out] = step_out
+            dq = self._step(q, J, e, e2)
             n2 = dq.dot(dq)
             if n2 > max_step2:
                 dq *= np.sqrt(max_step2 / n2)
             q = np.minimum(np.maximum(q + dq, lo), hi)
         return q, False, iterations
+
+    def _error(self, q: np.ndarray, p_t: np.ndarray, R_t: np.ndarray, free_yaw: bool,
+               e: np.ndarray) -> np.ndarray:
+        """The tip's error at q written into `e` (position, then rotation: its tilt alone with
+        a free yaw), and the Jacobian of its rows."""
+        model, data, fid = self.model, self.data, self.frame_id
+        J6 = pin.computeFrameJacobian(model, data, q, fid, _LWA)
+        M = data.oMf[fid]
+        R = M.rotation
+        e[:3] = p_t - M.translation
+        if not free_yaw:
+            e[3:] = R @ pin.log3(R.T @ R_t)
+            return J6
+        # tilt error: the rotation taking the current z axis onto the target's, expressed in
+        # the current x and y axes (the yaw row is dropped).
+        z, z_t = R[:, 2], R_t[:, 2]
+        axis = np.array([z[1] * z_t[2] - z[2] * z_t[1], z[2] * z_t[0] - z[0] * z_t[2],
+                         z[0] * z_t[1] - z[1] * z_t[0]])  # z × z_t; np.cross is slow
+        sin_a = np.sqrt(axis @ axis)
+        angle = np.arctan2(sin_a, z @ z_t)
+        w = axis * (angle / sin_a) if sin_a > 1e-12 else (
+            np.zeros(3) if angle < 1.0 else R[:, 0] * angle)
+        B = R[:, :2]
+        e[3:] = B.T @ w
+        return np.vstack((J6[:3], B.T @ J6[3:]))
+
+    def _step(self, q: np.ndarray, J: np.ndarray, e: np.ndarray, e2: float) -> np.ndarray:
+        """The damped least-squares step towards e; where it would cross a joint's limit, that
+        joint goes to the limit and the others are solved for again (an active set)."""
+        s = self.settings
+        eye = self._eye5 if len(e) == 5 else self._eye6
+        A = J.dot(J.T)
+        A += (s.damping * e2 + s.damping_floor) * eye
+        dq = J.T.dot(eigenpy.LLT(A).solve(e))
+        q_new = q + dq
+        q_lim = np.minimum(np.maximum(q_new, self.q_min), self.q_max)
+        clipped = q_lim - q_new
+        if clipped.dot(clipped) > 0.0:
+            out = clipped != 0.0
+            step_out = q_lim[out] - q[out]
+            Jf = J.copy()
+            Jf[:, out] = 0.0
+            A = Jf.dot(Jf.T)
+            A += (s.damping * e2 + s.damping_floor) * eye
+            dq = Jf.T.dot(eigenpy.LLT(A).solve(e - J[:, out].dot(step_out)))
+            dq[out] = step_out
+        return dq
 
     # Errors of a candidate --------------------------------------------------------------------
     def errors(self, q: np.ndarray, p_t: np.ndarray, R_t: np.ndarray, free_yaw: bool
