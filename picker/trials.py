@@ -13,6 +13,8 @@ dropping any attempts they had streamed, so the same seed always gives the same 
 from __future__ import annotations
 
 import contextlib
+import ctypes
+import functools
 import json
 import multiprocessing as mp
 import os
@@ -236,9 +238,31 @@ def _run_one(config: TrialConfig, index: int, episode_fn: EpisodeFn,
                  "detail": tb.strip().splitlines()[-1], "plan_ms": None, "motion_s": 0.0,
                  "compute_s": 0.0})
         record = {"status": "error", "traceback": tb}
-    record.update(episode=index, seed=seed, wall_s=round(time.perf_counter() - t0, 3),
-                  worker_pid=os.getpid(), rss_mb=resident_mb())
+    wall_s = round(time.perf_counter() - t0, 3)
+    release_free_heap()
+    record.update(episode=index, seed=seed, wall_s=wall_s, worker_pid=os.getpid(),
+                  rss_mb=resident_mb())
     return record
+
+
+def release_free_heap() -> bool:
+    """Hands the heap's free pages back to the system (glibc's malloc_trim): an episode
+    allocates and frees a world's worth of simulator and image memory, and glibc keeps what is
+    freed, so that a worker's resident memory creeps up by fragments over hundreds of episodes
+    with none of it in use. Whether it ran (False where there is no glibc)."""
+    trim = _malloc_trim()
+    if trim is None:
+        return False
+    trim(0)
+    return True
+
+
+@functools.lru_cache(maxsize=1)
+def _malloc_trim():
+    try:
+        return getattr(ctypes.CDLL("libc.so.6"), "malloc_trim", None)
+    except OSError:  # not glibc
+        return None
 
 
 def resident_mb() -> float | None:

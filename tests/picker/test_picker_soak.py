@@ -65,3 +65,24 @@ def test_resident_memory_rises_with_touched_memory():
         block.write(b"\x01" * size)
         after = resident_mb()
     assert after - before > 50
+
+
+def test_the_heap_freed_by_an_episode_is_handed_back():
+    # 20,000 blocks of 8 kB, under glibc's mmap threshold: freed, they stay in the process's
+    # heap (resident) until it is trimmed, as a world's worth of an episode's memory does
+    import gc
+
+    import pytest
+
+    from picker.trials import release_free_heap
+    if not release_free_heap():
+        pytest.skip("no glibc malloc_trim here")
+    blocks = [np.ones(1024) for _ in range(20_000)]
+    held = resident_mb()
+    del blocks
+    gc.collect()
+    freed = resident_mb()
+    assert release_free_heap()
+    trimmed = resident_mb()
+    assert held - trimmed > 100  # MiB: the 156 MiB of blocks
+    assert freed - trimmed > 0.5 * (held - trimmed)  # most of it was kept until the trim
