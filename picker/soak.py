@@ -5,7 +5,8 @@ What only a long run shows: random picking with the simulator's masks over many 
 its records checked. No episode ended in an error; every episode is recorded once, with its
 attempts numbered from 0 without a gap or a repeat, and no attempt belongs to an episode that
 is not recorded; and each worker process's resident memory stayed flat, under 10% growth from
-the episodes it ran at the 50th to the end of the run. `--check` checks a run already made
+the episodes it ran at the 50th (and past its own first 25, for a worker that `--resume`
+started) to the end of the run. `--check` checks a run already made
 (any trial folder whose episodes record their worker's memory). Exit status 1 when a check
 fails, 2 on bad arguments.
 """
@@ -23,6 +24,9 @@ from picker.trials import (RUN_FILE, TrialConfig, UsageError, load_run, run_comm
 SOAK_SEED = 100010  # a reporting seed of its own: the soak's piles are only reported on
 FROM_EPISODE = 50  # memory is judged from here on: the caches of the first piles have filled
 WINDOW = 10  # episodes whose median resident memory stands for a worker's start and end
+# a worker's own first episodes, not judged either: by the 50th episode each of two workers has
+# run 25; a worker that `--resume` starts later warms up the same way
+WORKER_WARMUP = 25
 MAX_GROWTH = 0.10
 
 
@@ -48,15 +52,19 @@ def record_checks(attempts: list[dict], episodes: list[dict], planned: int) -> d
 
 
 def memory_by_worker(episodes: list[dict], from_episode: int = FROM_EPISODE,
-                     window: int = WINDOW) -> list[dict]:
+                     window: int = WINDOW, warmup: int = WORKER_WARMUP) -> list[dict]:
     """Per worker process (by PID): its resident memory over the episodes it ran from
-    `from_episode` on, in episode order (each worker takes the lowest index left, so the order
-    of its episodes is the order in which it ran them). `growth` compares the median of its last
-    `window` episodes with that of its first `window`; a worker with fewer than 2 windows of
-    episodes is listed and not judged."""
-    runs = defaultdict(list)
+    `from_episode` on, past its own first `warmup` episodes (a worker started by `--resume`
+    fills its caches as the first ones did), in episode order (each worker takes the lowest
+    index left, so the order of its episodes is the order in which it ran them). `growth`
+    compares the median of its last `window` episodes with that of its first `window`; a worker
+    with fewer than 2 windows of episodes is listed and not judged."""
+    runs, ran = defaultdict(list), Counter()
     for e in sorted(episodes, key=lambda e: e["episode"]):
-        if e.get("rss_mb") is not None and e["episode"] >= from_episode:
+        if e.get("rss_mb") is None:
+            continue
+        ran[e["worker_pid"]] += 1
+        if e["episode"] >= from_episode and ran[e["worker_pid"]] > warmup:
             runs[e["worker_pid"]].append(e["rss_mb"])
     rows = []
     for pid, rss in runs.items():

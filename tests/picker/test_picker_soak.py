@@ -43,7 +43,8 @@ def test_memory_growth_compares_a_workers_last_window_with_its_first():
     episodes = [{"episode": i, "worker_pid": 1 if i % 2 else 2,
                  "rss_mb": (100.0 + (i - 50)) if i % 2 else 200.0} for i in range(50, 130)]
     episodes += [{"episode": i, "worker_pid": 1, "rss_mb": 10.0} for i in range(50)]
-    rows = {r["worker_pid"]: r for r in memory_by_worker(episodes, from_episode=50, window=10)}
+    rows = {r["worker_pid"]: r for r in memory_by_worker(episodes, from_episode=50, window=10,
+                                                         warmup=0)}
     odd = [100.0 + (i - 50) for i in range(51, 130, 2)]  # worker 1's 40 episodes
     assert rows[1]["episodes"] == 40
     assert np.isclose(rows[1]["growth"], np.median(odd[-10:]) / np.median(odd[:10]) - 1)
@@ -52,8 +53,22 @@ def test_memory_growth_compares_a_workers_last_window_with_its_first():
 
 
 def test_a_worker_with_too_few_episodes_is_not_judged():
-    rows = memory_by_worker(_episodes(range(50, 60)), from_episode=50, window=10)
+    rows = memory_by_worker(_episodes(range(50, 60)), from_episode=50, window=10, warmup=0)
     assert rows[0]["episodes"] == 10 and rows[0]["growth"] is None
+
+
+def test_a_worker_started_by_resume_is_judged_past_its_own_warm_up():
+    # a run stopped after episode 299 and resumed: its new worker (pid 3) fills its caches over
+    # its first 25 episodes, from 300 MiB to 400, then stays flat, as the first one did
+    first = [{"episode": i, "worker_pid": 1, "rss_mb": 300.0 + 4 * min(i, 25)} for i in range(300)]
+    resumed = [{"episode": 300 + k, "worker_pid": 3, "rss_mb": 300.0 + 4 * min(k, 25)}
+               for k in range(200)]
+    rows = {r["worker_pid"]: r for r in memory_by_worker(first + resumed)}
+    assert rows[1]["growth"] == 0.0 and rows[3]["growth"] == 0.0
+    assert rows[3]["episodes"] == 175  # past its own 25
+    # judged from its first episode, the warm-up would read as growth
+    unwarmed = {r["worker_pid"]: r for r in memory_by_worker(first + resumed, warmup=0)}
+    assert unwarmed[3]["growth"] > 0.2
 
 
 def test_resident_memory_rises_with_touched_memory():
