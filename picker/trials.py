@@ -48,6 +48,7 @@ RUN_FILE, ATTEMPTS_FILE, EPISODES_FILE, SUMMARY_FILE = (
     "run.json", "attempts.jsonl", "episodes.jsonl", "summary.json")
 FRAMES_DIR = "frames"
 ORPHAN_CHECK_S = 1.0  # how often an idle worker checks that the main process still runs
+STOP_WAIT_S = 1.0  # how long a stopped run waits for its busy workers before ending them
 MAX_FRAMES = 40  # decision frames kept per run folder
 
 # The evaluation protocol: piles are told apart by the run's --seed (episode i of seed S is
@@ -604,12 +605,18 @@ class _EpisodePool:
             self.assign(slot)
 
     def close(self) -> None:
+        """Stops the workers: at once when idle (the run is over); a worker still in an episode
+        (the run was stopped) is given STOP_WAIT_S in all, then terminated: its episode is not
+        recorded, and `--resume` runs it again."""
         for p, tasks in self.slots:
             tasks.put(None)
+        deadline = time.monotonic() + STOP_WAIT_S
         for p, _ in self.slots:
-            p.join(timeout=5)
+            p.join(timeout=max(deadline - time.monotonic(), 0.0))
+        for p, _ in self.slots:
             if p.is_alive():
                 p.terminate()
+                p.join(timeout=5)
 
 
 # -- the figures of a run ---------------------------------------------------------------------

@@ -322,16 +322,27 @@ def slow_episode(config, index, seed, emit):
     return {"status": "completed", "completed": True}
 
 
-def _background_run(out, episodes: int, seed: int, workers: int, stderr=None):
-    """A trial run of `slow_episode`s into `out`, in a process of its own."""
+def long_episode(config, index, seed, emit):
+    """A stand-in episode of 30 seconds, as long as a real one can be on a loaded machine."""
+    import time
+    emit({"attempt": 0, "outcome": "success", "plan_ms": 1.0, "motion_s": 1.0, "compute_s": 0.0,
+          "pid": os.getpid()})
+    time.sleep(30.0)
+    return {"status": "completed", "completed": True}
+
+
+def _background_run(out, episodes: int, seed: int, workers: int, stderr=None,
+                    episode: str = "slow_episode"):
+    """A trial run of `slow_episode`s (or another stand-in of this file) into `out`, in a
+    process of its own."""
     import subprocess
     import sys
     code = ("import sys; sys.path.insert(0, sys.argv[1]); from pathlib import Path; "
             "from picker.trials import TrialConfig, run_trials; "
-            "from test_picker_trials import slow_episode; "
+            f"from test_picker_trials import {episode}; "
             f"run_trials(TrialConfig(task='random', episodes={episodes}, seed={seed}, "
             "strategy='occlusion'), "
-            f"Path(sys.argv[2]), slow_episode, workers={workers})")
+            f"Path(sys.argv[2]), {episode}, workers={workers})")
     return subprocess.Popen([sys.executable, "-c", code, os.path.dirname(__file__), str(out)],
                             stderr=stderr)
 
@@ -395,6 +406,23 @@ def test_sigterm_stops_the_workers_at_once_and_the_run_resumes(tmp_path):
     assert summary["episodes"] == 8
     episodes = read_jsonl(out / "episodes.jsonl")
     assert sorted(e["episode"] for e in episodes) == list(range(8))  # none lost, none twice
+
+
+def test_sigterm_ends_a_run_in_seconds_while_its_workers_are_in_long_episodes(tmp_path):
+    import signal
+    import subprocess
+    import time
+    out = tmp_path / "run"
+    proc = _background_run(out, episodes=4, seed=3, workers=2, stderr=subprocess.PIPE,
+                           episode="long_episode")
+    pids = _workers_of(out)
+    t0 = time.monotonic()
+    proc.send_signal(signal.SIGTERM)
+    err = proc.communicate(timeout=20)[1].decode()
+    assert time.monotonic() - t0 < 5.0, "the run waited for its workers' 30 s episodes"
+    assert "Terminated" in err and "leaked" not in err
+    assert _all_gone(pids, within_s=2)
+    assert read_jsonl(out / "episodes.jsonl") == []  # nothing half-done recorded
 
 
 def test_a_run_folder_in_use_is_refused_and_a_killed_run_s_folder_is_resumed(tmp_path):
