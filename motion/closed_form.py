@@ -103,9 +103,10 @@ class PandaClosedForm:
         solutions: list[list[float]] = []
         for q4 in (_wrap(self._gamma + wrist.acos_k), _wrap(self._gamma - wrist.acos_k)):
             if lo[3] <= q4 <= hi[3]:
-                for q5, q6, x4, y4, z4 in self._forearm(wrist, q4):
+                c4, s4 = math.cos(q4), math.sin(q4)
+                for q5, q6, x4, y4, z4 in self._forearm(wrist, c4, s4):
                     solutions += [[q1, q2, q3, q4, q5, q6, q7]
-                                  for q1, q2, q3 in self._shoulder(x4, y4, z4, q4)]
+                                  for q1, q2, q3 in self._shoulder(x4, y4, z4, c4, s4)]
         return solutions
 
     def _wrist(self, R7, O7, q7: float) -> "_Wrist | None":
@@ -135,11 +136,10 @@ class PandaClosedForm:
         e_a = (p[0] / pn, p[1] / pn, p[2] / pn)
         return _Wrist(x6, z6, d, e_a, _cross(z6, e_a), pn, math.acos(k))
 
-    def _forearm(self, w: "_Wrist", q4: float):
-        """(q5, q6, x4, y4, z4) inside the limits for elbow angle q4: z5 = y4 makes the
-        elbow's known angle with d, in the plane ⟂ z6 (two choices)."""
+    def _forearm(self, w: "_Wrist", c4: float, s4: float):
+        """(q5, q6, x4, y4, z4) inside the limits for the elbow angle q4 (its cosine and sine):
+        z5 = y4 makes the elbow's known angle with d, in the plane ⟂ z6 (two choices)."""
         g, lo, hi = self.g, self.q_min, self.q_max
-        c4, s4 = math.cos(q4), math.sin(q4)
         # in frame 3's (x, z) plane: W = u + Rot(q4)·v0, z5 = y4 = (−s4, c4)
         wx = g.a3 + g.a4 * c4 - g.d5 * s4
         wz = g.d3 + g.a4 * s4 + g.d5 * c4
@@ -173,11 +173,10 @@ class PandaClosedForm:
             if lo[5] <= q6 <= hi[5]:
                 yield q5, q6, x4, y4, z4
 
-    def _shoulder(self, x4, y4, z4, q4: float) -> list[tuple[float, float, float]]:
-        """(q1, q2, q3) inside the limits that put frame 4 at (x4, y4, z4): the shoulder's
-        Z-Y-Z angles of frame 3 (two choices)."""
+    def _shoulder(self, x4, y4, z4, c4: float, s4: float) -> list[tuple[float, float, float]]:
+        """(q1, q2, q3) inside the limits that put frame 4 at (x4, y4, z4), for the elbow angle
+        q4 (its cosine and sine): the shoulder's Z-Y-Z angles of frame 3 (two choices)."""
         lo, hi = self.q_min, self.q_max
-        c4, s4 = math.cos(q4), math.sin(q4)
         # frame 3 = frame 4·Rz(−q4)·Rx(−π/2): x3 = c4·x4 − s4·y4, z3 = s4·x4 + c4·y4,
         # y3 = −z4
         x3_z = c4 * x4[2] - s4 * y4[2]
